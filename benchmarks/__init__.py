@@ -1,0 +1,37 @@
+"""Performance suite. ``python -m benchmarks [NAME ...]`` prints one JSON object per figure.
+
+Each ``benchmarks/bench_*.py`` registers functions with :func:`bench`; a function returns a dict
+with at least ``median_s`` and ``n`` (and ``baseline`` / ``ratio`` where it measures against
+something in the same run). Figures are medians of repeated runs on one core.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+REGISTRY: dict[str, Callable[[], dict]] = {}
+
+
+def bench(name: str):
+    """Register a figure under ``name``."""
+
+    def deco(fn):
+        REGISTRY[name] = fn
+        return fn
+
+    return deco
+
+
+def median_time(fn: Callable[[], object], n: int = 20, warmup: int = 2) -> tuple[float, np.ndarray]:
+    """Median wall time [s] of ``fn()`` over ``n`` runs after ``warmup`` untimed ones; and all times."""
+    for _ in range(warmup):
+        fn()
+    ts = np.empty(n)
+    for i in range(n):
+        t0 = time.perf_counter()
+        fn()
+        ts[i] = time.perf_counter() - t0
+    return float(np.median(ts)), ts

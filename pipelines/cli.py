@@ -1,0 +1,29 @@
+"""``seeder-data``: the dataset pipeline's commands.
+
+Each module in ``pipelines/commands/`` defines ``register(app)`` adding its commands, so a stage's
+command lives next to nothing but itself.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+
+import typer
+
+import pipelines.commands
+
+app = typer.Typer(
+    name="seeder-data",
+    help="Make training data for learned motion-planning seeders.\n\nExample: seeder-data run --scenes 24 --out data/dataset.zarr",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+for _mod in sorted(pkgutil.iter_modules(pipelines.commands.__path__), key=lambda m: m.name):
+    importlib.import_module(f"pipelines.commands.{_mod.name}").register(app)
+
+
+def main() -> None:
+    app()
