@@ -15,7 +15,8 @@ import pipelines.commands
 
 app = typer.Typer(
     name="seeder-data",
-    help="Make training data for learned motion-planning seeders.\n\nExample: seeder-data run --scenes 24 --out data/dataset.zarr",
+    help="Make training data for learned motion-planning seeders.\n\n"
+    "Example: seeder-data run --scenes 24 --out data/dataset.zarr",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
