@@ -145,9 +145,12 @@ class Robot:
         J = J * self.moved_by[link][:, :, None]
         return np.swapaxes(J, -1, -2)
 
-    def ee_jacobian(self, q: np.ndarray) -> np.ndarray:
-        """Geometric Jacobian of ``panda_hand``: ``(..., 7)`` -> ``(..., 6, 7)`` = [linear; angular]."""
-        frames = self.fk(q)
+    def ee_jacobian(self, q: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
+        """Geometric Jacobian of ``panda_hand``: ``(..., 7)`` -> ``(..., 6, 7)`` = [linear; angular].
+
+        ``frames (..., F, 4, 4)``, if given, is ``fk(q)`` already computed (saves a second FK).
+        """
+        frames = self.fk(q) if frames is None else frames
         p = frames[..., self.ee_index, :3, 3][..., None, :]
         Jv = self.point_jacobian(frames, np.array([self.ee_index]), p)[..., 0, :, :]
         Jw = np.swapaxes(frames[..., self.joint_frame, :, :][..., :3, 2], -1, -2) * self.moved_by[self.ee_index]

@@ -1,0 +1,62 @@
+"""Benchmark cases: a problem with everything the runner needs to pose it and score it.
+
+The runner takes any sequence of :class:`Case`; :class:`DatasetCases` reads them lazily from a
+dataset split, tests build small lists by hand.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from datagen.scene import Scene
+from datagen.types import Problem, View
+
+SPLITS = ("train", "val", "test", "all")
+
+
+@dataclass(frozen=True)
+class Case:
+    """Problem ``index`` (in the dataset's problems), the ``problem``, its true ``scene``, the depth
+    ``views`` whose image shows its goal, and its labels: ``kind`` (scene family) and ``graph_planner``
+    (the expert needed the graph planner — the difficulty split)."""
+
+    index: int
+    problem: Problem
+    scene: Scene
+    views: tuple[View, ...]
+    kind: str
+    graph_planner: bool
+
+
+class DatasetCases(Sequence):
+    """The problems of one split of a dataset (``split`` in SPLITS), read on access."""
+
+    def __init__(self, path: str, split: str = "test"):
+        from datagen.dataset import open_dataset
+
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}: expected one of {', '.join(SPLITS)}")
+        self.dataset = open_dataset(path)
+        ds = self.dataset
+        self.indices = np.arange(ds.n_problems) if split == "all" else ds.problems_in_split(split)
+        self.graph_planner = ds["problems/graph_planner"][...].astype(bool)
+        self._scene_cache: tuple[int, Scene] | None = None
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        j = int(self.indices[i])
+        ds = self.dataset
+        problem = ds.problem(j)
+        # problems of one scene are consecutive: keep the last scene
+        if self._scene_cache is None or self._scene_cache[0] != problem.scene:
+            self._scene_cache = (problem.scene, ds.scene(problem.scene))
+        scene = self._scene_cache[1]
+        return Case(index=j, problem=problem, scene=scene, views=tuple(ds.views_of(j)), kind=scene.kind,
+                    graph_planner=bool(self.graph_planner[j]))

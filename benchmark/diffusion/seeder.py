@@ -1,0 +1,78 @@
+"""Inference: load a trained seeder and draw trajectory samples for one problem from one depth view."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from benchmark.diffusion.checkpoint import CheckpointError, load_checkpoint
+from benchmark.diffusion.config import TrainConfig
+from benchmark.diffusion.model import SeederNet, model_inputs
+from benchmark.diffusion.normalise import Normalisation
+from benchmark.diffusion.schedule import Schedule
+from datagen.robot import Robot, default_robot
+from datagen.types import View
+
+
+class Seeder:
+    """A trained seeder (EMA weights) on ``device``; :meth:`sample` is the planners' entry point."""
+
+    def __init__(self, net: SeederNet, norm: Normalisation, schedule: Schedule, device: torch.device,
+                 robot: Robot):
+        self.net = net.eval().requires_grad_(False)
+        self.norm = norm
+        self.schedule = schedule
+        self.device = device
+        self.robot = robot
+
+    @staticmethod
+    def load(path: str, device: str | None = None, robot: Robot | None = None, threads: int = 1) -> Seeder:
+        """Load ``path`` on ``device`` (default CUDA when present, else CPU with ``threads`` torch threads)."""
+        robot = robot or default_robot()
+        dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        if dev.type == "cpu":
+            torch.set_num_threads(threads)
+        ck = load_checkpoint(path, robot.urdf_hash, map_location=dev)
+        cfg = TrainConfig.from_dict(ck["train_config"])
+        net = SeederNet(cfg.model)
+        try:
+            net.load_state_dict(ck["state"]["ema"])
+        except RuntimeError as e:
+            raise CheckpointError(f"{path}: weights do not match its model config: {str(e).splitlines()[0]}") from None
+        return Seeder(net.to(dev), Normalisation.from_dict(ck["normalisation"]), Schedule(cfg.model.diffusion_steps),
+                      dev, robot)
+
+    @torch.no_grad()
+    def sample(self, view: View, start_q: np.ndarray, goal_pose: np.ndarray, n: int = 12, steps: int = 5,
+               rng: np.random.Generator | None = None, eta: float = 0.0) -> np.ndarray:
+        """``n`` trajectories ``(n, 32, 7)`` [rad] for one problem, from one encoding pass.
+
+        Each DDIM step's clean estimate is clipped to the joint limits and its first waypoint pinned to
+        ``start_q (7,)``; ``goal_pose (7,)`` is xyz + wxyz of ``panda_hand``.
+        """
+        start_q = np.asarray(start_q, dtype=np.float64)
+        goal_pose = np.asarray(goal_pose, dtype=np.float64)
+        if start_q.shape != (7,) or goal_pose.shape != (7,):
+            raise ValueError(f"expected start_q (7,) and goal_pose (7,), got {start_q.shape}, {goal_pose.shape}")
+        if n < 1:
+            raise ValueError(f"number of samples must be >= 1, got {n}")
+        rng = rng if rng is not None else np.random.default_rng(0)
+        inputs = model_inputs(self.norm, self.net.cfg, view.depth[None], view.K[None], view.T_base_cam[None],
+                              start_q[None], goal_pose[None], self.device)
+        cond = self.net.encode(**inputs).expand(n, -1)
+        start = torch.from_numpy(self.norm.q(start_q)).to(self.device)
+
+        def project(x0):
+            x0 = x0.clamp(-1.0, 1.0)
+            x0[:, 0] = start
+            return x0
+
+        gen = torch.Generator().manual_seed(int(rng.integers(2**63)))
+        x_T = torch.randn((n, 32, 7), generator=gen).to(self.device)
+        def eps_fn(x, t):
+            return self.schedule.eps_from_x0(x, t, self.net(x, t, cond))
+
+        x = self.schedule.sample(eps_fn, x_T, steps, eta=eta, generator=gen,
+                                 project_x0=project)
+        q = self.norm.q_inv(x.cpu().double().numpy())
+        return np.clip(q, self.robot.limits.lower, self.robot.limits.upper)

@@ -1,0 +1,81 @@
+"""Scoring trajectories planned elsewhere, from a file, exactly as the runner scores its own.
+
+The file is an ``.npz`` with
+``problem (N,)`` int problem indices in the dataset · ``waypoints (N, T, 7)`` float ·
+``dt (N,)`` float [s] · optional ``n_waypoints (N,)`` int (rows padded to T, the first n used) ·
+optional ``plan_time (N,)`` and ``total_time (N,)`` [s] · optional ``solved (N,)`` bool (False = the
+planner found nothing; its waypoints are ignored).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from benchmark.protocol import PlanError, as_plan
+from benchmark.registry import config_name
+from benchmark.results import ResultsDB
+from benchmark.runner import Outcome, RunSpec, score_row
+
+REQUIRED = ("problem", "waypoints", "dt")
+
+
+def load_trajectories(path: str) -> dict[str, np.ndarray]:
+    """Read and check the file's arrays (see the module docstring)."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"trajectory file not found: {path}")
+    with np.load(path, allow_pickle=False) as f:
+        data = {k: f[k] for k in f.files}
+    missing = [k for k in REQUIRED if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing arrays {', '.join(missing)} (expected {', '.join(REQUIRED)})")
+    n = len(data["problem"])
+    if data["waypoints"].ndim != 3 or data["waypoints"].shape[0] != n or data["waypoints"].shape[2] != 7:
+        raise ValueError(f"{path}: waypoints must be (N={n}, T, 7), got {data['waypoints'].shape}")
+    for k in ("dt", "n_waypoints", "plan_time", "total_time", "solved"):
+        if k in data and data[k].shape != (n,):
+            raise ValueError(f"{path}: {k} must be ({n},), got {data[k].shape}")
+    if len(np.unique(data["problem"])) != n:
+        raise ValueError(f"{path}: problem indices repeat")
+    return data
+
+
+def score_file(path: str, cases, out: str, spec: RunSpec) -> int:
+    """Score every trajectory of ``path`` into ``out``'s database as experiment ``spec``; ``cases[j]``
+    must be problem j (a ``DatasetCases`` of split 'all'). Returns the number of rows added."""
+    from datagen.groundtruth import GroundTruthChecker
+    from datagen.robot import default_robot
+
+    data = load_trajectories(path)
+    robot = default_robot()
+    T = data["waypoints"].shape[1]
+    n_wp = data.get("n_waypoints", np.full(len(data["problem"]), T))
+    added = 0
+    with ResultsDB(out) as db:
+        pid = db.planner_id(config_name(spec.planner, spec.planner_args), spec.planner_args)
+        eid = db.experiment_id(spec.name, spec.setup(), spec.timeout, spec.seed)
+        done = db.done(eid)
+        checkers = {}
+        for i, j in enumerate(data["problem"].astype(int)):
+            if j in done:
+                continue
+            if not 0 <= j < len(cases):
+                raise ValueError(f"{path}: problem {j} is not in the dataset ({len(cases)} problems)")
+            case = cases[j]
+            times = [float(data[k][i]) if k in data else float("nan") for k in ("plan_time", "total_time")]
+            t_plan, wall = (times[0] if np.isfinite(times[0]) else times[1]), \
+                (times[1] if np.isfinite(times[1]) else times[0])  # one given counts for both
+            try:
+                solved = bool(data["solved"][i]) if "solved" in data else True
+                plan = as_plan((data["waypoints"][i, : int(n_wp[i])], data["dt"][i])) if solved else None
+                outcome = Outcome(plan, "" if plan is not None else "no_solution", "", wall)
+            except PlanError as e:
+                outcome = Outcome(None, e.reason, str(e), wall)
+            if case.problem.scene not in checkers:
+                checkers = {case.problem.scene: GroundTruthChecker(case.scene, robot)}
+            row = score_row(case, [], outcome, checkers[case.problem.scene], robot, spec)
+            row["time"], row["total_time"] = t_plan, wall
+            db.add_run(eid, pid, row)
+            added += 1
+    return added

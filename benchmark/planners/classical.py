@@ -1,0 +1,116 @@
+"""The built-in classical planners: ``linear`` (the floor), ``optimizer`` (cuRobo-N), ``bitstar``
+(OMPL BIT*, retimed with toppra) and ``expert`` (optimizer with BIT* fallback, the dataset's solver).
+
+Each plans in its own model of the observation (:mod:`benchmark.observation`) and solves IK for the
+goal pose itself, filtered by its planning checker — it never sees the dataset's IK or ground truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from benchmark.observation import planning_world
+from benchmark.protocol import Plan, Query
+from datagen.types import T_WAYPOINTS, Problem
+
+
+class _Classical:
+    """Shared shape: perception (timed as the ``perception`` phase), then :meth:`_solve` on the world."""
+
+    def __init__(self, voxel: float = 0.015):
+        self.voxel = float(voxel)
+
+    def plan(self, query: Query) -> Plan | None:
+        world, t_perception = planning_world(query, self.voxel)
+        out = self._solve(query, world, np.random.default_rng(query.seed))
+        return None if out is None else Plan(out[0], out[1], {"perception": t_perception})
+
+    def _solve(self, query: Query, world, rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
+        raise NotImplementedError
+
+
+class _IKFirst(_Classical):
+    """Planners that start from the goal's collision-free IK solutions under the planning checker."""
+
+    def __init__(self, ik_starts: int = 32, ik_solutions: int = 8, **kw):
+        super().__init__(**kw)
+        self.ik_starts, self.ik_solutions = int(ik_starts), int(ik_solutions)
+
+    def _solve(self, query, world, rng):
+        from datagen.collision import PlanningChecker
+        from datagen.ik import solve_ik
+
+        checker = PlanningChecker(world, query.robot)
+        goals = solve_ik(query.robot, query.goal_pose, rng, n_starts=self.ik_starts,
+                         max_solutions=self.ik_solutions, valid=checker.config_valid)
+        return self._from_goals(query, goals, checker, rng) if len(goals) else None
+
+    def _from_goals(self, query, goals, checker, rng) -> tuple[np.ndarray, float] | None:
+        raise NotImplementedError
+
+
+class _Linear(_IKFirst):
+    def __init__(self, n_waypoints: int = T_WAYPOINTS, **kw):
+        super().__init__(**kw)
+        self.n_waypoints = int(n_waypoints)
+
+    def _from_goals(self, query, goals, checker, rng):
+        from datagen.timing import choose_dt
+
+        goal = goals[np.argmin(np.linalg.norm(goals - query.start_q, axis=1))]
+        q = np.linspace(query.start_q, goal, self.n_waypoints)
+        return q, float(choose_dt(q, query.robot.limits))
+
+
+class _BITstar(_IKFirst):
+    def __init__(self, time_limit: float = 5.0, **kw):
+        super().__init__(**kw)
+        self.time_limit = float(time_limit)
+
+    def _from_goals(self, query, goals, checker, rng):
+        from datagen.bitstar import plan_bitstar
+        from datagen.timing import retime
+
+        path = plan_bitstar(query.start_q, goals, checker, self.time_limit, rng=rng, robot=query.robot)
+        return None if path is None else retime(path, query.robot.limits, n=T_WAYPOINTS)
+
+
+class _Expert(_Classical):
+    """:func:`datagen.expert.solve` with no acceptance test (a planner never sees ground truth). The
+    problem carries no IK: the solver solves IK for the goal pose itself."""
+
+    def __init__(self, use_graph: bool, attempts: int = 1, time_limit: float = 5.0, **config):
+        voxel = config.pop("voxel", 0.015)
+        super().__init__(voxel=voxel)
+        from datagen.expert import ExpertConfig
+
+        self.use_graph = bool(use_graph)
+        self.config = ExpertConfig(attempts=int(attempts), graph_time_limit=float(time_limit), **config)
+
+    def _solve(self, query, world, rng):
+        from datagen.expert import solve
+
+        problem = Problem(scene=-1, start_q=query.start_q, goal_pose=query.goal_pose, goal_q=np.full(7, np.nan),
+                          goal_ik=np.zeros((0, 7)), origin="base")
+        result = solve(problem, world, rng, config=self.config, use_graph=self.use_graph, robot=query.robot)
+        return None if result.trajectory is None else (result.trajectory.q, result.trajectory.dt)
+
+
+def linear(**args):
+    """Straight joint-space line to the nearest collision-free IK goal, timed to the limits (the floor)."""
+    return _Linear(**args)
+
+
+def optimizer(attempts: int = 1, **args):
+    """Trajectory optimizer from linear seeds only; ``attempts`` retries with fresh seeds (cuRobo-N)."""
+    return _Expert(use_graph=False, attempts=attempts, **args)
+
+
+def bitstar(time_limit: float = 5.0, **args):
+    """OMPL BIT* to the IK goals (first solution, shortcut), retimed time-optimally with toppra."""
+    return _BITstar(time_limit=time_limit, **args)
+
+
+def expert(attempts: int = 1, time_limit: float = 5.0, **args):
+    """The dataset's expert: optimizer from linear seeds, BIT* seeds when they fail."""
+    return _Expert(use_graph=True, attempts=attempts, time_limit=time_limit, **args)

@@ -1,0 +1,81 @@
+"""The DiffusionSeeder planners: ``diffusion`` (samples as seeds for the trajectory optimizer) and
+``diffusion-only`` (the samples alone, as the paper's "without the optimizer" table).
+
+The seeder is conditioned on the query's first view (it was trained on one view per sample). The
+optimizer plans on the observation's ESDF (depth mode) or the true primitives (mesh mode); the
+planner solves no IK: the seeds' last waypoints and the optimizer's goal cost find the goal.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from benchmark.observation import planning_checker
+from benchmark.protocol import Plan, Query
+
+DEFAULT_CHECKPOINT = "models/diffusion.pt"
+
+
+class _Diffusion:
+    """Shared part: the loaded seeder and sampling from the query's first view."""
+
+    def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5,
+                 device: str | None = None, threads: int = 1):
+        from benchmark.diffusion.seeder import Seeder
+
+        self.n_trajs, self.denoise_steps = int(n_trajs), int(denoise_steps)
+        if self.n_trajs < 1:
+            raise ValueError(f"n_trajs must be >= 1, got {n_trajs}")
+        self.seeder = Seeder.load(checkpoint, device=device, threads=int(threads))
+        self.seeder.schedule.timesteps(self.denoise_steps)  # fail now, not on the first query
+
+    def _samples(self, query: Query) -> tuple[np.ndarray, float]:
+        if not query.views:
+            raise ValueError("the diffusion seeder needs a depth view: the query has none")
+        t0 = time.perf_counter()
+        q = self.seeder.sample(query.views[0], query.start_q, query.goal_pose, n=self.n_trajs,
+                               steps=self.denoise_steps, rng=np.random.default_rng(query.seed))
+        return q, time.perf_counter() - t0
+
+
+class _Seeded(_Diffusion):
+    def __init__(self, iters: int = 50, voxel: float = 0.015, **kw):
+        super().__init__(**kw)
+        self.iters, self.voxel = int(iters), float(voxel)
+
+    def plan(self, query: Query) -> Plan | None:
+        from datagen.expert import ExpertConfig, _pick
+        from datagen.optimizer import OptimizerConfig, optimize
+
+        checker, t_perception = planning_checker(query, self.voxel)
+        seeds, t_sample = self._samples(query)
+        t0 = time.perf_counter()
+        config = ExpertConfig(optimizer=OptimizerConfig(iterations=self.iters))
+        res = optimize(seeds, query.start_q, query.goal_pose, checker, config.optimizer, robot=query.robot)
+        # the expert's selection: pose tolerance, limits, dense planning-collision check, then its score
+        traj, _ = _pick(res, checker, query.robot, config, accept=None, graph=False)
+        phases = {"perception": t_perception, "encode_sample": t_sample, "optimize": time.perf_counter() - t0}
+        return None if traj is None else Plan(traj.q, traj.dt, phases)
+
+
+class _SamplesOnly(_Diffusion):
+    def plan(self, query: Query) -> Plan:
+        from datagen.timing import choose_dt
+
+        q, t_sample = self._samples(query)
+        err = np.linalg.norm(query.robot.ee_pose(q[:, -1])[:, :3] - np.asarray(query.goal_pose)[:3], axis=1)
+        best = q[int(np.argmin(err))]
+        return Plan(best, float(choose_dt(best, query.robot.limits)), {"encode_sample": t_sample})
+
+
+def diffusion(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, iters: int = 50,
+              **args):
+    """DiffusionSeeder: ``n_trajs`` DDIM samples (``denoise_steps``) refined by ``iters`` optimizer iterations."""
+    return _Seeded(checkpoint=checkpoint, n_trajs=n_trajs, denoise_steps=denoise_steps, iters=iters, **args)
+
+
+def diffusion_only(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, **args):
+    """DiffusionSeeder samples alone: the one whose last waypoint is nearest the goal position."""
+    return _SamplesOnly(checkpoint=checkpoint, n_trajs=n_trajs, denoise_steps=denoise_steps, **args)

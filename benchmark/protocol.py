@@ -1,0 +1,101 @@
+"""The planner protocol: a planner is any object with ``plan(query) -> Plan | (waypoints, dt) | None``.
+
+A planner gets the start, the goal *pose* and the observation — never the dataset's goal IK
+solutions and never ground truth. cuRobo and the paper's seeders solve IK themselves, so handing
+out the dataset's IK would favour planners that cannot; every planner here does its own IK.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from datagen.scene import Scene
+from datagen.types import View
+
+DOF = 7
+MIN_WAYPOINTS = 4  # jerk needs four waypoints (third backward difference)
+# Phase keys that are perception (observation -> collision model), not planning: plan time excludes them.
+PERCEPTION_PHASES = ("perception",)
+
+
+@dataclass(frozen=True)
+class Query:
+    """One planning problem as a planner sees it.
+
+    ``problem`` the problem's index in the dataset; ``start_q (7,)``; ``goal_pose (7,)`` xyz + wxyz of
+    ``panda_hand`` in the base frame; ``robot`` the :class:`datagen.robot.Robot`; ``views`` the depth
+    observation (one or more :class:`View`); ``scene`` the true primitives in ``--observation mesh``
+    mode, else None; ``seed`` the problem's seed, for planners that sample
+    (``numpy.random.default_rng(query.seed)``); ``timeout`` the runner's budget [s] for this query.
+    """
+
+    problem: int
+    start_q: np.ndarray
+    goal_pose: np.ndarray
+    robot: object
+    views: tuple[View, ...] = ()
+    scene: Scene | None = None
+    seed: int = 0
+    timeout: float = float("inf")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planner's answer: ``waypoints (T, 7)`` at a uniform step ``dt`` [s], T >= 4; ``phase_times``
+    optional named durations [s] inside ``plan`` (key ``"perception"`` = ESDF / mesh build, excluded
+    from plan time)."""
+
+    waypoints: np.ndarray
+    dt: float
+    phase_times: dict[str, float] = field(default_factory=dict)
+
+
+class PlanError(ValueError):
+    """A planner output the benchmark cannot score; ``reason`` is the failure code."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(detail)
+        self.reason = reason
+
+
+def as_plan(out) -> Plan | None:
+    """Normalise a planner's return value; None means "no solution".
+
+    Raises :class:`PlanError` with reason ``wrong_shape`` (not (T>=4, 7), not a Plan or pair),
+    ``nan`` (non-finite waypoints) or ``bad_dt`` (dt not a positive finite number).
+    """
+    if out is None:
+        return None
+    if isinstance(out, Plan):
+        waypoints, dt, phases = out.waypoints, out.dt, dict(out.phase_times)
+    elif isinstance(out, tuple) and len(out) == 2:
+        (waypoints, dt), phases = out, {}
+    else:
+        raise PlanError("wrong_shape", f"expected a Plan or a (waypoints, dt) pair, got {type(out).__name__}")
+    try:
+        q = np.array(waypoints, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise PlanError("wrong_shape", f"waypoints are not a numeric array: {e}") from None
+    if q.ndim != 2 or q.shape[1] != DOF or q.shape[0] < MIN_WAYPOINTS:
+        raise PlanError("wrong_shape", f"expected waypoints of shape (T>={MIN_WAYPOINTS}, 7), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise PlanError("nan", f"waypoints contain NaN or inf ({int(np.sum(~np.isfinite(q)))} values)")
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        raise PlanError("bad_dt", f"dt must be a number, got {type(dt).__name__}") from None
+    if not (np.isfinite(dt) and dt > 0):
+        raise PlanError("bad_dt", f"dt must be positive and finite, got {dt}")
+    try:
+        phases = {str(k): float(v) for k, v in phases.items()}
+    except (TypeError, ValueError, AttributeError):
+        raise PlanError("wrong_shape", "phase_times must map names to seconds") from None
+    return Plan(q, dt, phases)
+
+
+def split_times(wall: float, phases: dict[str, float]) -> tuple[float, float]:
+    """``(plan_time, total_time)`` [s] from the runner's wall time of ``plan`` and the planner's phases."""
+    perception = sum(phases.get(k, 0.0) for k in PERCEPTION_PHASES)
+    return float(np.clip(wall - perception, 0.0, wall)), float(wall)

@@ -1,0 +1,335 @@
+"""The runner: planners in worker processes, the clock, timeouts, isolation, scoring, resumable results.
+
+Each worker process builds the planner once, answers one untimed warm-up query, then plans queries
+sent over a pipe and times ``plan`` itself. A worker that raises reports the exception; one that
+dies (native crash) or passes its deadline is killed and replaced — that problem is recorded as a
+failure and the run goes on. Plans are scored here, in the parent, against ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import signal
+import time
+from collections import OrderedDict, deque
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from multiprocessing.connection import wait
+
+import numpy as np
+
+from benchmark.cases import Case
+from benchmark.protocol import Plan, PlanError, Query, as_plan, split_times
+from benchmark.registry import config_name
+from benchmark.results import ResultsDB, encode_trajectory
+from benchmark.scoring import DELTA, DELTA_LOOSE, Thresholds, score_plan
+
+OBSERVATIONS = ("depth", "mesh")
+GRACE_S = 1.0  # beyond the timeout, for pickling and the pipe, before a worker is killed
+START_TIMEOUT_S = 300.0  # building a planner may load a model
+
+
+class RunError(RuntimeError):
+    """The run itself cannot go on (the planner cannot be built, bad settings)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What identifies an experiment: rerunning the same spec resumes it. ``workers`` and ``limit``
+    are how it runs, not what it measures, and are not part of its identity."""
+
+    planner: str
+    planner_args: dict = field(default_factory=dict)
+    observation: str = "depth"
+    views: int = 1
+    timeout: float = 30.0
+    seed: int = 0
+    thresholds: Thresholds = DELTA
+    loose: Thresholds = DELTA_LOOSE
+    dataset: str = ""
+    split: str = "test"
+
+    def __post_init__(self):
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"unknown observation {self.observation!r}: expected one of {', '.join(OBSERVATIONS)}")
+        if self.views < 1:
+            raise ValueError(f"views must be >= 1, got {self.views}")
+        if not self.timeout > 0:
+            raise ValueError(f"timeout must be positive, got {self.timeout}")
+
+    @property
+    def name(self) -> str:
+        return f"{config_name(self.planner, self.planner_args)} [{self.observation}]"
+
+    def setup(self) -> dict:
+        return {**asdict(self), "dataset": os.path.abspath(self.dataset) if self.dataset else ""}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What came back from a worker for one query: a plan or a failure code with its detail."""
+
+    plan: Plan | None
+    failure: str
+    detail: str
+    wall: float
+
+
+def problem_seed(seed: int, problem: int) -> int:
+    """The per-problem seed handed to planners (independent of order and workers)."""
+    return int(np.random.SeedSequence([seed, problem]).generate_state(1)[0])
+
+
+def choose_views(n_views: int, k: int, seed: int, problem: int) -> list[int]:
+    """Deterministic choice of ``k`` of a problem's ``n_views`` views (all when fewer)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, problem, 1]))
+    return sorted(rng.permutation(n_views)[:k].tolist())
+
+
+def make_query(case: Case, spec: RunSpec) -> tuple[Query, list[int]]:
+    """The query for ``case`` (robot left out: each worker fills in its own) and the view indices used."""
+    chosen = choose_views(len(case.views), spec.views, spec.seed, case.index)
+    p = case.problem
+    query = Query(problem=case.index, start_q=np.asarray(p.start_q, float), goal_pose=np.asarray(p.goal_pose, float),
+                  robot=None, views=tuple(case.views[i] for i in chosen),
+                  scene=case.scene if spec.observation == "mesh" else None,
+                  seed=problem_seed(spec.seed, case.index), timeout=spec.timeout)
+    return query, chosen
+
+
+def _worker_main(conn, planner: str, args: dict) -> None:
+    """Worker process: build the planner, then answer queries until told to stop (None)."""
+    # The parent handles Ctrl-C; a worker must not die of it mid-query.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from benchmark.registry import make_planner
+    from datagen.robot import default_robot
+
+    try:
+        robot = default_robot()
+        obj = make_planner(planner, args)
+    except Exception as e:
+        conn.send(("init_error", f"{type(e).__name__}: {e}"))
+        return
+    conn.send(("ready",))
+    while True:
+        query = conn.recv()
+        if query is None:
+            return
+        query = replace(query, robot=robot)
+        t0 = time.perf_counter()
+        try:
+            out = obj.plan(query)
+        except Exception as e:
+            conn.send(Outcome(None, "exception", f"{type(e).__name__}: {e}"[:500], time.perf_counter() - t0))
+            continue
+        wall = time.perf_counter() - t0
+        try:
+            plan = as_plan(out)
+        except PlanError as e:
+            conn.send(Outcome(None, e.reason, str(e), wall))
+            continue
+        conn.send(Outcome(plan, "" if plan is not None else "no_solution", "", wall))
+
+
+def _exit_detail(code: int | None) -> str:
+    if code is not None and code < 0:
+        try:
+            return f"worker killed by {signal.Signals(-code).name}"
+        except ValueError:
+            pass
+    return f"worker exited with code {code}"
+
+
+class _Worker:
+    """One worker process and what it is doing: 'starting', 'warming', 'idle' or 'busy' (with a case)."""
+
+    def __init__(self, ctx, planner: str, args: dict, warm_query: Query | None):
+        self.ctx, self.planner, self.args = ctx, planner, args
+        self.warm_query = warm_query
+        self.spawn()
+
+    def spawn(self) -> None:
+        parent, child = self.ctx.Pipe()
+        self.conn = parent
+        self.proc = self.ctx.Process(target=_worker_main, args=(child, self.planner, self.args), daemon=True)
+        self.proc.start()
+        child.close()
+        self.state, self.case, self.views = "starting", None, None
+        self.deadline = time.monotonic() + START_TIMEOUT_S
+
+    def send(self, query: Query, state: str, timeout: float) -> None:
+        self.conn.send(query)
+        self.state = state
+        self.sent_at = time.monotonic()
+        self.deadline = self.sent_at + timeout + GRACE_S
+
+    def restart(self, warm: bool) -> None:
+        self.kill()
+        if not warm:
+            self.warm_query = None
+        self.spawn()
+
+    def kill(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(5)
+        self.conn.close()
+
+    def stop(self) -> None:
+        try:
+            if self.state == "idle":
+                self.conn.send(None)
+                self.proc.join(5)
+        except (BrokenPipeError, OSError):
+            pass
+        self.kill()
+
+
+@dataclass
+class RunSummary:
+    experiment_id: int
+    total: int
+    skipped: int
+    done: int
+    success: int
+    failures: dict[str, int]
+
+
+def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit: int | None = None,
+        on_result: Callable[[dict], None] | None = None, start_method: str = "forkserver") -> RunSummary:
+    """Plan and score ``cases[:limit]`` with ``workers`` processes; append rows to ``out``'s database.
+
+    Problems already recorded for the same spec are skipped, so rerunning resumes.
+    """
+    from datagen.groundtruth import GroundTruthChecker
+    from datagen.robot import default_robot
+
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    robot = default_robot()
+    cases = cases[:limit] if limit is not None else cases
+    t_start = time.perf_counter()
+    with ResultsDB(out) as db:
+        pid = db.planner_id(config_name(spec.planner, spec.planner_args), spec.planner_args)
+        eid = db.experiment_id(spec.name, spec.setup(), spec.timeout, spec.seed)
+        done = db.done(eid)
+        todo = deque(c for c in cases if c.index not in done)
+        summary = RunSummary(eid, len(cases), len(cases) - len(todo), 0, 0, {})
+        checkers: OrderedDict[int, object] = OrderedDict()
+
+        def record(case: Case, views: list[int], outcome: Outcome) -> None:
+            key = case.problem.scene
+            if key not in checkers:
+                checkers[key] = GroundTruthChecker(case.scene, robot)
+                if len(checkers) > 8:
+                    checkers.popitem(last=False)
+            row = score_row(case, views, outcome, checkers[key], robot, spec)
+            db.add_run(eid, pid, row)
+            summary.done += 1
+            summary.success += bool(row["success"])
+            if row["failure"]:
+                summary.failures[row["failure"]] = summary.failures.get(row["failure"], 0) + 1
+            if on_result:
+                on_result(row)
+
+        # Depth mode without a view showing the goal: nothing to plan from.
+        if spec.observation == "depth":
+            for case in [c for c in todo if not c.views]:
+                record(case, [], Outcome(None, "no_view", "no view of this problem shows its goal", 0.0))
+            todo = deque(c for c in todo if c.views)
+        if todo:
+            _drive(spec, todo, workers, record, mp.get_context(start_method))
+        db.add_time(eid, time.perf_counter() - t_start)
+    return summary
+
+
+def _drive(spec: RunSpec, todo: deque, n_workers: int, record, ctx) -> None:
+    """Dispatch ``todo`` over worker processes until every case is recorded."""
+    warm_query = make_query(todo[0], spec)[0]
+    pool = [_Worker(ctx, spec.planner, spec.planner_args, warm_query) for _ in range(min(n_workers, len(todo)))]
+    try:
+        while todo or any(w.state == "busy" for w in pool):
+            for w in pool:
+                if w.state == "idle" and todo:
+                    case = todo.popleft()
+                    query, w.views = make_query(case, spec)
+                    w.case = case
+                    w.send(query, "busy", spec.timeout)
+            live = [w for w in pool if w.state != "idle"]
+            if not live:
+                break
+            timeout = max(0.0, min(w.deadline for w in live) - time.monotonic())
+            ready = wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout)
+            now = time.monotonic()
+            for w in live:
+                if w.conn in ready:
+                    try:
+                        msg = w.conn.recv()
+                    except (EOFError, OSError):
+                        msg = None
+                    if msg is not None:
+                        _on_message(w, msg, spec, record)
+                        continue
+                if w.conn in ready or w.proc.sentinel in ready or now >= w.deadline:
+                    _on_lost(w, now >= w.deadline and w.proc.is_alive(), spec, record)
+    finally:
+        for w in pool:
+            w.stop()
+
+
+def _on_message(w: _Worker, msg, spec: RunSpec, record) -> None:
+    if w.state == "starting":
+        if msg[0] == "init_error":
+            raise RunError(f"cannot build planner {spec.planner!r}: {msg[1]}")
+        if w.warm_query is not None:
+            w.send(w.warm_query, "warming", spec.timeout)
+        else:
+            w.state = "idle"
+    elif w.state == "warming":
+        w.state = "idle"
+    elif w.state == "busy":
+        if msg.plan is not None and msg.wall > spec.timeout:
+            msg = Outcome(None, "timeout", f"returned after {msg.wall:.3f} s, over the {spec.timeout} s budget",
+                          msg.wall)
+        case, views = w.case, w.views
+        w.state, w.case = "idle", None
+        record(case, views, msg)
+
+
+def _on_lost(w: _Worker, hung: bool, spec: RunSpec, record) -> None:
+    """A worker died or passed its deadline: record its case, start a fresh one."""
+    if not hung:
+        w.proc.join(5)
+    if w.state == "starting":
+        why = f"no answer in {START_TIMEOUT_S:.0f} s" if hung else _exit_detail(w.proc.exitcode)
+        raise RunError(f"planner {spec.planner!r}: its worker failed to start ({why})")
+    if w.state == "busy":
+        if hung:
+            outcome = Outcome(None, "timeout", f"no answer within {spec.timeout} s; worker killed", spec.timeout)
+        else:
+            outcome = Outcome(None, "crash", _exit_detail(w.proc.exitcode), time.monotonic() - w.sent_at)
+        record(w.case, w.views, outcome)
+        w.restart(warm=True)
+    else:  # a failed warm-up is not retried
+        w.restart(warm=False)
+
+
+def score_row(case: Case, views: list[int], outcome: Outcome, checker, robot, spec: RunSpec) -> dict:
+    """The ``runs`` row of one problem: the planner's outcome scored against ground truth."""
+    row = {"problem": case.index, "scene_kind": case.kind, "graph_planner": bool(case.graph_planner),
+           "views": json.dumps(views), "failure": outcome.failure, "failure_detail": outcome.detail,
+           "solved": outcome.plan is not None, "success": False, "success_loose": False, "collision": False}
+    plan = outcome.plan
+    row["time"], row["total_time"] = split_times(outcome.wall, plan.phase_times if plan else {})
+    if plan is None:
+        return row
+    s = score_plan(checker, robot, plan.waypoints, plan.dt, case.problem.goal_pose, spec.thresholds, spec.loose)
+    row.update(success=s.success, success_loose=s.success_loose, collision=s.collision, failure=s.failure,
+               collision_waypoint=s.waypoint, penetration=s.penetration,
+               translation_error_mm=s.translation_error_mm, orientation_error_deg=s.orientation_error_deg,
+               max_jerk=s.max_jerk, motion_time=s.motion_time, optimal_time=s.optimal_time,
+               phase_times=json.dumps(plan.phase_times), trajectory=encode_trajectory(plan.waypoints),
+               n_waypoints=len(plan.waypoints), dt=plan.dt)
+    return row

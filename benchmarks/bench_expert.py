@@ -1,0 +1,120 @@
+"""Expert-solver figures: one optimizer iteration, a full solve, and the BIT* fallback against BIT* alone.
+
+Problems come from the default scene mix (``make_scene`` / ``make_problems``, root seed 0); every
+solve is judged by the ground truth, as in data generation.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+
+import numpy as np
+
+from benchmarks import bench, median_time
+
+N_SCENES = 1  # per family: 4 scenes, ~60 problems
+
+
+@functools.lru_cache(maxsize=1)
+def problems(n_scenes: int = N_SCENES):
+    """[(scene, problem)] of the default mix, deterministic."""
+    from datagen.problems import make_problems
+    from datagen.scene import KINDS
+    from datagen.scenes import make_scene
+
+    out = []
+    for kind in KINDS:
+        for i in range(n_scenes):
+            scene = make_scene(kind, 0, i)
+            probs, _ = make_problems(scene, i, np.random.default_rng(np.random.SeedSequence([0, i, len(out)])))
+            out += [(scene, p) for p in probs]
+    return out
+
+
+def ground_truth(scene):
+    from datagen.groundtruth import GroundTruthChecker
+
+    gt = GroundTruthChecker(scene)
+
+    def accept(traj):
+        check = gt.check_trajectory(traj.q, dt=traj.dt)
+        return check.ok, check.reason
+
+    return accept
+
+
+@bench("optimizer_iteration_12x32")
+def optimizer_iteration():
+    from datagen.collision import PlanningChecker
+    from datagen.optimizer import OptimizerConfig, jitter, linear_seeds, optimize
+
+    scene, prob = problems()[0]
+    checker = PlanningChecker(scene)
+    lines = linear_seeds(prob.start_q, prob.goal_ik[:4])
+    seeds = np.concatenate([lines, jitter(lines, 12 - len(lines), np.random.default_rng(0))])
+    iters = 20
+    cfg = OptimizerConfig(iterations=iters, tol=-1.0)  # never stops early: a fixed iteration count
+    med, _ = median_time(lambda: optimize(seeds, prob.start_q, prob.goal_pose, checker, cfg), n=10)
+    Q = np.repeat(seeds, len(cfg.line_search), axis=0)
+    coll, _ = median_time(lambda: checker.trajectory_cost(Q, activation=cfg.activation, swept=cfg.swept), n=10)
+    return {"median_s": med / iters, "n": 10, "iterations": iters, "seeds": 12,
+            "line_search_scales": len(cfg.line_search), "collision_cost_s": coll, "aim_s": 0.003}
+
+
+def _solve_all(config, use_graph=True):
+    from datagen.expert import solve
+
+    rows = []
+    for k, (scene, prob) in enumerate(problems()):
+        res = solve(prob, scene, np.random.default_rng(k), config, accept=ground_truth(scene), use_graph=use_graph)
+        rows.append((scene.kind, res))
+    return rows
+
+
+@bench("expert_solve")
+def expert_solve():
+    from datagen.expert import ExpertConfig
+
+    rows = _solve_all(ExpertConfig())
+    t = np.array([r.solve_time for _, r in rows])
+    solved = np.array([r.trajectory is not None for _, r in rows])
+    graph = np.array([r.graph_planner for _, r in rows])
+    linear = solved & ~graph
+    return {"median_s": float(np.median(t[linear])) if linear.any() else float("nan"), "n": int(linear.sum()),
+            "p98_s": float(np.percentile(t[linear], 98)) if linear.any() else float("nan"),
+            "all_median_s": float(np.median(t)), "all_p98_s": float(np.percentile(t, 98)),
+            "problems": len(rows), "solved": float(solved.mean()), "graph_share": float(graph.mean()),
+            "aim_s": 0.3}
+
+
+@bench("bitstar_fallback")
+def bitstar_fallback():
+    """The graph path alone (attempts=0: BIT* seeds -> optimizer -> checks) on every problem, against
+    BIT* alone (simplified and toppra-retimed, judged by the same ground truth) as the baseline."""
+    from datagen.bitstar import plan_bitstar
+    from datagen.collision import PlanningChecker
+    from datagen.expert import ExpertConfig
+    from datagen.robot import default_robot
+    from datagen.timing import retime
+    from datagen.types import Trajectory
+
+    rows = _solve_all(ExpertConfig(attempts=0))
+    t = np.array([r.solve_time for _, r in rows])
+    ok = np.array([r.trajectory is not None for _, r in rows])
+    base_t, base_ok = [], []
+    lim = default_robot().limits
+    for k, (scene, prob) in enumerate(problems()):
+        t0 = time.perf_counter()
+        checker = PlanningChecker(scene)
+        path = plan_bitstar(prob.start_q, prob.goal_ik, checker, rng=np.random.default_rng(k))
+        good = False
+        if path is not None:
+            q, dt = retime(path, lim)
+            good = ground_truth(scene)(Trajectory(q, dt))[0]
+        base_t.append(time.perf_counter() - t0)
+        base_ok.append(good)
+    base = float(np.median(base_t))
+    med = float(np.median(t))
+    return {"median_s": med, "n": len(rows), "solved": float(ok.mean()), "baseline": base,
+            "baseline_solved": float(np.mean(base_ok)), "ratio": med / base, "aim_s": 1.0}

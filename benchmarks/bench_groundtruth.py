@@ -1,0 +1,80 @@
+"""Ground-truth checker figures: dense trajectory checks and batches of configurations."""
+
+import numpy as np
+
+from benchmarks import bench, median_time
+from datagen.groundtruth import GroundTruthChecker
+from datagen.robot import default_robot
+from datagen.scenes import make_scene
+from datagen.types import T_WAYPOINTS
+
+
+def free_trajectories(gt: GroundTruthChecker, rng: np.random.Generator, k: int) -> list[np.ndarray]:
+    """``k`` collision-free straight joint-space trajectories ``(32, 7)`` of ~1 rad per joint."""
+    lim = default_robot().limits
+    out = []
+    while len(out) < k:
+        a = rng.uniform(lim.lower, lim.upper, (64, 7))
+        b = np.clip(a + rng.uniform(-1, 1, a.shape), lim.lower, lim.upper)
+        for qa, qb in zip(a, b):
+            traj = qa + np.linspace(0, 1, T_WAYPOINTS)[:, None] * (qb - qa)
+            if len(out) < k and gt.check_trajectory(traj).ok:
+                out.append(traj)
+    return out
+
+
+def fcl_manager_check(gt: GroundTruthChecker, q: np.ndarray, max_step: float) -> bool:
+    """The plain way, for the baseline: uniform subdivision by the worst lever arm, and at every
+    sample all links in an FCL dynamic-AABB-tree manager against the scene's, plus every self pair."""
+    import fcl
+
+    geom, robot = gt.geometry, gt.robot
+    n = np.maximum(1, np.ceil(np.abs(np.diff(q, axis=0)) @ geom.lever.max(1) / max_step).astype(int))
+    dense = np.concatenate([qa + np.linspace(0, 1, m, endpoint=False)[:, None] * (qb - qa)
+                            for qa, qb, m in zip(q[:-1], q[1:], n)] + [q[-1:]])
+    world = fcl.DynamicAABBTreeCollisionManager()
+    world.registerObjects(gt.obstacles)
+    world.setup()
+    links = fcl.DynamicAABBTreeCollisionManager()
+    links.registerObjects(geom.objects)
+    links.setup()
+    frames = robot.fk(dense)
+    for f in frames:
+        for s in range(len(geom.links)):
+            geom.place(s, f[geom.links[s]])
+        links.update()
+        data = fcl.CollisionData(request=fcl.CollisionRequest())
+        links.collide(world, data, fcl.defaultCollisionCallback)
+        if data.result.is_collision:
+            return False
+        req = fcl.CollisionRequest()
+        if any(fcl.collide(geom.objects[a], geom.objects[b], req, fcl.CollisionResult()) for a, b in gt.pairs):
+            return False
+    return True
+
+
+@bench("gt_check_trajectory")
+def gt_check_trajectory():
+    """A collision-free 32-waypoint trajectory checked densely (5 mm), over cubby/tabletop/dresser."""
+    rng = np.random.default_rng(np.random.SeedSequence(7))
+    cases = []
+    for kind in ("cubby", "tabletop", "dresser"):
+        gt = GroundTruthChecker(make_scene(kind, 0, 0, check_reach=False))
+        cases += [(gt, t) for t in free_trajectories(gt, rng, 4)]
+    times = [median_time(lambda: gt.check_trajectory(t), n=7)[0] for gt, t in cases]
+    base = [median_time(lambda: fcl_manager_check(gt, t, 0.005), n=3, warmup=1)[0] for gt, t in cases[::4]]
+    assert all(fcl_manager_check(gt, t, 0.005) for gt, t in cases[::4])  # the baseline agrees
+    med, med_base = float(np.median(times)), float(np.median(base))
+    return {"median_s": med, "n": len(cases), "p90_s": float(np.percentile(times, 90)),
+            "baseline": "fcl_manager_uniform_subdivision", "baseline_median_s": med_base,
+            "ratio": med_base / med}
+
+
+@bench("gt_config_collision_free_1000")
+def gt_config_collision_free_1000():
+    """1000 random configurations in a cubby scene (world + self collision)."""
+    gt = GroundTruthChecker(make_scene("cubby", 0, 0, check_reach=False))
+    lim = default_robot().limits
+    q = np.random.default_rng(8).uniform(lim.lower, lim.upper, (1000, 7))
+    med, _ = median_time(lambda: gt.config_collision_free(q), n=9)
+    return {"median_s": med, "n": 9, "configs": 1000, "per_config_s": med / 1000}

@@ -1,0 +1,36 @@
+"""IK figures: one pose with 32 starts, and a batch of poses solved together."""
+
+import numpy as np
+
+from benchmarks import bench, median_time
+from datagen.ik import solve_ik, solve_ik_batch
+from datagen.robot import default_robot
+
+
+def reachable_poses(n: int, seed: int) -> np.ndarray:
+    robot = default_robot()
+    q = np.random.default_rng(seed).uniform(robot.limits.lower, robot.limits.upper, (n, 7))
+    return robot.ee_pose(q)
+
+
+@bench("ik_pose_32_starts")
+def ik_pose_32_starts():
+    """Median over 40 reachable poses of one solve (32 starts, up to 8 distinct solutions)."""
+    robot = default_robot()
+    poses = reachable_poses(40, 11)
+    times, solved = [], 0
+    for i, pose in enumerate(poses):
+        med, _ = median_time(lambda: solve_ik(robot, pose, np.random.default_rng(i)), n=3, warmup=1)
+        times.append(med)
+        solved += len(solve_ik(robot, pose, np.random.default_rng(i))) > 0
+    return {"median_s": float(np.median(times)), "n": len(poses), "p90_s": float(np.percentile(times, 90)),
+            "solved": solved / len(poses)}
+
+
+@bench("ik_batch_100_poses")
+def ik_batch_100_poses():
+    """100 poses in one batched call (32 starts each, up to 8 solutions): time per pose."""
+    robot = default_robot()
+    poses = reachable_poses(100, 12)
+    med, _ = median_time(lambda: solve_ik_batch(robot, poses, np.random.default_rng(0)), n=3, warmup=1)
+    return {"median_s": med / len(poses), "n": 3, "poses": len(poses), "per": "pose"}

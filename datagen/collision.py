@@ -1,0 +1,386 @@
+"""The planning collision checker: robot spheres against a world SDF, fast and differentiable.
+
+Against a :class:`~datagen.scene.Scene` everything runs in one fused numba kernel per batch
+(forward kinematics, a per-link broad phase that skips far primitives, the analytic SDF, the
+activated cost and its gradient through the sphere-centre Jacobians). Against any other
+:class:`~datagen.sdf.WorldSDF` (e.g. an ESDF from depth) the kernel computes sphere centres,
+the world's ``.sdf`` is called once on all of them, and the kernel back-propagates.
+
+The cost of one configuration (cuRobo-style) is ``sum_m h(activation - d_m)`` over spheres with
+clearance ``d_m = sdf(c_m) - r_m``, plus ``self_weight * sum_p h(self_activation - d_p)`` over the
+self-collision sphere pairs; ``h`` is a quadratic-then-linear hinge (C¹): ``p²/(2η)`` for ``p < η``,
+``p - η/2`` beyond, with ``η`` the activation distance. A trajectory's cost sums its waypoints and,
+when swept, the joint-space midpoints between consecutive waypoints (so a sphere cannot jump
+through a thin obstacle between two waypoints unnoticed as easily).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from datagen.robot import Robot, check_q, default_robot
+from datagen.scene import Scene
+from datagen.sdf import Primitives, WorldSDF, check_points, primitive_point_sdf
+from datagen.spheres import SphereModel, load_spheres
+
+DOF = 7
+
+
+class PlanningChecker:
+    """Sphere-model collision checks and costs in one world.
+
+    ``world``: a :class:`Scene` (analytic, fused path) or any :class:`WorldSDF`; ``robot`` and
+    ``spheres`` default to the shared Panda and its fitted model.
+    """
+
+    def __init__(self, world: Scene | WorldSDF, robot: Robot | None = None, spheres: SphereModel | None = None):
+        self.robot = robot or default_robot()
+        self.spheres = spheres or load_spheres(self.robot)
+        if isinstance(world, Scene):
+            self.world, self.primitives = world, Primitives.of(world)
+        elif isinstance(world, WorldSDF):
+            self.world, self.primitives = world, None
+        else:
+            raise TypeError(f"expected a Scene or an object with .sdf(points), got {type(world).__name__}")
+        self._chain = _chain_arrays(self.robot, self.spheres)
+        self._empty_ext = (np.zeros((0, 0)), np.zeros((0, 0, 3)))
+
+    # ------------------------------------------------------------------ configurations
+    def sphere_centers(self, q: np.ndarray) -> np.ndarray:
+        """Sphere centres in the base frame: ``q (N, 7)`` -> ``(N, M, 3)`` (numba FK)."""
+        return _centers(check_q(q, batch=True), *self._chain[:4], *self._chain[6:8])
+
+    def config_distance(self, q: np.ndarray) -> np.ndarray:
+        """Minimum signed clearance [m] over world and self pairs: ``q (N, 7)`` -> ``(N,)``.
+
+        ``inf`` when there is nothing to collide with."""
+        return self._clearance(check_q(q, batch=True), -np.inf)
+
+    def config_valid(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """``q (N, 7)`` -> ``(N,)`` bool: inside the joint limits and every clearance ``> margin`` [m]."""
+        q = check_q(q, batch=True)
+        ok = self.robot.limits.within(q)
+        ok[ok] = self._clearance(q[ok], float(margin)) > margin
+        return ok
+
+    def motion_valid(self, q0: np.ndarray, q1: np.ndarray, resolution: float = 0.01) -> bool:
+        """Is the joint-space segment ``q0 (7,)`` -> ``q1 (7,)`` valid, checked at steps of at most
+        ``resolution`` [rad] in every joint (both ends included)?"""
+        q0, q1 = check_q(q0), check_q(q1)
+        if q0.shape != (DOF,) or q1.shape != (DOF,):
+            raise ValueError(f"expected two configurations of shape (7,), got {q0.shape} and {q1.shape}")
+        if not resolution > 0:
+            raise ValueError(f"resolution must be positive, got {resolution}")
+        n = max(1, int(np.ceil(np.max(np.abs(q1 - q0)) / resolution)))
+        s = np.linspace(0.0, 1.0, n + 1)[:, None]
+        return bool(np.all(self.config_valid(q0 + s * (q1 - q0))))
+
+    # ------------------------------------------------------------------ trajectories
+    def trajectory_cost(self, Q: np.ndarray, activation: float = 0.02, swept: bool = True,
+                        self_activation: float = 0.005, self_weight: float = 1.0
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Collision cost of trajectories ``Q (B, T, 7)`` -> ``cost (B,)``, ``grad (B, T, 7)`` = dcost/dQ.
+
+        ``activation`` [m]: world clearance below which a sphere is penalised; ``swept`` adds the
+        midpoints between waypoints; ``self_activation`` [m] and ``self_weight`` shape the
+        self-collision term (see the module doc for the cost).
+        """
+        Q = np.asarray(Q, dtype=np.float64)
+        if Q.ndim != 3 or Q.shape[-1] != DOF or Q.shape[1] < 1:
+            raise ValueError(f"expected trajectories of shape (B, T, 7), got {Q.shape}")
+        check_q(Q)
+        if not (activation > 0 and self_activation > 0):
+            raise ValueError(f"activation distances must be positive, got {activation}, {self_activation}")
+        B, T, _ = Q.shape
+        configs = Q
+        if swept and T > 1:
+            configs = np.concatenate([Q, 0.5 * (Q[:, 1:] + Q[:, :-1])], axis=1)
+        c, g = self._config_cost(configs.reshape(-1, DOF), activation, self_activation, self_weight)
+        c, g = c.reshape(B, -1), g.reshape(B, -1, DOF)
+        grad = g[:, :T].copy()
+        if configs.shape[1] > T:  # a midpoint's gradient goes half to each neighbour
+            grad[:, 1:] += 0.5 * g[:, T:]
+            grad[:, :-1] += 0.5 * g[:, T:]
+        return c.sum(1), grad
+
+    def config_cost(self, q: np.ndarray, activation: float = 0.02, self_activation: float = 0.005,
+                    self_weight: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Per-configuration cost ``q (N, 7)`` -> ``cost (N,)``, ``grad (N, 7)`` (as a one-waypoint trajectory)."""
+        q = check_q(q, batch=True)
+        if not (activation > 0 and self_activation > 0):
+            raise ValueError(f"activation distances must be positive, got {activation}, {self_activation}")
+        return self._config_cost(q, activation, self_activation, self_weight)
+
+    # ------------------------------------------------------------------ kernels
+    def _config_cost(self, q, activation, self_activation, self_weight):
+        q = np.ascontiguousarray(q)
+        if self.primitives is not None:
+            p = self.primitives
+            return _cost_grad(q, True, activation, self_activation, self_weight, *self._chain,
+                              p.kind, p.center, p.rot, p.half, p.bound, *self._empty_ext)
+        c = self.sphere_centers(q)
+        d, n = self._world_sdf(c)
+        d = d - self.spheres.radius
+        p_ = np.maximum(activation - d, 0.0)
+        cost = np.where(p_ < activation, p_ * p_ / (2 * activation), p_ - 0.5 * activation)
+        slope = np.minimum(p_ / activation, 1.0)
+        ext_g = -slope[..., None] * n  # dcost/dcentre
+        p = _NO_PRIMITIVES
+        return _cost_grad(q, False, activation, self_activation, self_weight, *self._chain,
+                          p.kind, p.center, p.rot, p.half, p.bound, cost, np.ascontiguousarray(ext_g))
+
+    def _clearance(self, q, limit):
+        if len(q) == 0:
+            return np.zeros(0)
+        q = np.ascontiguousarray(q)
+        if self.primitives is not None:
+            p = self.primitives
+            return _clearance(q, limit, *self._chain, p.kind, p.center, p.rot, p.half, p.bound)
+        p = _NO_PRIMITIVES
+        own = _clearance(q, limit, *self._chain, p.kind, p.center, p.rot, p.half, p.bound)
+        d, _ = self._world_sdf(self.sphere_centers(q))
+        return np.minimum(own, (d - self.spheres.radius).min(1))
+
+    def _world_sdf(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Call the world's ``.sdf`` on ``centers (N, M, 3)`` -> ``d (N, M)``, ``grad (N, M, 3)``."""
+        N, M, _ = centers.shape
+        d, g = self.world.sdf(check_points(centers.reshape(-1, 3)))
+        d, g = np.asarray(d, dtype=np.float64), np.asarray(g, dtype=np.float64)
+        if d.shape != (N * M,) or g.shape != (N * M, 3):
+            raise ValueError(f"world.sdf must return d ({N * M},) and grad ({N * M}, 3); got {d.shape}, {g.shape}")
+        return d.reshape(N, M), g.reshape(N, M, 3)
+
+
+_NO_PRIMITIVES = Primitives(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)),
+                            np.zeros(0))
+
+
+def _chain_arrays(robot: Robot, spheres: SphereModel) -> tuple:
+    """Robot and sphere model as the kernels' arrays: ``origin (F,4,4)``, ``parent (F,)``,
+    ``joint (F,)``, ``joint_frame (7,)``, ``moved (F,7)``, ``pairs (P,2)``, ``sphere_link (M,)``,
+    ``sphere_center (M,3)``, ``sphere_radius (M,)``, per-frame bounding balls of the frame's
+    spheres (``link_center (F,3)`` in the frame, ``link_radius (F,)``, -1 for frames without), and
+    the spheres grouped by frame: frame f owns ``sphere_order[frame_start[f]:frame_start[f+1]]``."""
+    F = len(robot.frames)
+    order = np.argsort(spheres.link, kind="stable")
+    link_center, link_radius = np.zeros((F, 3)), np.full(F, -1.0)
+    for f in np.unique(spheres.link):
+        m = spheres.link == f
+        lo = (spheres.center[m] - spheres.radius[m, None]).min(0)
+        hi = (spheres.center[m] + spheres.radius[m, None]).max(0)
+        link_center[f] = 0.5 * (lo + hi)
+        link_radius[f] = np.max(np.linalg.norm(spheres.center[m] - link_center[f], axis=1) + spheres.radius[m])
+    as_c = np.ascontiguousarray
+    return (as_c(np.stack([f.origin for f in robot.frames])), np.array([f.parent for f in robot.frames]),
+            np.array([f.joint for f in robot.frames]), as_c(robot.joint_frame, dtype=np.int64),
+            as_c(robot.moved_by), as_c(spheres.self_pairs, dtype=np.int64), as_c(spheres.link, dtype=np.int64),
+            as_c(spheres.center), as_c(spheres.radius), link_center, link_radius,
+            np.searchsorted(spheres.link[order], np.arange(F + 1)), order)
+
+
+# ---------------------------------------------------------------------- numba kernels
+@numba.njit(cache=True)
+def fk_frames(q, origin, parent, joint, T):
+    """Forward kinematics of one configuration ``q (7,)`` into ``T (F, 3, 4)`` (rotation | translation)."""
+    for i in range(origin.shape[0]):
+        A = origin[i]
+        j = joint[i]
+        if j >= 0:  # origin @ Rz(q_j): mixes the first two columns
+            c, s = np.cos(q[j]), np.sin(q[j])
+            L = np.empty((3, 4))
+            for r in range(3):
+                L[r, 0] = A[r, 0] * c + A[r, 1] * s
+                L[r, 1] = -A[r, 0] * s + A[r, 1] * c
+                L[r, 2] = A[r, 2]
+                L[r, 3] = A[r, 3]
+        else:
+            L = A[:3, :]
+        p = parent[i]
+        if p < 0:
+            T[i] = L
+        else:
+            P = T[p]
+            for r in range(3):
+                for k in range(4):
+                    v = P[r, 0] * L[0, k] + P[r, 1] * L[1, k] + P[r, 2] * L[2, k]
+                    T[i, r, k] = v + P[r, 3] if k == 3 else v
+    return T
+
+
+@numba.njit(cache=True, inline="always")
+def _apply(T, f, p, out, m):
+    for r in range(3):
+        out[m, r] = T[f, r, 0] * p[0] + T[f, r, 1] * p[1] + T[f, r, 2] * p[2] + T[f, r, 3]
+
+
+@numba.njit(cache=True)
+def _centers(q, origin, parent, joint, joint_frame, sphere_link, sphere_center):
+    N, M = q.shape[0], sphere_link.shape[0]
+    out = np.empty((N, M, 3))
+    T = np.empty((origin.shape[0], 3, 4))
+    for n in range(N):
+        fk_frames(q[n], origin, parent, joint, T)
+        for m in range(M):
+            _apply(T, sphere_link[m], sphere_center[m], out[n], m)
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _hinge(p, eta):
+    """Cost and slope of the activated penalty at violation ``p > 0``."""
+    if p < eta:
+        return p * p / (2.0 * eta), p / eta
+    return p - 0.5 * eta, 1.0
+
+
+@numba.njit(cache=True)
+def _near_primitives(T, link_center, link_radius, kind, center, bound, reach, near, n_near, lc):
+    """Per frame, the primitives whose bounding ball comes within ``reach`` of the frame's ball."""
+    F = T.shape[0]
+    for f in range(F):
+        n_near[f] = 0
+        if link_radius[f] < 0:
+            continue
+        _apply(T, f, link_center[f], lc, f)
+        for k in range(kind.shape[0]):
+            dx, dy, dz = lc[f, 0] - center[k, 0], lc[f, 1] - center[k, 1], lc[f, 2] - center[k, 2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[f] - bound[k] < reach:
+                near[f, n_near[f]] = k
+                n_near[f] += 1
+
+
+@numba.njit(cache=True)
+def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_frame, moved, pairs,
+               sphere_link, sphere_center, sphere_radius, link_center, link_radius, frame_start, sphere_order,
+               kind, center, rot, half, bound, ext_cost, ext_g):
+    """Cost (N,) and gradient (N, 7) of configurations ``q (N, 7)``. World term analytic over the
+    primitives when ``analytic``, else taken from ``ext_cost (N, M)`` / ``ext_g (N, M, 3)``."""
+    N, F, M, K = q.shape[0], origin.shape[0], sphere_link.shape[0], kind.shape[0]
+    cost = np.zeros(N)
+    grad = np.zeros((N, 7))
+    T = np.empty((F, 3, 4))
+    c = np.empty((M, 3))
+    Fl = np.empty((F, 3))  # per-frame sum of dcost/dcentre
+    Ml = np.empty((F, 3))  # per-frame sum of centre x dcost/dcentre
+    near = np.empty((F, max(K, 1)), np.int64)
+    n_near = np.zeros(F, np.int64)
+    lc = np.empty((F, 3))
+    for n in range(N):
+        fk_frames(q[n], origin, parent, joint, T)
+        Fl[:] = 0.0
+        Ml[:] = 0.0
+        for m in range(M):
+            _apply(T, sphere_link[m], sphere_center[m], c, m)
+        total = 0.0
+        if analytic:
+            _near_primitives(T, link_center, link_radius, kind, center, bound, act, near, n_near, lc)
+        for m in range(M):
+            f = sphere_link[m]
+            x, y, z = c[m, 0], c[m, 1], c[m, 2]
+            if analytic:
+                best, bx, by, bz = act + sphere_radius[m], 0.0, 0.0, 0.0
+                for i in range(n_near[f]):
+                    k = near[f, i]
+                    ex, ey, ez = x - center[k, 0], y - center[k, 1], z - center[k, 2]
+                    if np.sqrt(ex * ex + ey * ey + ez * ez) - bound[k] >= best:
+                        continue
+                    d, gx, gy, gz = primitive_point_sdf(kind[k], center[k], rot[k], half[k], x, y, z)
+                    if d < best:
+                        best, bx, by, bz = d, gx, gy, gz
+                p = act - (best - sphere_radius[m])
+                if p <= 0.0:
+                    continue
+                h, s = _hinge(p, act)
+                total += h
+                gx, gy, gz = -s * bx, -s * by, -s * bz
+            else:
+                total += ext_cost[n, m]
+                gx, gy, gz = ext_g[n, m, 0], ext_g[n, m, 1], ext_g[n, m, 2]
+            Fl[f, 0] += gx
+            Fl[f, 1] += gy
+            Fl[f, 2] += gz
+            Ml[f, 0] += y * gz - z * gy
+            Ml[f, 1] += z * gx - x * gz
+            Ml[f, 2] += x * gy - y * gx
+        for i in range(pairs.shape[0]):
+            a, b = pairs[i, 0], pairs[i, 1]
+            vx, vy, vz = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
+            L = np.sqrt(vx * vx + vy * vy + vz * vz)
+            p = self_act - (L - sphere_radius[a] - sphere_radius[b])
+            if p <= 0.0 or L < 1e-12:
+                continue
+            h, s = _hinge(p, self_act)
+            total += self_w * h
+            k = -self_w * s / L  # dcost/dc_a = k v, dcost/dc_b = -k v
+            for side, sign in ((a, 1.0), (b, -1.0)):
+                f = sphere_link[side]
+                gx, gy, gz = sign * k * vx, sign * k * vy, sign * k * vz
+                x, y, z = c[side, 0], c[side, 1], c[side, 2]
+                Fl[f, 0] += gx
+                Fl[f, 1] += gy
+                Fl[f, 2] += gz
+                Ml[f, 0] += y * gz - z * gy
+                Ml[f, 1] += z * gx - x * gz
+                Ml[f, 2] += x * gy - y * gx
+        cost[n] = total
+        # dc/dq_j = z_j x (c - o_j), so dcost/dq_j = z_j . (sum c x g - o_j x sum g) over moved frames
+        for j in range(7):
+            sF0 = sF1 = sF2 = sM0 = sM1 = sM2 = 0.0
+            for f in range(F):
+                if moved[f, j]:
+                    sF0 += Fl[f, 0]
+                    sF1 += Fl[f, 1]
+                    sF2 += Fl[f, 2]
+                    sM0 += Ml[f, 0]
+                    sM1 += Ml[f, 1]
+                    sM2 += Ml[f, 2]
+            jf = joint_frame[j]
+            ox, oy, oz = T[jf, 0, 3], T[jf, 1, 3], T[jf, 2, 3]
+            tx = sM0 - (oy * sF2 - oz * sF1)
+            ty = sM1 - (oz * sF0 - ox * sF2)
+            tz = sM2 - (ox * sF1 - oy * sF0)
+            grad[n, j] = T[jf, 0, 2] * tx + T[jf, 1, 2] * ty + T[jf, 2, 2] * tz
+    return cost, grad
+
+
+@numba.njit(cache=True)
+def _clearance(q, limit, origin, parent, joint, joint_frame, moved, pairs, sphere_link, sphere_center,
+               sphere_radius, link_center, link_radius, frame_start, sphere_order, kind, center, rot, half, bound):
+    """Minimum clearance (N,) over world (analytic primitives) and self pairs; a configuration stops
+    early once it is known to be below ``limit``."""
+    N, F, M, K = q.shape[0], origin.shape[0], sphere_link.shape[0], kind.shape[0]
+    out = np.empty(N)
+    T = np.empty((F, 3, 4))
+    c = np.empty((M, 3))
+    lc = np.empty((F, 3))
+    for n in range(N):
+        fk_frames(q[n], origin, parent, joint, T)
+        for m in range(M):
+            _apply(T, sphere_link[m], sphere_center[m], c, m)
+        best = np.inf
+        for i in range(pairs.shape[0]):
+            a, b = pairs[i, 0], pairs[i, 1]
+            vx, vy, vz = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
+            best = min(best, np.sqrt(vx * vx + vy * vy + vz * vz) - sphere_radius[a] - sphere_radius[b])
+        if K > 0 and best >= limit:
+            for f in range(F):
+                if frame_start[f] == frame_start[f + 1]:
+                    continue
+                _apply(T, f, link_center[f], lc, f)
+                for k in range(K):
+                    dx, dy, dz = lc[f, 0] - center[k, 0], lc[f, 1] - center[k, 1], lc[f, 2] - center[k, 2]
+                    if np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[f] - bound[k] >= best:
+                        continue
+                    for i in range(frame_start[f], frame_start[f + 1]):
+                        m = sphere_order[i]
+                        ex, ey, ez = c[m, 0] - center[k, 0], c[m, 1] - center[k, 1], c[m, 2] - center[k, 2]
+                        if np.sqrt(ex * ex + ey * ey + ez * ez) - bound[k] - sphere_radius[m] >= best:
+                            continue
+                        d, _, _, _ = primitive_point_sdf(kind[k], center[k], rot[k], half[k],
+                                                         c[m, 0], c[m, 1], c[m, 2])
+                        best = min(best, d - sphere_radius[m])
+                if best < limit:
+                    break
+        out[n] = best
+    return out

@@ -1,0 +1,483 @@
+"""The dataset format: a sharded zarr v3 store of scenes, solved problems and depth views.
+
+One schema table (:data:`ARRAYS`) drives the writer, the reader and the validator, so the three
+cannot drift apart. Every array is chunked and sharded along axis 0 only and written in
+shard-aligned blocks (unaligned writes re-encode whole shards). Enumerations are integer codes
+whose labels live in the array's ``labels`` attribute. ``docs/dataset.md`` documents each array.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from dataclasses import dataclass
+
+import numpy as np
+
+from datagen.scene import KINDS, Scene
+from datagen.types import ORIGINS, T_WAYPOINTS, Problem, Trajectory, View
+
+SCHEMA = "seeder-dataset"
+VERSION = 1
+SPLITS = ("train", "val", "test")
+DEPTH_SCALE = 1000.0  # stored depth unit: millimetres per metre
+GROUPS = ("scenes", "problems", "views")
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One array: ``dtype`` and trailing shape; a str dimension is sized by the data (padding)."""
+
+    dtype: str
+    tail: tuple
+    labels: tuple[str, ...] | None = None
+
+
+# Rows: scenes/* have S rows, problems/* P rows, views/* V rows.
+ARRAYS: dict[str, Spec] = {
+    "scenes/kind": Spec("int8", (), KINDS),
+    "scenes/split": Spec("int8", (), SPLITS),
+    "scenes/n_cuboids": Spec("int32", ()),
+    "scenes/n_cylinders": Spec("int32", ()),
+    "scenes/cuboid_centers": Spec("float32", ("K", 3)),
+    "scenes/cuboid_dims": Spec("float32", ("K", 3)),
+    "scenes/cuboid_quats": Spec("float32", ("K", 4)),
+    "scenes/cylinder_centers": Spec("float32", ("C", 3)),
+    "scenes/cylinder_radii": Spec("float32", ("C",)),
+    "scenes/cylinder_heights": Spec("float32", ("C",)),
+    "scenes/cylinder_quats": Spec("float32", ("C", 4)),
+    "problems/scene": Spec("int32", ()),
+    "problems/origin": Spec("int8", (), ORIGINS),
+    "problems/start_q": Spec("float64", (7,)),
+    "problems/goal_pose": Spec("float64", (7,)),
+    "problems/goal_q": Spec("float64", (7,)),
+    "problems/goal_ik": Spec("float64", ("G", 7)),
+    "problems/n_goal_ik": Spec("int32", ()),
+    "problems/trajectory": Spec("float32", (T_WAYPOINTS, 7)),
+    "problems/dt": Spec("float64", ()),
+    "problems/graph_planner": Spec("bool", ()),
+    "problems/solve_time": Spec("float32", ()),
+    "problems/iterations": Spec("int32", ()),
+    "problems/views": Spec("int32", ("M",)),
+    "views/scene": Spec("int32", ()),
+    "views/depth": Spec("uint16", ("H", "W")),
+    "views/K": Spec("float64", (3, 3)),
+    "views/T_base_cam": Spec("float64", (4, 4)),
+}
+# Arrays that measure the machine rather than the data: not part of the reproducibility contract.
+MEASURED = ("problems/solve_time",)
+
+
+class DatasetError(ValueError):
+    """A store that does not follow the schema."""
+
+
+# ---------------------------------------------------------------------------------------- splits
+def scene_split(seed: int, index: np.ndarray) -> np.ndarray:
+    """Split code (index into SPLITS) of scenes ``index (S,)`` generated from ``seed`` -> ``(S,)`` int8.
+
+    Each block of 10 consecutive scene indices is permuted by a hash of (seed, block): 8 train,
+    1 val, 1 test. Exact 80/10/10 proportions, and a scene's split never depends on the count.
+    """
+    index = np.asarray(index, dtype=np.int64)
+    out = np.empty(index.shape, np.int8)
+    codes = np.array([0] * 8 + [1, 2], np.int8)
+    for block in np.unique(index // 10):
+        digest = hashlib.sha256(f"seeder-split:{int(seed)}:{int(block)}".encode()).digest()
+        perm = np.random.default_rng(np.frombuffer(digest[:16], np.uint32)).permutation(10)
+        sel = index // 10 == block
+        out[sel] = codes[perm[index[sel] % 10]]
+    return out
+
+
+# ------------------------------------------------------------------------- scene <-> columns
+def scenes_to_columns(scenes: list[Scene], n_cuboids: int | None = None,
+                      n_cylinders: int | None = None) -> dict[str, np.ndarray]:
+    """Scenes as zero-padded column arrays keyed by the ``scenes/`` names (without the prefix).
+
+    Padding is to ``n_cuboids`` / ``n_cylinders`` (default: the largest scene). ``kind`` is an
+    int8 code into KINDS. Returns e.g. ``cuboid_centers (S, K, 3)``.
+    """
+    K = max([s.n_cuboids for s in scenes], default=0) if n_cuboids is None else n_cuboids
+    C = max([s.n_cylinders for s in scenes], default=0) if n_cylinders is None else n_cylinders
+    S = len(scenes)
+    out = {
+        "kind": np.array([KINDS.index(s.kind) for s in scenes], np.int8),
+        "n_cuboids": np.array([s.n_cuboids for s in scenes], np.int32),
+        "n_cylinders": np.array([s.n_cylinders for s in scenes], np.int32),
+        "cuboid_centers": np.zeros((S, K, 3), np.float32),
+        "cuboid_dims": np.zeros((S, K, 3), np.float32),
+        "cuboid_quats": np.zeros((S, K, 4), np.float32),
+        "cylinder_centers": np.zeros((S, C, 3), np.float32),
+        "cylinder_radii": np.zeros((S, C), np.float32),
+        "cylinder_heights": np.zeros((S, C), np.float32),
+        "cylinder_quats": np.zeros((S, C, 4), np.float32),
+    }
+    for i, s in enumerate(scenes):
+        if s.n_cuboids > K or s.n_cylinders > C:
+            raise ValueError(f"scene {i} has {s.n_cuboids} cuboids / {s.n_cylinders} cylinders, "
+                             f"more than the padding {K} / {C}")
+        for name in ("cuboid_centers", "cuboid_dims", "cuboid_quats"):
+            out[name][i, : s.n_cuboids] = getattr(s, name)
+        for name in ("cylinder_centers", "cylinder_radii", "cylinder_heights", "cylinder_quats"):
+            out[name][i, : s.n_cylinders] = getattr(s, name)
+    return out
+
+
+def scene_from_columns(cols: dict[str, np.ndarray], i: int) -> Scene:
+    """Scene ``i`` of column arrays as made by :func:`scenes_to_columns` (padding removed; float64)."""
+    k, c = int(cols["n_cuboids"][i]), int(cols["n_cylinders"][i])
+    return Scene(
+        kind=KINDS[int(cols["kind"][i])],
+        cuboid_centers=np.asarray(cols["cuboid_centers"][i][:k], np.float64),
+        cuboid_dims=np.asarray(cols["cuboid_dims"][i][:k], np.float64),
+        cuboid_quats=np.asarray(cols["cuboid_quats"][i][:k], np.float64),
+        cylinder_centers=np.asarray(cols["cylinder_centers"][i][:c], np.float64),
+        cylinder_radii=np.asarray(cols["cylinder_radii"][i][:c], np.float64),
+        cylinder_heights=np.asarray(cols["cylinder_heights"][i][:c], np.float64),
+        cylinder_quats=np.asarray(cols["cylinder_quats"][i][:c], np.float64),
+    )
+
+
+def depth_to_mm(depth: np.ndarray) -> np.ndarray:
+    """Metric depth ``(..., H, W)`` [m] (0 or non-finite = no return) -> uint16 millimetres."""
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0) * DEPTH_SCALE
+    return np.clip(np.rint(d), 0, np.iinfo(np.uint16).max).astype(np.uint16)
+
+
+def depth_from_mm(mm: np.ndarray) -> np.ndarray:
+    """uint16 millimetres ``(..., H, W)`` -> float32 metres (0 stays 0 = no return)."""
+    return mm.astype(np.float32) * np.float32(1.0 / DEPTH_SCALE)
+
+
+# ---------------------------------------------------------------------------------------- writer
+@dataclass(frozen=True)
+class Layout:
+    """Rows per inner chunk and per shard for each group (axis 0 only); blosc-zstd level."""
+
+    chunk_rows: int = 256
+    shard_rows: int = 4096
+    view_chunk_rows: int = 4
+    view_shard_rows: int = 64
+    clevel: int = 3
+
+    def rows(self, group: str) -> tuple[int, int]:
+        return (self.view_chunk_rows, self.view_shard_rows) if group == "views" else \
+            (self.chunk_rows, self.shard_rows)
+
+
+def _is_local(path: str) -> bool:
+    return "://" not in str(path) or str(path).startswith("file://")
+
+
+def _local(path: str) -> str:
+    return str(path)[len("file://"):] if str(path).startswith("file://") else str(path)
+
+
+class DatasetWriter:
+    """Streams blocks of rows into a new store and flushes whole shards as they fill.
+
+    ``rows`` gives the final row count of each group and ``dims`` the padded sizes (K cuboids,
+    C cylinders, G goal IK, M views per problem, H x W image);
+    :meth:`append` takes ``{array name: block}`` with any number of rows. Local stores are built
+    under a temporary name and renamed into place by :meth:`close`, so a store at ``path`` is
+    always complete; fsspec URLs are written in place.
+    """
+
+    def __init__(self, path: str, rows: dict[str, int], dims: dict[str, int], attrs: dict,
+                 layout: Layout = Layout(), overwrite: bool = False):
+        import zarr
+        from zarr.codecs import BloscCodec
+
+        self.path = str(path)
+        if _is_local(self.path):
+            final = _local(self.path)
+            if os.path.exists(final) and not overwrite:
+                raise FileExistsError(f"{final} exists; pass --overwrite to replace it")
+            self._tmp = f"{final}.tmp-{os.getpid()}"
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            target = self._tmp
+        else:
+            self._tmp, target = None, self.path
+        self.root = zarr.open_group(target, mode="w", zarr_format=3)
+        self.root.attrs.update(attrs)
+        self._arrays, self._pending, self._written = {}, {}, {}
+        self._overwrite = overwrite
+        for name, spec in ARRAYS.items():
+            group = name.split("/")[0]
+            chunk, shard = layout.rows(group)
+            tail = tuple(dims[d] if isinstance(d, str) else d for d in spec.tail)
+            inner = tuple(max(1, d) for d in tail)  # a zero-size padding (no cylinders) still needs chunks
+            n = rows[group]
+            shard = max(1, min(shard, n)) if n else shard
+            chunk = max(1, min(chunk, shard))
+            shard -= shard % chunk
+            arr = self.root.create_array(
+                name=name, shape=(n, *tail), dtype=spec.dtype,
+                chunks=(chunk, *inner), shards=(shard, *inner), fill_value=0,
+                compressors=BloscCodec(cname="zstd", clevel=layout.clevel, shuffle="bitshuffle"
+                                       if spec.dtype == "bool" else "shuffle"),
+                attributes={"labels": list(spec.labels)} if spec.labels else None,
+            )
+            self._arrays[name], self._pending[name], self._written[name] = arr, [], 0
+
+    def append(self, blocks: dict[str, np.ndarray]) -> None:
+        for name, block in blocks.items():
+            arr = self._arrays[name]
+            block = np.asarray(block)
+            if block.shape[1:] != arr.shape[1:] or block.dtype != arr.dtype:
+                raise DatasetError(f"{name}: block {block.dtype}{block.shape[1:]} does not match "
+                                   f"{arr.dtype}{arr.shape[1:]}")
+            self._pending[name].append(block)
+            self._flush(name, final=False)
+
+    def _flush(self, name: str, final: bool) -> None:
+        arr, pending = self._arrays[name], self._pending[name]
+        have = sum(len(b) for b in pending)
+        shard = arr.shards[0]
+        n_full = have if final else have - have % shard
+        if n_full == 0:
+            return
+        data = np.concatenate(pending) if len(pending) > 1 else pending[0]
+        start = self._written[name]
+        if start + n_full > arr.shape[0]:
+            raise DatasetError(f"{name}: more rows than the {arr.shape[0]} declared")
+        arr[start:start + n_full] = data[:n_full]
+        self._written[name] = start + n_full
+        self._pending[name] = [data[n_full:]] if n_full < len(data) else []
+
+    def close(self) -> str:
+        for name, arr in self._arrays.items():
+            self._flush(name, final=True)
+            if self._written[name] != arr.shape[0]:
+                raise DatasetError(f"{name}: {self._written[name]} rows written, {arr.shape[0]} declared")
+        if self._tmp is not None:
+            final = _local(self.path)
+            if os.path.exists(final):
+                shutil.rmtree(final)
+            os.replace(self._tmp, final)
+        return self.path
+
+    def abort(self) -> None:
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def robot_attrs(robot=None) -> dict:
+    """The ``robot`` root attribute: name, URDF hash, end-effector frame, finger width [m]."""
+    from datagen.robot import EE_LINK, default_robot
+
+    robot = robot or default_robot()
+    return {"name": "franka_panda", "urdf_hash": robot.urdf_hash, "ee_frame": EE_LINK,
+            "finger_width": robot.finger_width}
+
+
+def normalization(trajectories: np.ndarray) -> dict:
+    """Joint statistics over trajectories ``(P, T, 7)``: ``joint_mean``/``joint_std`` lists of 7 [rad]."""
+    q = np.asarray(trajectories, np.float64).reshape(-1, 7)
+    if len(q) == 0:
+        return {"joint_mean": [0.0] * 7, "joint_std": [1.0] * 7, "n_trajectories": 0}
+    return {"joint_mean": q.mean(0).tolist(), "joint_std": q.std(0).tolist(),
+            "n_trajectories": int(len(trajectories))}
+
+
+# ---------------------------------------------------------------------------------------- reader
+class Dataset:
+    """Read access to a store. Small per-row arrays are held in memory; images are read per item.
+
+    Random single-item reads from a sharded store cost milliseconds; to train, use
+    :class:`datagen.loader.ShardLoader`, which reads whole shards.
+    """
+
+    def __init__(self, path: str):
+        import zarr
+
+        self.path = str(path)
+        if _is_local(self.path) and not os.path.exists(_local(self.path)):
+            raise FileNotFoundError(f"no dataset at {self.path}")
+        try:
+            self.root = zarr.open_group(self.path, mode="r")
+        except Exception as e:  # zarr raises several types for "not a group"
+            raise DatasetError(f"{self.path} is not a zarr v3 group: {e}") from None
+        if self.root.attrs.get("schema") != SCHEMA:
+            raise DatasetError(f"{self.path}: root attribute schema is {self.root.attrs.get('schema')!r}, "
+                               f"expected {SCHEMA!r}")
+        missing = [n for n in ARRAYS if n not in self.root]
+        if missing:
+            raise DatasetError(f"{self.path}: missing arrays {', '.join(missing)}")
+        self.attrs = dict(self.root.attrs)
+        self._scenes = {n.split("/")[1]: self.root[n][...] for n in ARRAYS
+                        if n.startswith("scenes/")}
+        self.problem_scene = self.root["problems/scene"][...]
+        self.problem_views = self.root["problems/views"][...]
+        self.view_scene = self.root["views/scene"][...]
+
+    def __getitem__(self, name: str):
+        """The zarr array ``name`` (e.g. ``"problems/trajectory"``)."""
+        return self.root[name]
+
+    @property
+    def n_scenes(self) -> int:
+        return len(self._scenes["kind"])
+
+    @property
+    def n_problems(self) -> int:
+        return len(self.problem_scene)
+
+    @property
+    def n_views(self) -> int:
+        return len(self.view_scene)
+
+    def _check(self, j: int, n: int, what: str) -> int:
+        if not 0 <= int(j) < n:
+            raise IndexError(f"{what} index {j} out of range [0, {n})")
+        return int(j)
+
+    def scene(self, i: int) -> Scene:
+        return scene_from_columns(self._scenes, self._check(i, self.n_scenes, "scene"))
+
+    def scene_split(self, i: int) -> str:
+        return SPLITS[int(self._scenes["split"][self._check(i, self.n_scenes, "scene")])]
+
+    def problem(self, j: int) -> Problem:
+        j = self._check(j, self.n_problems, "problem")
+        r = self.root
+        g = int(r["problems/n_goal_ik"][j])
+        return Problem(scene=int(self.problem_scene[j]), start_q=r["problems/start_q"][j],
+                       goal_pose=r["problems/goal_pose"][j], goal_q=r["problems/goal_q"][j],
+                       goal_ik=r["problems/goal_ik"][j][:g], origin=ORIGINS[int(r["problems/origin"][j])])
+
+    def trajectory(self, j: int) -> Trajectory:
+        j = self._check(j, self.n_problems, "problem")
+        r = self.root
+        return Trajectory(q=r["problems/trajectory"][j].astype(np.float64), dt=float(r["problems/dt"][j]),
+                          graph_planner=bool(r["problems/graph_planner"][j]))
+
+    def view(self, v: int) -> View:
+        v = self._check(v, self.n_views, "view")
+        r = self.root
+        return View(depth=depth_from_mm(r["views/depth"][v]), K=r["views/K"][v],
+                    T_base_cam=r["views/T_base_cam"][v])
+
+    def views_of(self, j: int) -> list[View]:
+        """The kept views whose image shows problem ``j``'s goal (depth float32 metres)."""
+        j = self._check(j, self.n_problems, "problem")
+        return [self.view(int(v)) for v in self.problem_views[j] if v >= 0]
+
+    def problem_split(self, j: int) -> str:
+        return self.scene_split(int(self.problem_scene[self._check(j, self.n_problems, "problem")]))
+
+    split_of_problem = problem_split
+
+    def problem_kind(self, j: int) -> str:
+        s = int(self.problem_scene[self._check(j, self.n_problems, "problem")])
+        return KINDS[int(self._scenes["kind"][s])]
+
+    def problems_in_split(self, split: str) -> np.ndarray:
+        """Indices ``(n,)`` of the problems whose scene is in ``split``."""
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+        code = SPLITS.index(split)
+        return np.flatnonzero(self._scenes["split"][self.problem_scene] == code)
+
+    def scene_columns(self) -> dict[str, np.ndarray]:
+        """All ``scenes/`` arrays (in memory), keyed without the prefix."""
+        return dict(self._scenes)
+
+
+def open_dataset(path: str) -> Dataset:
+    """Open a store written by the pipeline; raises a one-line error if it is not one."""
+    return Dataset(path)
+
+
+# ------------------------------------------------------------------------------------- validator
+def validate_structure(ds: Dataset, robot=None) -> list[str]:
+    """Schema checks that need no geometry: arrays, dtypes, shapes, NaN, codes, limits, references.
+
+    Returns one message per problem found (empty = valid). Reads every array once, whole.
+    """
+    from datagen.robot import default_robot
+
+    robot = robot or default_robot()
+    errors: list[str] = []
+    a = ds.attrs
+    for key in ("schema", "version", "robot", "config", "seed", "package_version", "counts",
+                "render_backend", "normalization"):
+        if key not in a:
+            errors.append(f"root attribute {key!r} missing")
+    if a.get("version") != VERSION:
+        errors.append(f"version {a.get('version')!r}, this reader knows {VERSION}")
+    rows = {g: ds.root[f"{g}/{'kind' if g == 'scenes' else 'scene'}"].shape[0] for g in GROUPS}
+    sizes: dict[str, int] = {}
+    data = {}
+    structural = False  # shapes or dtypes wrong: the cross-array checks below would not make sense
+    for name, spec in ARRAYS.items():
+        arr = ds.root[name]
+        group = name.split("/")[0]
+        if str(arr.dtype) != spec.dtype:
+            errors.append(f"{name}: dtype {arr.dtype}, expected {spec.dtype}")
+            structural = True
+        if len(arr.shape) != 1 + len(spec.tail) or arr.shape[0] != rows[group]:
+            errors.append(f"{name}: shape {arr.shape}, expected ({rows[group]}, {spec.tail})")
+            structural = True
+            continue
+        for d, n in zip(spec.tail, arr.shape[1:]):
+            if isinstance(d, str) and sizes.setdefault(f"{group}:{d}", n) != n:
+                errors.append(f"{name}: padded dimension {d} is {n}, elsewhere {sizes[f'{group}:{d}']}")
+            elif not isinstance(d, str) and d != n:
+                errors.append(f"{name}: shape {arr.shape}, expected trailing {spec.tail}")
+                structural = True
+        if spec.labels and list(arr.attrs.get("labels", [])) != list(spec.labels):
+            errors.append(f"{name}: labels {arr.attrs.get('labels')}, expected {list(spec.labels)}")
+        if name != "views/depth":
+            x = arr[...]
+            data[name] = x
+            if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
+                errors.append(f"{name}: {int(np.sum(~np.isfinite(x)))} NaN/inf values")
+            if spec.labels and x.size and (x.min() < 0 or x.max() >= len(spec.labels)):
+                errors.append(f"{name}: codes outside [0, {len(spec.labels)})")
+    if structural:
+        return errors
+    S, P, V = rows["scenes"], rows["problems"], rows["views"]
+    for n, key in (("scenes/n_cuboids", "cuboid_centers"), ("scenes/n_cylinders", "cylinder_centers")):
+        if np.any(data[n] < 0) or np.any(data[n] > data[f"scenes/{key}"].shape[1]):
+            errors.append(f"{n}: counts outside [0, padding]")
+    if np.any((data["problems/scene"] < 0) | (data["problems/scene"] >= S)):
+        errors.append("problems/scene: index outside the scenes")
+    if np.any(np.diff(data["problems/scene"]) < 0) or np.any(np.diff(data["views/scene"]) < 0):
+        errors.append("problems/scene or views/scene not sorted by scene")
+    g = data["problems/n_goal_ik"]
+    if np.any(g < 1) or np.any(g > data["problems/goal_ik"].shape[1]):
+        errors.append("problems/n_goal_ik: outside [1, padding]")
+    traj = data["problems/trajectory"]
+    lim = robot.limits
+    tol = 1e-5
+    for name, q in (("start_q", data["problems/start_q"]), ("goal_q", data["problems/goal_q"]),
+                    ("trajectory", traj.reshape(-1, 7))):
+        bad = ~lim.within(q, tol)
+        if np.any(bad):
+            errors.append(f"problems/{name}: {int(bad.sum())} configurations outside the joint limits")
+    if P and np.max(np.abs(traj[:, 0] - data["problems/start_q"])) > 1e-5:
+        errors.append("problems/trajectory: first waypoint differs from start_q")
+    if P:
+        err = np.linalg.norm(robot.ee_pose(traj[:, -1].astype(np.float64))[:, :3]
+                             - data["problems/goal_pose"][:, :3], axis=-1)
+        if np.max(err) > 0.005:
+            errors.append(f"problems/trajectory: last waypoint misses goal_pose by {np.max(err) * 1e3:.1f} mm "
+                          f"(problem {int(np.argmax(err))})")
+    if np.any(data["problems/dt"] <= 0):
+        errors.append("problems/dt: non-positive time steps")
+    pv = data["problems/views"]
+    if np.any((pv < -1) | (pv >= V)):
+        errors.append("problems/views: index outside the views")
+    ok = pv >= 0
+    if np.any(data["views/scene"][pv[ok]] != np.broadcast_to(data["problems/scene"][:, None], pv.shape)[ok]):
+        errors.append("problems/views: a view of another scene")
+    if np.any(np.abs(data["views/T_base_cam"][:, 3] - [0, 0, 0, 1]) > 1e-9):
+        errors.append("views/T_base_cam: last row is not [0, 0, 0, 1]")
+    counts = a.get("counts", {})
+    for key, n in (("scenes", S), ("problems", P), ("views", V)):
+        if counts.get(key) != n:
+            errors.append(f"attrs counts.{key} = {counts.get(key)}, store has {n}")
+    return errors

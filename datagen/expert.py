@@ -1,0 +1,213 @@
+"""The expert solver of the dataset: the optimizer from straight-line seeds, and when those fail,
+BIT* paths as seeds (the trajectory is then labelled ``graph_planner``).
+
+A trajectory is returned only if it is finite, within joint limits, reaches the goal within 5 mm and
+2.86°, meets the velocity/acceleration/jerk limits at its dt, is collision-free under the planning
+checker densely along its path, and passes ``accept`` (data generation passes the ground-truth
+check; the benchmark passes none, since a planner never sees ground truth). Among the seeds that pass,
+the one with the lowest score is kept:
+
+    score = duration [s] + max|jerk| / 1000 [rad/s³] + (δt / 5 mm + δr / 2.86°) / 10
+
+so speed and smoothness decide, and pose error breaks ties between otherwise equal seeds.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from datagen.bitstar import plan_bitstar
+from datagen.derivatives import finite_differences
+from datagen.optimizer import OptimizerConfig, OptimizeResult, jitter, linear_seeds, optimize
+from datagen.robot import Robot, default_robot
+from datagen.timing import DT_BOUNDS, required_dt
+from datagen.types import Problem, Trajectory
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """``n_seeds`` trajectories per optimizer call: straight lines to up to ``n_goals`` IK solutions
+    (fresh IK when the problem carries fewer), the rest jittered copies (``jitter`` rad). ``attempts``
+    optimizer calls with fresh seeds before the graph fallback (0: BIT* seeds only); BIT* gets ``graph_time_limit`` s and
+    its path ``graph_jitter``-rad copies. Tolerances in m and degrees; ``check_step`` [rad] is the
+    joint-space step of the dense planning-collision check."""
+
+    n_seeds: int = 12
+    n_goals: int = 4
+    jitter: float = 0.3
+    attempts: int = 2
+    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    graph_time_limit: float = 5.0
+    graph_jitter: float = 0.1
+    position_tol: float = 0.005
+    rotation_tol_deg: float = 2.86
+    check_step: float = 0.01
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """``trajectory`` (None if unsolved), whether BIT* seeded it, wall ``solve_time`` [s], optimizer
+    ``iterations`` summed over calls, and ``reason`` ('' when solved, else "unsolved: ...")."""
+
+    trajectory: Trajectory | None
+    graph_planner: bool
+    solve_time: float
+    iterations: int
+    reason: str
+
+
+Accept = Callable[[Trajectory], tuple[bool, str]]
+
+
+def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfig = ExpertConfig(),
+          accept: Accept | None = None, use_graph: bool = True, robot: Robot | None = None) -> SolveResult:
+    """Solve ``problem`` in ``world`` (a :class:`~datagen.scene.Scene` or any WorldSDF).
+
+    ``accept(trajectory) -> (ok, reason)`` is the final judge (e.g. the ground-truth check). Never
+    raises for an infeasible problem: it ends as ``reason = "unsolved: ..."``.
+    """
+    from datagen.collision import PlanningChecker
+
+    t0 = time.perf_counter()
+    robot = robot or default_robot()
+    checker = PlanningChecker(world, robot=robot)
+    start, goal_pose = _check_problem(problem)
+    iterations = 0
+
+    def done(traj: Trajectory | None, reason: str) -> SolveResult:
+        return SolveResult(traj, bool(traj is not None and traj.graph_planner), time.perf_counter() - t0,
+                           iterations, reason)
+
+    if not robot.limits.within(start):
+        return done(None, "unsolved: start outside the joint limits")
+    if not checker.config_valid(start[None])[0]:
+        return done(None, "unsolved: start in collision")
+    if np.linalg.norm(goal_pose[:3] - _shoulder(robot)) > _reach(robot):
+        return done(None, "unsolved: goal out of reach")
+    goals = np.asarray(problem.goal_ik, dtype=np.float64).reshape(-1, 7)
+    goals = goals[np.all(np.isfinite(goals), 1) & robot.limits.within(goals)]
+    goals = goals[checker.config_valid(goals)] if len(goals) else goals
+    if len(goals) < config.n_goals:
+        goals = _more_goals(robot, goal_pose, goals, checker, rng, config.n_goals)
+    if len(goals) == 0:
+        return done(None, "unsolved: no collision-free IK solution for the goal")
+    why = "no straight-line attempts"
+    for attempt in range(config.attempts):
+        if attempt > 0:
+            goals = _more_goals(robot, goal_pose, goals, checker, rng, config.n_goals)
+        # later attempts start from the goals not used yet (fresh IK lands at the end)
+        seeds = linear_seeds(start, np.roll(goals, -attempt * config.n_goals, axis=0)[: config.n_goals])
+        seeds = np.concatenate([seeds, jitter(seeds, config.n_seeds - len(seeds), rng, config.jitter)])
+        res = optimize(seeds, start, goal_pose, checker, config.optimizer, robot=robot)
+        iterations += int(res.iterations.max())
+        traj, why = _pick(res, checker, robot, config, accept, graph=False)
+        if traj is not None:
+            return done(traj, "")
+    if not use_graph:
+        return done(None, f"unsolved: {why}")
+    path = plan_bitstar(start, goals, checker, config.graph_time_limit, rng=rng, robot=robot)
+    if path is None:
+        return done(None, f"unsolved: {why}; BIT* found no path in {config.graph_time_limit:g} s")
+    seeds = np.concatenate([path[None], jitter(path[None], config.n_seeds - 1, rng, config.graph_jitter)])
+    res = optimize(seeds, start, goal_pose, checker, config.optimizer, robot=robot)
+    iterations += int(res.iterations.max())
+    traj, gwhy = _pick(res, checker, robot, config, accept, graph=True)
+    return done(traj, "" if traj is not None else f"unsolved: {why}; from BIT* seeds: {gwhy}")
+
+
+def score(q: np.ndarray, dt: np.ndarray, position_error: np.ndarray, rotation_error: np.ndarray,
+          position_tol: float = 0.005, rotation_tol: float = np.radians(2.86)) -> np.ndarray:
+    """The documented ranking of trajectories ``q (B, T, 7)`` at ``dt (B,)`` with final pose errors
+    ``(B,)`` [m, rad]: duration + max|jerk| / 1000 + (δt / tol_t + δr / tol_r) / 10 -> ``(B,)``, lower is better."""
+    jerk = np.stack([np.abs(finite_differences(qi, d)[2]).max() for qi, d in zip(q, dt)])
+    return (q.shape[1] - 1) * dt + jerk / 1000.0 + (position_error / position_tol
+                                                    + rotation_error / rotation_tol) / 10.0
+
+
+def _pick(res: OptimizeResult, checker, robot: Robot, config: ExpertConfig, accept: Accept | None,
+          graph: bool) -> tuple[Trajectory | None, str]:
+    """The best seed that passes every check, or None and why none did."""
+    rot_tol = np.radians(config.rotation_tol_deg)
+    pose_ok = (res.position_error <= config.position_tol) & (res.rotation_error <= rot_tol)
+    limits_ok = robot.limits.within(res.q).all(axis=1) & (required_dt(res.q, robot.limits) <= DT_BOUNDS[1])
+    ok = res.finite & pose_ok & limits_ok
+    if not ok.any():
+        if not res.finite.any():
+            return None, "optimizer produced no finite trajectory"
+        if not (res.finite & pose_ok).any():
+            best = np.argmin(np.where(res.finite, res.position_error / config.position_tol
+                                      + res.rotation_error / rot_tol, np.inf))
+            return None, (f"no seed reached the goal pose (best {res.position_error[best] * 1000:.1f} mm, "
+                          f"{np.degrees(res.rotation_error[best]):.2f}°)")
+        return None, "no seed within the joint/velocity limits"
+    idx = np.flatnonzero(ok)
+    order = idx[np.argsort(score(res.q[idx], res.dt[idx], res.position_error[idx], res.rotation_error[idx],
+                                 config.position_tol, rot_tol))]
+    rejected = Counter()
+    for i in order:
+        if not checker.config_valid(densify(res.q[i], config.check_step)).all():
+            rejected["planning collision"] += 1
+            continue
+        traj = Trajectory(q=res.q[i].copy(), dt=float(res.dt[i]), graph_planner=graph)
+        if accept is not None:
+            passed, reason = accept(traj)
+            if not passed:
+                rejected[f"ground truth: {reason}"] += 1
+                continue
+        return traj, ""
+    return None, "rejected " + ", ".join(f"{k} ×{v}" for k, v in rejected.most_common())
+
+
+def densify(q: np.ndarray, step: float) -> np.ndarray:
+    """Waypoints ``q (T, 7)`` with straight-line points inserted so no joint moves more than ``step``
+    [rad] between neighbours -> ``(N, 7)`` (the waypoints included)."""
+    n = np.maximum(1, np.ceil(np.abs(np.diff(q, axis=0)).max(axis=1) / step).astype(int))  # (T-1,)
+    seg = np.repeat(np.arange(len(q) - 1), n)
+    frac = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
+    return np.concatenate([q[seg] + frac[:, None] * (q[seg + 1] - q[seg]), q[-1:]])
+
+
+def _check_problem(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    start = np.asarray(problem.start_q, dtype=np.float64)
+    pose = np.asarray(problem.goal_pose, dtype=np.float64)
+    if start.shape != (7,) or pose.shape != (7,):
+        raise ValueError(f"expected start_q (7,) and goal_pose (7,), got {start.shape} and {pose.shape}")
+    if not (np.all(np.isfinite(start)) and np.all(np.isfinite(pose))):
+        raise ValueError("problem start_q or goal_pose contains NaN or inf")
+    if abs(np.linalg.norm(pose[3:]) - 1.0) > 1e-3:
+        raise ValueError(f"goal_pose quaternion must be unit length, got norm {np.linalg.norm(pose[3:]):.4f}")
+    return start, pose
+
+
+def _shoulder(robot: Robot) -> np.ndarray:
+    """Position (3,) of joint 2's axis point: no joint before it moves it (joint 1 turns about z through it)."""
+    return robot.fk(np.zeros(7))[robot.joint_frame[1], :3, 3]
+
+
+def _reach(robot: Robot) -> float:
+    """Upper bound [m] on the distance from the shoulder to the end-effector: the chain's link offsets summed."""
+    i, total = robot.ee_index, 0.0
+    while i != robot.joint_frame[1]:
+        total += float(np.linalg.norm(robot.frames[i].origin[:3, 3]))
+        i = robot.frames[i].parent
+    return total
+
+
+def _more_goals(robot: Robot, goal_pose: np.ndarray, goals: np.ndarray, checker, rng: np.random.Generator,
+                n: int) -> np.ndarray:
+    """``goals (G, 7)`` plus fresh collision-free IK solutions, distinct ones first -> ``(G', 7)``."""
+    from datagen.ik import solve_ik
+
+    fresh = solve_ik(robot, goal_pose, rng, max_solutions=n, valid=checker.config_valid)
+    both = np.concatenate([goals, np.asarray(fresh, dtype=np.float64).reshape(-1, 7)])
+    # keep configurations that differ by more than 0.05 rad somewhere
+    keep: list[np.ndarray] = []
+    for q in both:
+        if all(np.abs(q - k).max() > 0.05 for k in keep):
+            keep.append(q)
+    return np.array(keep).reshape(-1, 7)

@@ -1,0 +1,341 @@
+"""A cuRobo-style trajectory optimizer on the CPU: batched L-BFGS over 32×7 waypoint trajectories.
+
+Structure of a trajectory ``Q (T, 7)``: the first three waypoints are the start and the last three are
+one free goal configuration, so velocity and acceleration (backward differences, as in
+:mod:`datagen.derivatives`) are zero at both ends. The free variables per seed are waypoints 3..T-4
+and the goal block, ``x (T-5, 7)``. Costs: goal pose of the last waypoint (position² and
+rotation ``3 - tr(R_goalᵀ R)`` ≈ θ²), smoothness (acceleration² and jerk² of unit-step differences),
+joint-position and per-step velocity hinges, and world + self collision from
+``PlanningChecker.trajectory_cost``. Every seed runs its own L-BFGS; a step is chosen per seed from a
+parallel line search over fixed step scales, all candidates evaluated in one batched call. Seeds may
+belong to different problems (start, goal, checker), so one call amortises the per-call overhead.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from datagen.robot import Robot, check_q, default_robot
+from datagen.timing import DT_BOUNDS, choose_dt
+from datagen.transforms import matrix_to_quat, quat_angle, quat_to_matrix
+from datagen.types import T_WAYPOINTS
+
+PIN = 3  # waypoints equal to the start (and to the goal) at each end
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    """Weights and schedule. Costs use unit-step differences (rad), metres and radians."""
+
+    iterations: int = 100
+    history: int = 15  # L-BFGS memory
+    line_search: tuple[float, ...] = (0.1, 0.3, 0.7, 1.0)  # step scales tried in parallel
+    max_step: float = 0.3  # rad, largest change of any variable in one step
+    w_position: float = 3e4  # per m²
+    w_rotation: float = 3e3  # per (3 - tr), ≈ per rad²
+    w_acceleration: float = 30.0
+    w_jerk: float = 3.0
+    w_bounds: float = 1e3  # hinge² on joint positions
+    bound_margin: float = 0.01  # fraction of the joint range kept free of the hinge
+    w_velocity: float = 1e4  # hinge² on the per-step joint change
+    velocity_fraction: float = 0.8  # per-step change allowed: this × vmax × longest dt
+    w_collision: float = 1e3  # on PlanningChecker.trajectory_cost (hinge in metres)
+    activation: float = 0.02  # m, collision activation distance
+    swept: bool = True
+    precond_ridge: float = 1e-2  # relative ridge of the smoothness preconditioner
+    tol: float = 1e-7  # stop a seed when its relative cost decrease stays below this
+    patience: int = 5  # ... for this many iterations
+
+
+@dataclass(frozen=True)
+class OptimizeResult:
+    """Per seed: ``q (B, T, 7)``, ``dt (B,)`` from :func:`datagen.timing.choose_dt`, final
+    ``position_error (B,)`` m and ``rotation_error (B,)`` rad of the last waypoint, ``cost (B,)``
+    total, ``collision (B,)`` the collision part, ``iterations (B,)`` steps taken; ``finite (B,)``
+    False where a cost or gradient turned non-finite (such seeds are returned as they were before)."""
+
+    q: np.ndarray
+    dt: np.ndarray
+    position_error: np.ndarray
+    rotation_error: np.ndarray
+    cost: np.ndarray
+    collision: np.ndarray
+    iterations: np.ndarray
+    finite: np.ndarray
+
+
+def _tau(T: int) -> np.ndarray:
+    """``(T,)`` linear progress 0 → 1 between the pinned end blocks."""
+    return np.clip((np.arange(T) - (PIN - 1)) / (T - 2 * PIN + 1), 0.0, 1.0)
+
+
+def seed_profile(T: int = T_WAYPOINTS) -> np.ndarray:
+    """``(T,)`` progress 0 → 1 along a seed: 0 on the start block, 1 on the goal block, a quintic
+    (minimum-jerk) ramp between, so seeds start and end at rest."""
+    tau = _tau(T)
+    return tau**3 * (10 - 15 * tau + 6 * tau**2)
+
+
+def linear_seeds(start_q: np.ndarray, goal_qs: np.ndarray, T: int = T_WAYPOINTS) -> np.ndarray:
+    """Straight joint-space lines ``start (7,)`` -> each of ``goal_qs (G, 7)`` -> ``(G, T, 7)``, timed by
+    :func:`seed_profile`."""
+    start_q = check_q(start_q)
+    goal_qs = check_q(goal_qs, batch=True)
+    if start_q.shape != (7,):
+        raise ValueError(f"expected start_q of shape (7,), got {start_q.shape}")
+    return start_q + seed_profile(T)[None, :, None] * (goal_qs - start_q)[:, None, :]
+
+
+def jitter(seeds: np.ndarray, n: int, rng: np.random.Generator, scale: float = 0.3) -> np.ndarray:
+    """``n`` perturbed copies of ``seeds (S, T, 7)`` (taken in turn) -> ``(n, T, 7)``: smooth bumps
+    (first two sine modes, ``scale`` rad std per joint) that vanish on the pinned end blocks."""
+    seeds = np.asarray(seeds, dtype=np.float64)
+    if seeds.ndim != 3 or seeds.shape[2] != 7 or len(seeds) == 0:
+        raise ValueError(f"expected seeds of shape (S>=1, T, 7), got {seeds.shape}")
+    T = seeds.shape[1]
+    tau = _tau(T)
+    modes = np.stack([np.sin(np.pi * tau), np.sin(2 * np.pi * tau)])  # (2, T)
+    c = rng.normal(0.0, scale, (n, 2, 7))
+    return seeds[np.arange(n) % len(seeds)] + np.einsum("mt,nmj->ntj", modes, c)
+
+
+@functools.lru_cache(maxsize=8)
+def _smoothness_hessian(T: int, w_acc: float, w_jerk: float) -> np.ndarray:
+    """``H (T, T)`` with smoothness cost ½ Σ_j Q[:, j]ᵀ H Q[:, j] = w_acc Σ(Δ²q)² + w_jerk Σ(Δ³q)²."""
+    A = np.diff(np.eye(T), n=2, axis=0)
+    J = np.diff(np.eye(T), n=3, axis=0)
+    return 2.0 * (w_acc * A.T @ A + w_jerk * J.T @ J)
+
+
+@functools.lru_cache(maxsize=8)
+def _preconditioner(T: int, w_acc: float, w_jerk: float, ridge: float, goal_curvature: float) -> np.ndarray:
+    """``(T-5, T-5)``: inverse of the smoothness Hessian on the free waypoints, plus ``ridge`` × its mean
+    diagonal and ``goal_curvature`` on the goal block (the pose cost's typical curvature). Jerk² alone
+    has a condition number ~T⁶; this makes L-BFGS's initial metric right for the stiff parts."""
+    E = np.zeros((T, T - 2 * PIN + 1))  # Q = E x (+ the constant start block)
+    E[PIN:-PIN, :-1] = np.eye(T - 2 * PIN)
+    E[-PIN:, -1] = 1.0
+    K = E.T @ _smoothness_hessian(T, w_acc, w_jerk) @ E
+    K += ridge * np.mean(np.diag(K)) * np.eye(len(K))
+    K[-1, -1] += goal_curvature
+    return np.linalg.inv(K)
+
+
+class Objective:
+    """The optimizer's cost over free variables ``x (N, T-5, 7)`` of seeds with problem data per seed.
+
+    ``start_q (P, 7)``, ``goal_pose (P, 7)``, ``checkers`` P planning checkers (unused when
+    ``config.w_collision == 0``), ``problem (B,)`` each seed's problem, ``T`` waypoints.
+    """
+
+    def __init__(self, robot: Robot, start_q: np.ndarray, goal_pose: np.ndarray, checkers: Sequence,
+                 problem: np.ndarray, config: OptimizerConfig, T: int):
+        self.robot, self.config, self.T = robot, config, T
+        self.start = start_q[problem]  # (B, 7)
+        self.goal_p = goal_pose[problem, :3]
+        self.goal_R = quat_to_matrix(goal_pose[problem, 3:])
+        self.checkers, self.problem = checkers, problem
+        lim = robot.limits
+        m = config.bound_margin * (lim.upper - lim.lower)
+        self.lo, self.hi = lim.lower + m, lim.upper - m
+        self.vstep = config.velocity_fraction * lim.velocity * DT_BOUNDS[1]
+        self.H = _smoothness_hessian(T, config.w_acceleration, config.w_jerk)
+        # pose curvature ≈ 2 w |J|², with |J| ~ 0.5 m/rad for the position part
+        self.precond = _preconditioner(T, config.w_acceleration, config.w_jerk, config.precond_ridge,
+                                       2.0 * config.w_position * 0.25 + 2.0 * config.w_rotation)
+
+    def expand(self, x: np.ndarray, seed: np.ndarray) -> np.ndarray:
+        """Free variables ``x (N, T-5, 7)`` of seeds ``seed (N,)`` -> trajectories ``(N, T, 7)``."""
+        return np.concatenate([np.repeat(self.start[seed][:, None], PIN, 1), x[:, :-1],
+                               np.repeat(x[:, -1:], PIN, 1)], axis=1)
+
+    @staticmethod
+    def reduce(G: np.ndarray) -> np.ndarray:
+        """Gradient w.r.t. ``Q (N, T, 7)`` -> w.r.t. the free variables ``(N, T-5, 7)``."""
+        return np.concatenate([G[:, PIN:-PIN], G[:, -PIN:].sum(1, keepdims=True)], axis=1)
+
+    def pose_errors(self, q_goal: np.ndarray, seed: np.ndarray):
+        """Position error vector ``(N, 3)``, rotation matrices ``(N, 3, 3)``, and frames, at ``q_goal (N, 7)``."""
+        frames = self.robot.fk(q_goal)
+        T_ee = frames[:, self.robot.ee_index]
+        return T_ee[:, :3, 3] - self.goal_p[seed], T_ee[:, :3, :3], frames
+
+    def cost(self, x: np.ndarray, seed: np.ndarray):
+        """Total cost ``(N,)``, its gradient ``(N, T-5, 7)`` and the collision part ``(N,)``."""
+        c = self.config
+        Q = self.expand(x, seed)
+        HQ = self.H @ Q
+        cost = 0.5 * np.sum(Q * HQ, axis=(1, 2))
+        G = HQ
+        # joint position hinge (the pinned start is constant, its gradient is dropped by reduce)
+        over, under = np.maximum(Q - self.hi, 0.0), np.maximum(self.lo - Q, 0.0)
+        cost = cost + c.w_bounds * np.sum(over**2 + under**2, axis=(1, 2))
+        G = G + 2.0 * c.w_bounds * (over - under)
+        # per-step velocity hinge: r = max(|Δq| - vstep, 0)
+        dq = np.diff(Q, axis=1)
+        r = np.maximum(np.abs(dq) - self.vstep, 0.0) * np.sign(dq)
+        cost = cost + c.w_velocity * np.sum(r**2, axis=(1, 2))
+        gr = 2.0 * c.w_velocity * r
+        G[:, 1:] += gr
+        G[:, :-1] -= gr
+        # collision (world + self), per checker group
+        coll = np.zeros(len(x))
+        if c.w_collision > 0:
+            prob = self.problem[seed]
+            for k in np.unique(prob):
+                sel = prob == k
+                cc, cg = self.checkers[k].trajectory_cost(Q[sel], activation=c.activation, swept=c.swept)
+                coll[sel] = c.w_collision * cc
+                G[sel] += c.w_collision * cg
+        cost = cost + coll
+        gx = self.reduce(G)
+        # goal pose of the last waypoint
+        g = x[:, -1]
+        ep, R, frames = self.pose_errors(g, seed)
+        M = np.einsum("nij,nkj->nik", R, self.goal_R[seed])  # R R_gᵀ
+        w = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1)
+        cost = cost + c.w_position * np.sum(ep**2, -1) + c.w_rotation * (3.0 - np.einsum("nii->n", M))
+        ee = self.robot.ee_index
+        Jv = self.robot.point_jacobian(frames, np.array([ee]), frames[:, ee, None, :3, 3])[:, 0]
+        Jw = frames[:, self.robot.joint_frame][..., :3, 2] * self.robot.moved_by[ee][None, :, None]  # (N, 7, 3)
+        gx[:, -1] += 2.0 * c.w_position * np.einsum("nij,ni->nj", Jv, ep) + c.w_rotation * np.einsum(
+            "nji,ni->nj", Jw, w)
+        return cost, gx, coll
+
+
+def optimize(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, checker,
+             config: OptimizerConfig = OptimizerConfig(), problem: np.ndarray | None = None,
+             robot: Robot | None = None) -> OptimizeResult:
+    """Optimise ``seeds (B, T, 7)`` towards their problems.
+
+    One problem: ``start_q (7,)``, ``goal_pose (7,)`` (xyz + wxyz of ``panda_hand``), ``checker`` a
+    ``PlanningChecker``. Several: ``start_q (P, 7)``, ``goal_pose (P, 7)``, ``checker`` a sequence of P
+    checkers and ``problem (B,)`` the problem index of each seed. A seed's start block is overwritten
+    by its start; the rest is the initial guess. Returns :class:`OptimizeResult`.
+    """
+    robot = robot or default_robot()
+    seeds = np.asarray(seeds, dtype=np.float64)
+    if seeds.ndim != 3 or seeds.shape[2] != 7 or seeds.shape[1] < 2 * PIN + 1 or len(seeds) == 0:
+        raise ValueError(f"expected seeds of shape (B>=1, T>={2 * PIN + 1}, 7), got {seeds.shape}")
+    if not np.all(np.isfinite(seeds)):
+        raise ValueError("seeds contain NaN or inf")
+    B, T, _ = seeds.shape
+    single = np.asarray(start_q).ndim == 1
+    start_q = check_q(np.atleast_2d(start_q), batch=True)
+    goal_pose = np.atleast_2d(np.asarray(goal_pose, dtype=np.float64))
+    P = len(start_q)
+    if goal_pose.shape != (P, 7) or not np.all(np.isfinite(goal_pose)):
+        raise ValueError(f"expected finite goal poses of shape {'(7,)' if single else (P, 7)}, "
+                         f"got {np.shape(goal_pose)}")
+    checkers = [checker] if single else list(checker)
+    if single and problem is None:
+        problem = np.zeros(B, dtype=int)
+    if problem is None or np.shape(problem) != (B,) or len(checkers) != P:
+        raise ValueError(f"with {P} problems pass {P} checkers and problem indices of shape ({B},)")
+    problem = np.asarray(problem, dtype=int)
+    if problem.min() < 0 or problem.max() >= P:
+        raise ValueError(f"problem indices must lie in [0, {P}), got [{problem.min()}, {problem.max()}]")
+    return _lbfgs(Objective(robot, start_q, goal_pose, checkers, problem, config, T),
+                  np.concatenate([seeds[:, PIN:-PIN], seeds[:, -1:]], axis=1), config)
+
+
+def _project(P: Objective, x: np.ndarray) -> np.ndarray:
+    lim = P.robot.limits
+    return np.clip(x, lim.lower, lim.upper)
+
+
+def _lbfgs(P: Objective, x: np.ndarray, c: OptimizerConfig) -> OptimizeResult:
+    B, n = len(x), x[0].size
+    x = _project(P, x)
+    everyone = np.arange(B)
+    f, g, coll = P.cost(x, everyone)
+    finite = np.isfinite(f) & np.all(np.isfinite(g), axis=(1, 2))
+    S = np.zeros((B, c.history, n))
+    Y = np.zeros((B, c.history, n))
+    rho = np.zeros((B, c.history))
+    head = np.zeros(B, dtype=int)  # next slot of the circular history
+    stall = np.zeros(B, dtype=int)
+    trust = np.ones(B)  # step multiplier: shrinks when no scale decreases the cost
+    iters = np.zeros(B, dtype=int)
+    scales = np.asarray(c.line_search, dtype=np.float64)
+    active = finite.copy()
+    for _ in range(c.iterations):
+        idx = np.flatnonzero(active)
+        if len(idx) == 0:
+            break
+        gi = g[idx].reshape(len(idx), n)
+        d = -_two_loop(gi, S[idx], Y[idx], rho[idx], head[idx], P.precond, x.shape[1:])
+        d *= trust[idx, None] * np.minimum(1.0, c.max_step / np.maximum(np.abs(d).max(1, keepdims=True), 1e-300))
+        # all step scales of all active seeds in one batched evaluation
+        cand = x[idx][:, None] + scales[None, :, None, None] * d.reshape(len(idx), 1, *x.shape[1:])
+        cand = _project(P, cand.reshape(-1, *x.shape[1:]))
+        seed = np.repeat(idx, len(scales))
+        fc, gc, cc = P.cost(cand, seed)
+        ok = np.isfinite(fc) & np.all(np.isfinite(gc), axis=(1, 2))
+        fc = np.where(ok, fc, np.inf).reshape(len(idx), len(scales))
+        best = np.argmin(fc, axis=1)
+        flat = np.arange(len(idx)) * len(scales) + best
+        fb = fc[np.arange(len(idx)), best]
+        improved = fb < f[idx]
+        moved, stay = idx[improved], idx[~improved]
+        xn, gn = cand[flat[improved]], gc[flat[improved]]
+        s_ = (xn - x[moved]).reshape(len(moved), n)
+        y_ = (gn - g[moved]).reshape(len(moved), n)
+        sy = np.einsum("bi,bi->b", s_, y_)
+        good = sy > 1e-10 * np.linalg.norm(s_, axis=1) * np.linalg.norm(y_, axis=1)
+        gm, slot = moved[good], head[moved[good]]
+        S[gm, slot], Y[gm, slot], rho[gm, slot] = s_[good], y_[good], 1.0 / sy[good]
+        head[gm] = (slot + 1) % c.history
+        rel = (f[moved] - fb[improved]) / np.maximum(np.abs(f[moved]), 1e-12)
+        stall[moved] = np.where(rel < c.tol, stall[moved] + 1, 0)
+        x[moved], g[moved], f[moved], coll[moved] = xn, gn, fb[improved], cc[flat[improved]]
+        iters[idx] += 1
+        trust[moved] = np.minimum(1.0, 4.0 * trust[moved])
+        # no scale decreased the cost: shorter steps and a fresh curvature history
+        stall[stay] += 1
+        trust[stay] *= 0.1
+        S[stay], Y[stay], rho[stay] = 0.0, 0.0, 0.0
+        active &= stall < c.patience
+    q = P.expand(x, everyone)
+    ep, R, _ = P.pose_errors(x[:, -1], everyone)
+    rot = quat_angle(matrix_to_quat(R), matrix_to_quat(P.goal_R))
+    return OptimizeResult(q=q, dt=choose_dt(q, P.robot.limits), position_error=np.linalg.norm(ep, axis=1),
+                          rotation_error=rot, cost=f, collision=coll, iterations=iters, finite=finite)
+
+
+def _two_loop(g: np.ndarray, S: np.ndarray, Y: np.ndarray, rho: np.ndarray, head: np.ndarray,
+              H0: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Batched L-BFGS two-loop recursion: ``H g`` for ``g (B, n)`` with histories ``S, Y (B, m, n)``,
+    ``rho (B, m)`` (0 = empty slot), ``head (B,)`` the next slot (newest = head - 1) and the initial
+    metric ``H0 (K, K)`` acting on the time axis of ``shape = (K, 7)``, scaled by sᵀy / yᵀH0y."""
+    B, m, _ = S.shape
+    order = (head[:, None] - 1 - np.arange(m)[None]) % m  # newest first
+    rows = np.arange(B)[:, None]
+    S, Y, rho = S[rows, order], Y[rows, order], rho[rows, order]
+    q = g.copy()
+    alpha = np.zeros((B, m))
+    for i in range(m):
+        alpha[:, i] = rho[:, i] * _dot(S[:, i], q)
+        q -= alpha[:, i, None] * Y[:, i]
+    def h0(v):
+        return (H0 @ v.reshape(B, *shape)).reshape(B, -1)
+
+    yHy = _dot(Y[:, 0], h0(Y[:, 0]))
+    r = h0(q)
+    # no history: the preconditioned gradient, its largest component scaled by max_step in the caller
+    gamma = np.where(rho[:, 0] > 0, 1.0 / np.maximum(rho[:, 0] * yHy, 1e-300),
+                     1.0 / np.maximum(np.abs(r).max(1), 1e-300))
+    r *= gamma[:, None]
+    for i in range(m - 1, -1, -1):
+        beta = rho[:, i] * _dot(Y[:, i], r)
+        r += (alpha[:, i] - beta)[:, None] * S[:, i]
+    return r
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of ``(B, n)`` arrays -> ``(B,)``."""
+    return (a[:, None, :] @ b[:, :, None])[:, 0, 0]

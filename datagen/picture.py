@@ -1,0 +1,118 @@
+"""A picture of a problem a person can read: the scene, the robot at start and goal, the goal frame.
+
+Two panels of the same 3-D content — a perspective view and an orthographic top view — drawn with
+matplotlib's Agg canvas (no display, no pyplot state). Obstacles are grey, target regions dashed,
+the robot's collision hulls blue at the start and orange at the goal, the goal frame RGB = xyz.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from datagen.robot import Robot, default_robot
+from datagen.scene import Scene
+from datagen.transforms import pose_to_matrix, quat_to_matrix
+from datagen.types import Problem
+
+START_COLOUR = "#1f77b4"
+GOAL_COLOUR = "#ff7f0e"
+EXTRA_COLOUR = "#2ca02c"
+OBSTACLE_COLOUR = "#9a9a9a"
+AXIS_LENGTH = 0.1  # m, goal frame axes
+VIEWS = (("perspective", 30.0, -125.0, "persp"), ("top", 90.0, -90.0, "ortho"))
+
+
+def _primitive_meshes(scene: Scene):
+    import trimesh
+
+    from datagen.transforms import make_transform
+
+    for c in scene.cuboids():
+        yield trimesh.creation.box(c.dims, make_transform(quat_to_matrix(c.quat), c.center))
+    for c in scene.cylinders():
+        yield trimesh.creation.cylinder(c.radius, c.height, sections=24,
+                                        transform=make_transform(quat_to_matrix(c.quat), c.center))
+
+
+def _robot_triangles(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """Collision hulls of the robot at ``q (7,)`` as triangles ``(F, 3, 3)`` in the base frame."""
+    frames = robot.fk(q)
+    tris = []
+    for i, mesh in robot.collision_meshes.items():
+        hull = mesh.convex_hull
+        v = np.asarray(hull.vertices) @ frames[i, :3, :3].T + frames[i, :3, 3]
+        tris.append(v[hull.faces])
+    return np.concatenate(tris)
+
+
+def _region_edges(scene: Scene) -> list[np.ndarray]:
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    edges = [(a, b) for a in range(8) for b in range(a + 1, 8) if np.sum(signs[a] != signs[b]) == 1]
+    out = []
+    for r in scene.targets:
+        corners = (0.5 * signs * r.dims) @ quat_to_matrix(r.quat).T + r.center
+        out += [corners[[a, b]] for a, b in edges]
+    return out
+
+
+def draw_problem(scene: Scene, problem: Problem, path, robot: Robot | None = None,
+                 extra: np.ndarray | None = None) -> None:
+    """Write a PNG of ``problem`` in ``scene`` to ``path``.
+
+    ``extra (T, 7)``: optional configurations (e.g. a trajectory) drawn as a green end-effector
+    path with faint robot ghosts at a few of them.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+
+    robot = robot or default_robot()
+    if extra is not None:
+        extra = np.asarray(extra, float)
+        if extra.ndim != 2 or extra.shape[1] != 7:
+            raise ValueError(f"extra must be configurations of shape (T, 7), got {extra.shape}")
+    obstacle_tris = [m.vertices[m.faces] for m in _primitive_meshes(scene)]
+    obstacle_tris = np.concatenate(obstacle_tris) if obstacle_tris else np.zeros((0, 3, 3))
+    start_tris, goal_tris = _robot_triangles(robot, problem.start_q), _robot_triangles(robot, problem.goal_q)
+    ghosts = [] if extra is None else [_robot_triangles(robot, q) for q in extra[1:-1:max(1, len(extra) // 4)]]
+    T_goal = pose_to_matrix(problem.goal_pose)
+
+    everything = np.concatenate([obstacle_tris.reshape(-1, 3), start_tris.reshape(-1, 3), goal_tris.reshape(-1, 3)])
+    lo, hi = everything.min(0) - 0.05, everything.max(0) + 0.05
+
+    fig = Figure(figsize=(13, 6.5), dpi=110)
+    FigureCanvasAgg(fig)
+    for k, (name, elev, azim, proj) in enumerate(VIEWS):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        ax.set_proj_type(proj)
+        ax.view_init(elev=elev, azim=azim)
+        if len(obstacle_tris):
+            ax.add_collection3d(Poly3DCollection(obstacle_tris, facecolor=OBSTACLE_COLOUR, edgecolor="none",
+                                                 alpha=0.35))
+        for tris in ghosts:
+            ax.add_collection3d(Poly3DCollection(tris, facecolor=EXTRA_COLOUR, edgecolor="none", alpha=0.08))
+        for tris, colour in ((start_tris, START_COLOUR), (goal_tris, GOAL_COLOUR)):
+            ax.add_collection3d(Poly3DCollection(tris, facecolor=colour, edgecolor="none", alpha=0.55))
+        ax.add_collection3d(Line3DCollection(_region_edges(scene), colors="k", linestyles="dashed",
+                                             linewidths=0.5, alpha=0.5))
+        for axis, colour in zip(range(3), ("r", "g", "b")):
+            tip = T_goal[:3, 3] + AXIS_LENGTH * T_goal[:3, axis]
+            ax.plot(*np.stack([T_goal[:3, 3], tip]).T, color=colour, linewidth=2.5)
+        if extra is not None:
+            ee = robot.ee_pose(extra)[:, :3]
+            ax.plot(*ee.T, color=EXTRA_COLOUR, linewidth=1.5)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(hi - lo)  # metres the same length along every axis
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        if proj == "ortho":
+            ax.set_zticks([])
+        else:
+            ax.set_zlabel("z [m]")
+        ax.set_title(name)
+    fig.suptitle(f"{scene.kind} · scene {problem.scene} · {problem.origin} problem   "
+                 f"(start blue, goal orange, goal frame RGB = xyz)")
+    fig.tight_layout()
+    fig.savefig(path)

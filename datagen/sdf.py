@@ -1,0 +1,169 @@
+"""Analytic signed distance to a scene's cuboids and cylinders, and the ``WorldSDF`` protocol.
+
+Distances are exact (Euclidean) outside every primitive; inside, each primitive gives the exact
+depth to its own surface, and the scene's value is the minimum over primitives (the union). The
+point kernels are numba functions so the planning checker's fused kernel calls them directly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numba
+import numpy as np
+
+from datagen.scene import Scene
+from datagen.transforms import quat_to_matrix
+
+BOX, CYLINDER = 0, 1
+
+
+@runtime_checkable
+class WorldSDF(Protocol):
+    """Anything that answers signed distances: ``sdf(points (N, 3)) -> (d (N,), grad (N, 3))``,
+    metres, negative inside, ``grad`` the unit gradient of ``d``. An ESDF from depth is one."""
+
+    def sdf(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@dataclass(frozen=True)
+class Primitives:
+    """A scene packed for the kernels; ``n`` primitives.
+
+    ``kind (n,)`` BOX or CYLINDER; ``center (n, 3)``; ``rot (n, 3, 3)`` primitive-to-base rotation;
+    ``half (n, 3)`` half extents for boxes, ``(radius, half height, 0)`` for cylinders;
+    ``bound (n,)`` radius of a ball about ``center`` containing the primitive (broad phase).
+    """
+
+    kind: np.ndarray
+    center: np.ndarray
+    rot: np.ndarray
+    half: np.ndarray
+    bound: np.ndarray
+
+    @staticmethod
+    def of(scene: Scene) -> Primitives:
+        if not isinstance(scene, Scene):
+            raise TypeError(f"expected a datagen.scene.Scene, got {type(scene).__name__}")
+        half = np.concatenate([0.5 * scene.cuboid_dims.reshape(-1, 3),
+                               np.stack([scene.cylinder_radii, 0.5 * scene.cylinder_heights,
+                                         np.zeros(scene.n_cylinders)], -1).reshape(-1, 3)])
+        center = np.concatenate([scene.cuboid_centers, scene.cylinder_centers]).reshape(-1, 3)
+        quats = np.concatenate([scene.cuboid_quats, scene.cylinder_quats]).reshape(-1, 4)
+        for name, arr in (("centres", center), ("sizes", half), ("quaternions", quats)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"scene primitive {name} must be finite")
+        if np.any(half < 0):
+            raise ValueError("scene primitive sizes must be non-negative")
+        kind = np.array([BOX] * scene.n_cuboids + [CYLINDER] * scene.n_cylinders, dtype=np.int64)
+        bound = np.linalg.norm(half, axis=1)  # (r, h/2, 0) for cylinders: also the corner distance
+        rot = quat_to_matrix(quats).reshape(-1, 3, 3)
+        return Primitives(kind, np.ascontiguousarray(center), np.ascontiguousarray(rot),
+                          np.ascontiguousarray(half), np.ascontiguousarray(bound))
+
+
+@numba.njit(cache=True, inline="always")
+def _sign(x):
+    return 1.0 if x >= 0.0 else -1.0
+
+
+@numba.njit(cache=True)
+def primitive_point_sdf(kind, c, R, h, x, y, z):
+    """Signed distance of point (x, y, z) to one primitive and its unit gradient (d, gx, gy, gz)."""
+    dx, dy, dz = x - c[0], y - c[1], z - c[2]
+    # local coordinates: R^T (p - c)
+    px = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
+    py = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
+    pz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
+    if kind == BOX:
+        qx, qy, qz = abs(px) - h[0], abs(py) - h[1], abs(pz) - h[2]
+        if qx > 0.0 or qy > 0.0 or qz > 0.0:
+            ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+            d = np.sqrt(ox * ox + oy * oy + oz * oz)
+            lx, ly, lz = _sign(px) * ox / d, _sign(py) * oy / d, _sign(pz) * oz / d
+        else:
+            lx = ly = lz = 0.0
+            if qx >= qy and qx >= qz:
+                d, lx = qx, _sign(px)
+            elif qy >= qz:
+                d, ly = qy, _sign(py)
+            else:
+                d, lz = qz, _sign(pz)
+    else:
+        rho = np.sqrt(px * px + py * py)
+        if rho > 1e-12:
+            ux, uy = px / rho, py / rho
+        else:  # on the axis every radial direction is steepest; pick one
+            ux, uy = 1.0, 0.0
+        a, b = rho - h[0], abs(pz) - h[1]
+        if a > 0.0 or b > 0.0:
+            oa, ob = max(a, 0.0), max(b, 0.0)
+            d = np.sqrt(oa * oa + ob * ob)
+            lx, ly, lz = ux * oa / d, uy * oa / d, _sign(pz) * ob / d
+        elif a >= b:
+            d, lx, ly, lz = a, ux, uy, 0.0
+        else:
+            d, lx, ly, lz = b, 0.0, 0.0, _sign(pz)
+    gx = R[0, 0] * lx + R[0, 1] * ly + R[0, 2] * lz
+    gy = R[1, 0] * lx + R[1, 1] * ly + R[1, 2] * lz
+    gz = R[2, 0] * lx + R[2, 1] * ly + R[2, 2] * lz
+    return d, gx, gy, gz
+
+
+@numba.njit(cache=True)
+def scene_point_sdf(kind, center, rot, half, bound, x, y, z, cutoff):
+    """Union SDF at (x, y, z) over the primitives -> (d, gx, gy, gz).
+
+    Primitives whose bounding ball lies ``>= cutoff`` away (or farther than the best so far) are
+    skipped; if none is nearer than ``cutoff``, returns ``(cutoff, 0, 0, 0)``.
+    """
+    best, bx, by, bz = cutoff, 0.0, 0.0, 0.0
+    for k in range(len(kind)):
+        ex, ey, ez = x - center[k, 0], y - center[k, 1], z - center[k, 2]
+        if np.sqrt(ex * ex + ey * ey + ez * ez) - bound[k] >= best:
+            continue  # the primitive's distance is at least this
+        d, gx, gy, gz = primitive_point_sdf(kind[k], center[k], rot[k], half[k], x, y, z)
+        if d < best:
+            best, bx, by, bz = d, gx, gy, gz
+    return best, bx, by, bz
+
+
+@numba.njit(cache=True)
+def _points_sdf(kind, center, rot, half, bound, points):
+    n = points.shape[0]
+    d = np.empty(n)
+    g = np.zeros((n, 3))
+    for i in range(n):
+        d[i], g[i, 0], g[i, 1], g[i, 2] = scene_point_sdf(kind, center, rot, half, bound,
+                                                          points[i, 0], points[i, 1], points[i, 2], np.inf)
+    return d, g
+
+
+def check_points(points: np.ndarray) -> np.ndarray:
+    """Validate ``(N, 3)`` finite points; returns them as contiguous float64."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"expected points of shape (N, 3), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("points contain NaN or inf")
+    return np.ascontiguousarray(p)
+
+
+def primitive_sdf(scene: Scene | Primitives, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance of ``points (N, 3)`` to the scene's primitives -> ``d (N,)``, ``grad (N, 3)``.
+
+    A scene without primitives gives ``d = inf`` and ``grad = 0``.
+    """
+    prims = scene if isinstance(scene, Primitives) else Primitives.of(scene)
+    return _points_sdf(prims.kind, prims.center, prims.rot, prims.half, prims.bound, check_points(points))
+
+
+class SceneSDF:
+    """:class:`WorldSDF` of a scene's primitives (the analytic field behind the generic interface)."""
+
+    def __init__(self, scene: Scene):
+        self.primitives = Primitives.of(scene)
+
+    def sdf(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return primitive_sdf(self.primitives, points)

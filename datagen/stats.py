@@ -1,0 +1,67 @@
+"""Summaries of generated scenes and problems, per scene family (pure: numbers in, a table out).
+
+``summarize`` returns ``{kind: row}`` with one flat row per family plus ``"all"``; every row has
+the same keys (see ``columns``), so a caller prints it as a table without knowing the families.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from datagen.problems import DROP_REASONS
+from datagen.scene import Scene
+from datagen.types import ORIGINS, Problem
+
+
+def columns() -> list[str]:
+    """Row keys of :func:`summarize`, in display order."""
+    cols = ["scenes"]
+    for name in ("cuboids", "cylinders", "targets"):
+        cols += [f"{name}_min", f"{name}_mean", f"{name}_max"]
+    cols += [f"extent_{a}_mean" for a in "xyz"] + ["problems"] + [f"origin_{o}" for o in ORIGINS]
+    return cols + [f"drop_{r}" for r in DROP_REASONS]
+
+
+def summarize(scenes: Mapping[int, Scene] | Sequence[Scene], problems: Sequence[Problem] = (),
+              drops: Mapping[int, Mapping[str, int]] | None = None) -> dict[str, dict[str, float]]:
+    """Per-family table of obstacle counts, extents, problems by origin and drops by reason.
+
+    ``scenes`` by scene index (a sequence is indexed from 0); ``problems`` refer to them through
+    ``Problem.scene``; ``drops`` maps a scene index to its ``make_problems`` drop counts.
+    Extents are the mean size [m] of the scenes' axis-aligned bounds.
+    """
+    scenes = dict(enumerate(scenes)) if not isinstance(scenes, Mapping) else dict(scenes)
+    kinds = sorted({s.kind for s in scenes.values()})
+    groups = {k: [i for i, s in scenes.items() if s.kind == k] for k in kinds}
+    groups["all"] = list(scenes)
+    by_scene = Counter()
+    origin_of = {}
+    for p in problems:
+        if p.scene not in scenes:
+            raise ValueError(f"problem refers to scene {p.scene}, which is not among the {len(scenes)} scenes given")
+        by_scene[p.scene] += 1
+        origin_of.setdefault(p.scene, Counter())[p.origin] += 1
+    drops = drops or {}
+    table = {}
+    for kind, idx in groups.items():
+        row: dict[str, float] = {"scenes": len(idx)}
+        counts = {"cuboids": [scenes[i].n_cuboids for i in idx], "cylinders": [scenes[i].n_cylinders for i in idx],
+                  "targets": [len(scenes[i].targets) for i in idx]}
+        for name, values in counts.items():
+            v = np.asarray(values, float)
+            row[f"{name}_min"] = float(v.min()) if len(v) else 0.0
+            row[f"{name}_mean"] = float(v.mean()) if len(v) else 0.0
+            row[f"{name}_max"] = float(v.max()) if len(v) else 0.0
+        sizes = np.array([np.subtract(*scenes[i].bounds()[::-1]) for i in idx]).reshape(-1, 3)
+        for a, axis in zip(range(3), "xyz"):
+            row[f"extent_{axis}_mean"] = float(sizes[:, a].mean()) if len(sizes) else 0.0
+        row["problems"] = sum(by_scene[i] for i in idx)
+        for o in ORIGINS:
+            row[f"origin_{o}"] = sum(origin_of.get(i, Counter())[o] for i in idx)
+        for r in DROP_REASONS:
+            row[f"drop_{r}"] = sum(drops.get(i, {}).get(r, 0) for i in idx)
+        table[kind] = row
+    return table

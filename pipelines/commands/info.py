@@ -1,0 +1,61 @@
+"""``seeder-data info``: what a dataset holds."""
+
+from __future__ import annotations
+
+import typer
+
+
+def dataset_info(ds) -> dict:
+    """Counts per family and split, graph-planner share, bytes per problem (pure over the store)."""
+    import numpy as np
+
+    from datagen.dataset import SPLITS
+    from datagen.scene import KINDS
+    from pipelines.execution import store_bytes
+
+    cols = ds.scene_columns()
+    pk = cols["kind"][ds.problem_scene]
+    ps = cols["split"][ds.problem_scene]
+    graph = ds["problems/graph_planner"][...]
+    size = store_bytes(ds.path)
+    table = {kind: {split: int(np.sum((pk == k) & (ps == s))) for s, split in enumerate(SPLITS)}
+             for k, kind in enumerate(KINDS)}
+    scenes = {kind: {split: int(np.sum((cols["kind"] == k) & (cols["split"] == s))) for s, split in
+                     enumerate(SPLITS)} for k, kind in enumerate(KINDS)}
+    return {"scenes": ds.n_scenes, "problems": ds.n_problems, "views": ds.n_views,
+            "problems_per_kind_split": table, "scenes_per_kind_split": scenes,
+            "graph_planner_share": float(graph.mean()) if len(graph) else 0.0,
+            "problems_without_view": int(np.sum(ds.problem_views.max(axis=1) < 0)),
+            "bytes": size, "bytes_per_problem": size / max(ds.n_problems, 1),
+            "unsolved": ds.attrs.get("counts", {}).get("unsolved", {}),
+            "render_backend": ds.attrs.get("render_backend")}
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def info(path: str = typer.Argument(..., help="dataset store"),
+             as_json: bool = typer.Option(False, "--json", help="print JSON")):
+        """Counts per family and split, share with graph-planner labels, bytes per problem.
+
+        Example: seeder-data info data/dataset.zarr
+        """
+        import json
+
+        from datagen.dataset import SPLITS, open_dataset
+        from pipelines.execution import cli_errors
+
+        with cli_errors():
+            d = dataset_info(open_dataset(path))
+        if as_json:
+            typer.echo(json.dumps(d, indent=1))
+            return
+        typer.echo(f"{path}: {d['scenes']} scenes, {d['problems']} problems, {d['views']} views, "
+                   f"{d['bytes'] / 1e6:.1f} MB ({d['bytes_per_problem'] / 1e3:.1f} kB per problem), "
+                   f"render backend {d['render_backend']}")
+        typer.echo(f"{'problems (scenes)':<16}" + "".join(f"{s:>12}" for s in SPLITS))
+        for kind, row in d["problems_per_kind_split"].items():
+            typer.echo(f"{kind:<16}" + "".join(f"{row[s]:>7} ({d['scenes_per_kind_split'][kind][s]:>2})"
+                                              for s in SPLITS))
+        typer.echo(f"graph-planner labels: {100 * d['graph_planner_share']:.1f} %; "
+                   f"problems without a view: {d['problems_without_view']}; unsolved (left out): "
+                   + (", ".join(f"{k} {v}" for k, v in d["unsolved"].items()) or "none"))

@@ -1,0 +1,31 @@
+"""``seeder-data scenes``: the first stage alone, into a work folder."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def scenes(
+        count: int = typer.Option(None, "--count", help="number of scenes"),
+        kinds: str = typer.Option(None, "--kinds", help="comma-separated families, e.g. cubby,tabletop"),
+        seed: int = typer.Option(None, "--seed", help="root seed"),
+        out: str = typer.Option(..., "--out", "--work", help="work folder"),
+        workers: int = typer.Option(None, "--workers"),
+        scheduler: str = typer.Option(None, "--scheduler"),
+    ):
+        """Generate scenes (batches of .npz) into a work folder.
+
+        Example: seeder-data scenes --count 8 --kinds cubby,tabletop --seed 0 --out data/work
+        """
+        from pipelines.execution import check_writable, cli_errors, run_stages
+
+        with cli_errors():
+            from pipelines.config import work_config
+
+            check_writable(out)
+            cfg = work_config(out, **{"scenes.count": count, "scenes.kinds": kinds, "seed": seed,
+                                      "workers": workers, "scheduler": scheduler})
+            run_stages(cfg, ("scenes",))
+            typer.echo(f"{cfg.scenes.count} scenes in {out}/scenes")

@@ -1,0 +1,26 @@
+"""``seeder-data solve``: the solve stage alone, over a work folder made by the earlier stages."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def solve(
+        work: str = typer.Option(..., "--work", help="work folder (made by seeder-data scenes)"),
+        workers: int = typer.Option(None, "--workers"),
+        scheduler: str = typer.Option(None, "--scheduler"),
+    ):
+        """Solve every problem with the expert (optimizer, BIT* fallback), accepted by ground truth.
+
+        Example: seeder-data solve --work data/work
+        """
+        from pipelines.config import work_config
+        from pipelines.execution import cli_errors, run_stages
+
+        with cli_errors():
+            cfg = work_config(work, **{"workers": workers, "scheduler": scheduler})
+            reports = run_stages(cfg, ("solve",))
+            for why in reports[0].recomputed:
+                typer.echo(f"recomputed solve {why}")

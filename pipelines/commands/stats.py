@@ -1,0 +1,44 @@
+"""``seeder-data stats``: per family, obstacle counts, extents, problems by origin, drop reasons."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def stats(path: str = typer.Argument(..., help="work folder or dataset store (.zarr)"),
+              as_json: bool = typer.Option(False, "--json", help="print JSON")):
+        """Summarise scenes and problems per family. A work folder has every sampled problem and the
+        drops per scene; a dataset has the solved problems (drops only as totals).
+
+        Example: seeder-data stats data/dataset.work
+        """
+        import json
+        import os
+
+        from datagen.stats import columns, summarize
+        from pipelines.execution import cli_errors
+
+        with cli_errors():
+            if os.path.isfile(os.path.join(path, "config.yaml")):
+                from pipelines.config import work_config
+                from pipelines.stages import work_contents
+
+                scenes, problems, drops = work_contents(work_config(path))
+                if not scenes:
+                    raise FileNotFoundError(f"{path}: no finished scene batches")
+                table = summarize(scenes, problems, drops)
+            else:
+                from datagen.dataset import open_dataset
+
+                ds = open_dataset(path)
+                table = summarize([ds.scene(i) for i in range(ds.n_scenes)],
+                                  [ds.problem(j) for j in range(ds.n_problems)])
+        if as_json:
+            typer.echo(json.dumps(table, indent=1))
+            return
+        kinds = list(table)
+        typer.echo(f"{'':<22}" + "".join(f"{k:>14}" for k in kinds))
+        for col in columns():
+            typer.echo(f"{col:<22}" + "".join(f"{table[k][col]:>14.3g}" for k in kinds))

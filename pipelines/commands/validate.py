@@ -1,0 +1,38 @@
+"""``seeder-data validate``: is a store a valid dataset? Exit 0 only if it is."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def validate(
+        path: str = typer.Argument(..., help="dataset store"),
+        full: bool = typer.Option(False, "--full", help="re-check every trajectory and view, not a sample"),
+        sample: int = typer.Option(64, "--sample", help="problems re-checked by ground truth and re-rendering"),
+        seed: int = typer.Option(0, "--seed", help="seed of the sample"),
+    ):
+        """Check schema, shapes, dtypes, NaN, limits; re-check trajectories with ground truth and goal
+        visibility by re-rendering (a sample, or all with --full).
+
+        Example: seeder-data validate data/dataset.zarr --full
+        """
+        import numpy as np
+
+        from datagen.dataset import open_dataset
+        from pipelines.checks import validate as check_all
+        from pipelines.execution import cli_errors
+
+        with cli_errors():
+            ds = open_dataset(path)
+            errors = check_all(ds, np.random.default_rng(seed), sample=None if full else sample,
+                               tol=ds.attrs.get("config", {}).get("render", {}).get("tol", 0.01))
+        for e in errors:
+            typer.echo(e, err=True)
+        if errors:
+            typer.echo(f"invalid: {len(errors)} problem(s) in {path}", err=True)
+            raise typer.Exit(1)
+        what = "all" if full else f"a sample of {min(sample, ds.n_problems)}"
+        typer.echo(f"valid: {ds.n_scenes} scenes, {ds.n_problems} problems, {ds.n_views} views "
+                   f"({what} re-checked by ground truth and re-rendering)")

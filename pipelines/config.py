@@ -1,0 +1,251 @@
+"""The pipeline's configuration: typed, frozen dataclasses with defaults, loadable from YAML.
+
+Loading is strict — an unknown key, a wrong type or a value out of range is a :class:`ConfigError`
+with a one-line message naming the key — because a silently ignored typo costs a cluster-day.
+``stage_fingerprint`` hashes what a stage's output depends on, so a work folder made with other
+settings is recomputed rather than reused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+
+from datagen.scene import KINDS
+
+
+class ConfigError(ValueError):
+    """A configuration that does not parse or does not make sense (one-line message)."""
+
+
+@dataclass(frozen=True)
+class ScenesConfig:
+    """``count`` scenes; scene i has kind ``kinds[i % len(kinds)]``; ``batch_size`` scenes per batch."""
+
+    count: int = 32
+    kinds: tuple[str, ...] = KINDS
+    batch_size: int = 2
+
+
+@dataclass(frozen=True)
+class ProblemsConfig:
+    """The paper's augmentation: 3N problems per scene (``n`` = N)."""
+
+    n: int = 5
+
+
+@dataclass(frozen=True)
+class SolveConfig:
+    """``expert``: overrides of ``datagen.expert.ExpertConfig`` fields; ``use_graph``: BIT* fallback;
+    ``isolate``: solve in a child process so a native crash loses one problem, not the batch."""
+
+    expert: dict = field(default_factory=dict)
+    use_graph: bool = True
+    isolate: bool = True
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Depth views: ``resolution`` pixels square, up to ``max_views`` kept per scene, visibility ``tol`` [m]."""
+
+    resolution: int = 256
+    max_views: int = 4
+    tol: float = 0.01
+
+
+@dataclass(frozen=True)
+class PackConfig:
+    """zarr layout: rows per inner chunk / shard for scenes and problems, and for views; zstd level."""
+
+    chunk_rows: int = 256
+    shard_rows: int = 4096
+    view_chunk_rows: int = 4
+    view_shard_rows: int = 64
+    clevel: int = 3
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything ``seeder-data run`` needs. ``work`` defaults to ``<out without .zarr>.work``;
+    ``scheduler``: None = a local dask cluster of ``workers`` processes, ``tcp://host:port`` = that
+    cluster, ``inline`` = this process (debugging)."""
+
+    seed: int = 0
+    out: str = "data/dataset.zarr"
+    work: str | None = None
+    workers: int = 2
+    scheduler: str | None = None
+    scenes: ScenesConfig = field(default_factory=ScenesConfig)
+    problems: ProblemsConfig = field(default_factory=ProblemsConfig)
+    solve: SolveConfig = field(default_factory=SolveConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    pack: PackConfig = field(default_factory=PackConfig)
+
+    @property
+    def work_dir(self) -> str:
+        if self.work:
+            return self.work
+        base = self.out[:-5] if self.out.endswith(".zarr") else self.out
+        return base + ".work"
+
+
+# Settings that say how to run, not what to make: excluded from fingerprints.
+EXECUTION_KEYS = ("out", "work", "workers", "scheduler")
+STAGE_SECTIONS = {"scenes": ("scenes",), "problems": ("scenes", "problems"),
+                  "solve": ("scenes", "problems", "solve"), "render": ("scenes", "problems", "solve", "render")}
+
+
+def _check(cfg: RunConfig) -> RunConfig:
+    def need(ok: bool, msg: str):
+        if not ok:
+            raise ConfigError(msg)
+
+    need(cfg.scenes.count >= 1, f"scenes.count must be >= 1, got {cfg.scenes.count}")
+    need(cfg.scenes.batch_size >= 1, f"scenes.batch_size must be >= 1, got {cfg.scenes.batch_size}")
+    need(len(cfg.scenes.kinds) >= 1, "scenes.kinds is empty")
+    bad = [k for k in cfg.scenes.kinds if k not in KINDS]
+    need(not bad, f"unknown scene kind(s) {', '.join(bad)}; expected some of {', '.join(KINDS)}")
+    need(cfg.problems.n >= 1, f"problems.n must be >= 1, got {cfg.problems.n}")
+    need(cfg.workers >= 1, f"workers must be >= 1, got {cfg.workers}")
+    need(cfg.seed >= 0, f"seed must be >= 0, got {cfg.seed}")
+    need(16 <= cfg.render.resolution <= 4096, f"render.resolution must be in [16, 4096], got {cfg.render.resolution}")
+    need(1 <= cfg.render.max_views <= 12, f"render.max_views must be in [1, 12], got {cfg.render.max_views}")
+    need(cfg.render.tol >= 0, f"render.tol must be >= 0, got {cfg.render.tol}")
+    p = cfg.pack
+    for name in ("chunk_rows", "shard_rows", "view_chunk_rows", "view_shard_rows"):
+        need(getattr(p, name) >= 1, f"pack.{name} must be >= 1, got {getattr(p, name)}")
+    need(p.shard_rows % p.chunk_rows == 0, "pack.shard_rows must be a multiple of pack.chunk_rows")
+    need(p.view_shard_rows % p.view_chunk_rows == 0, "pack.view_shard_rows must be a multiple of view_chunk_rows")
+    need(1 <= p.clevel <= 9, f"pack.clevel must be in [1, 9], got {p.clevel}")
+    sched = cfg.scheduler
+    need(sched in (None, "inline") or sched.startswith("tcp://"),
+         f"scheduler must be tcp://host:port or inline, got {sched!r}")
+    expert_config(cfg)  # unknown or mistyped expert keys fail here, before any work starts
+    return cfg
+
+
+def expert_config(cfg: RunConfig):
+    """``datagen.expert.ExpertConfig`` with the overrides of ``solve.expert`` (nested sections allowed)."""
+    from datagen.expert import ExpertConfig
+
+    return _build(ExpertConfig, cfg.solve.expert, "solve.expert.")
+
+
+def _coerce(value, tp, key: str):
+    """``value`` (parsed YAML) as type ``tp`` or a ConfigError naming ``key``."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        return _coerce(value, next(a for a in args if a is not type(None)), key)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a mapping, got {type(value).__name__}")
+        return _build(tp, value, key + ".")
+    if origin is tuple:
+        elem = typing.get_args(tp)[0]
+        if isinstance(value, str) and elem is str:
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key} must be a list, got {value!r}")
+        return tuple(_coerce(v, elem, f"{key}[{i}]") for i, v in enumerate(value))
+    if tp is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key} must be a mapping, got {value!r}")
+        return dict(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key} must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported type {tp}")
+
+
+def _build(cls, data: dict, prefix: str = ""):
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for k in data:
+        if k not in names:
+            raise ConfigError(f"unknown key {prefix}{k} (known: {', '.join(names)})")
+    return cls(**{k: _coerce(v, hints[k], prefix + k) for k, v in data.items()})
+
+
+def from_dict(data: dict) -> RunConfig:
+    """A checked RunConfig from nested plain data (as YAML gives)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"a config must be a mapping at the top level, got {type(data).__name__}")
+    return _check(_build(RunConfig, data))
+
+
+def load_config(path: str) -> RunConfig:
+    """Parse and check a YAML file."""
+    import yaml
+
+    if not os.path.isfile(path):
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        with open(path) as fh:
+            data = yaml.safe_load(fh)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"{path} is not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+    return from_dict(data or {})
+
+
+def to_dict(cfg) -> dict:
+    """Plain nested data (JSON/YAML-safe; tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def override(cfg: RunConfig, **changes) -> RunConfig:
+    """``cfg`` with dotted keys replaced (``override(cfg, **{"scenes.count": 4})``); None = keep; checked."""
+    data = to_dict(cfg)
+    for key, value in changes.items():
+        if value is None:
+            continue
+        *path, last = key.split(".")
+        node = data
+        for p in path:
+            node = node[p]
+        node[last] = list(value) if isinstance(value, tuple) else value
+    return from_dict(data)
+
+
+def save_config(cfg: RunConfig, path: str) -> None:
+    import yaml
+
+    with open(path, "w") as fh:
+        yaml.safe_dump(to_dict(cfg), fh, sort_keys=False)
+
+
+def stage_fingerprint(cfg: RunConfig, stage: str) -> str:
+    """Hash of the settings ``stage``'s outputs depend on (seed + its and earlier stages' sections)."""
+    data = to_dict(cfg)
+    relevant = {"seed": data["seed"], **{s: data[s] for s in STAGE_SECTIONS[stage]}}
+    relevant["scenes"].pop("count")  # a batch's scene range is hashed with it; a longer run reuses batches
+    return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def work_config(work: str, **changes) -> RunConfig:
+    """The config saved in work folder ``work`` (defaults if none yet) with ``changes`` applied."""
+    path = os.path.join(work, "config.yaml")
+    cfg = load_config(path) if os.path.exists(path) else RunConfig()
+    return override(cfg, work=work, **changes)

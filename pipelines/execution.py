@@ -1,0 +1,212 @@
+"""Running stages: batches on dask (a local cluster or any ``tcp://`` scheduler), progress, log.
+
+The driver decides which batches need work (missing, corrupt, or made with other settings), submits
+them as tasks, and shows a progress bar per stage. Workers write their batch files themselves, so
+the work folder must be on a filesystem every worker sees. The same code path serves a laptop's
+``LocalCluster`` and a real cluster; ``scheduler="inline"`` runs tasks in this process.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+from pipelines.config import RunConfig, save_config
+from pipelines.stages import STAGES, batch_status, n_batches, pack, run_batch
+
+log = logging.getLogger("seeder.pipeline")
+THREAD_ENV = {v: "1" for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                               "NUMBA_NUM_THREADS")}
+
+
+class PipelineError(RuntimeError):
+    """A stage that could not finish (one-line message; details in the log)."""
+
+
+@dataclass
+class StageReport:
+    stage: str
+    total: int
+    skipped: int = 0
+    recomputed: list[str] = field(default_factory=list)  # "batch N: why" for corrupt/stale outputs
+    seconds: float = 0.0
+
+
+class Executor:
+    """Submits ``run_batch`` tasks and yields their summaries as they finish."""
+
+    def __init__(self, workers: int, scheduler: str | None):
+        self.workers, self.scheduler = workers, scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")
+        self._stack = contextlib.ExitStack()
+        self.client = None
+
+    def __enter__(self) -> Executor:
+        if self.scheduler == "inline":
+            return self
+        import dask
+        from distributed import Client, LocalCluster
+
+        if self.scheduler:
+            self.client = self._stack.enter_context(Client(self.scheduler))
+        else:
+            # non-daemonic workers may start the solver's child process (stages: solve isolation);
+            # set for this process, so workers the nanny restarts later get it too
+            dask.config.set({"distributed.worker.daemon": False})
+            cluster = self._stack.enter_context(LocalCluster(
+                n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                env=THREAD_ENV, silence_logs=logging.ERROR))
+            self.client = self._stack.enter_context(Client(cluster))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stack.close()
+
+    def map(self, cfg: RunConfig, stage: str, batches: list[int]) -> Iterator[dict]:
+        if self.client is None:
+            for b in batches:
+                yield run_batch(cfg, stage, b)
+            return
+        from distributed import as_completed
+
+        futures = [self.client.submit(run_batch, cfg, stage, b, pure=False, retries=1,
+                                      key=f"{stage}-{b}-{time.monotonic_ns()}") for b in batches]
+        try:
+            for fut in as_completed(futures):
+                if fut.status == "error":
+                    raise PipelineError(f"{stage} batch failed: {fut.exception()!r}")
+                yield fut.result()
+        finally:
+            for f in futures:
+                f.cancel()
+
+
+def setup_log(work: str) -> str:
+    """Log the pipeline to ``<work>/pipeline.log`` (appending); returns its path."""
+    os.makedirs(work, exist_ok=True)
+    path = os.path.join(work, "pipeline.log")
+    logger = logging.getLogger("seeder")
+    if not any(isinstance(h, logging.FileHandler) and h.baseFilename == os.path.abspath(path)
+               for h in logger.handlers):
+        handler = logging.FileHandler(path)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    return path
+
+
+def run_stage(executor: Executor, cfg: RunConfig, stage: str, progress=None) -> StageReport:
+    """Bring every batch of ``stage`` up to date; skips the valid ones, reports the recomputed."""
+    B = n_batches(cfg)
+    rep = StageReport(stage, B)
+    todo = []
+    for b in range(B):
+        status = batch_status(cfg, stage, b)
+        if status == "ok":
+            rep.skipped += 1
+            continue
+        if status != "missing":
+            rep.recomputed.append(f"batch {b}: {status}")
+            log.warning("%s batch %d: %s; recomputing", stage, b, status)
+        todo.append(b)
+    task = progress.add_task(stage, total=B, completed=rep.skipped) if progress is not None else None
+    t0 = time.perf_counter()
+    for summary in executor.map(cfg, stage, todo):
+        log.info("%s batch %d done in %.2f s %s", stage, summary["batch"], summary["seconds"],
+                 {k: v for k, v in summary.items() if k not in ("stage", "batch", "seconds")} or "")
+        if task is not None:
+            progress.advance(task)
+    rep.seconds = time.perf_counter() - t0
+    log.info("%s: %d batches computed, %d already done, %.1f s", stage, len(todo), rep.skipped, rep.seconds)
+    return rep
+
+
+def make_progress():
+    """A rich progress display: per stage batches done/total, rate, elapsed and ETA."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        ProgressColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+    from rich.text import Text
+
+    class Rate(ProgressColumn):
+        def render(self, task) -> Text:
+            return Text(f"{task.speed:.2f} batch/s" if task.speed else "- batch/s")
+
+    return Progress(TextColumn("{task.description:<9}"), BarColumn(), MofNCompleteColumn(), Rate(),
+                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+
+
+def run_stages(cfg: RunConfig, stages: tuple[str, ...] = STAGES, show_progress: bool = True) -> list[StageReport]:
+    """Run ``stages`` in order over the work folder of ``cfg`` (its effective config saved there)."""
+    work = cfg.work_dir
+    setup_log(work)
+    save_config(cfg, os.path.join(work, "config.yaml"))
+    log.info("run: stages %s, %d scenes in %d batches, seed %d, work %s", ",".join(stages),
+             cfg.scenes.count, n_batches(cfg), cfg.seed, work)
+    reports = []
+    progress = make_progress() if show_progress else None
+    with Executor(cfg.workers, cfg.scheduler) as ex, (progress or contextlib.nullcontext()):
+        for stage in stages:
+            reports.append(run_stage(ex, cfg, stage, progress))
+    return reports
+
+
+def run_pipeline(cfg: RunConfig, overwrite: bool = False, show_progress: bool = True) -> tuple[list, dict]:
+    """All stages, then pack into ``cfg.out``. Returns the stage reports and the dataset counts."""
+    if os.path.exists(cfg.out) and not overwrite:
+        raise FileExistsError(f"{cfg.out} exists; pass --overwrite to replace it")
+    reports = run_stages(cfg, STAGES, show_progress)
+    t0 = time.perf_counter()
+    counts = pack(cfg, overwrite=overwrite)
+    log.info("pack: %s in %.1f s -> %s", counts, time.perf_counter() - t0, cfg.out)
+    return reports, counts
+
+
+@contextlib.contextmanager
+def cli_errors():
+    """In a command: expected failures become ``error: <one line>`` on stderr and exit code 1."""
+    import typer
+
+    from datagen.dataset import DatasetError
+    from pipelines.config import ConfigError
+    from pipelines.stages import BatchInvalid
+
+    try:
+        yield
+    except (ConfigError, DatasetError, BatchInvalid, PipelineError, FileExistsError, FileNotFoundError,
+            PermissionError, NotADirectoryError, ValueError) as e:
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        typer.echo(f"error: {msg}", err=True)
+        raise typer.Exit(1) from None
+
+
+def check_writable(*paths: str) -> None:
+    """Create each folder (or a store's parent) and prove we can write there, else a one-line error."""
+    for path in paths:
+        if "://" in path and not path.startswith("file://"):
+            continue  # remote stores report their own errors
+        folder = path if not path.endswith(".zarr") else (os.path.dirname(os.path.abspath(path)))
+        try:
+            os.makedirs(folder, exist_ok=True)
+            probe = os.path.join(folder, f".write-test-{os.getpid()}")
+            with open(probe, "w"):
+                pass
+            os.remove(probe)
+        except OSError as e:
+            raise PermissionError(f"cannot write to {folder}: {e.strerror or e}") from None
+
+
+def store_bytes(path: str) -> int:
+    """Bytes on disk of a local store (0 for remote URLs)."""
+    if "://" in path:
+        return 0
+    return sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(path) for f in fs)

@@ -1,0 +1,208 @@
+"""Metric depth images of a scene's primitives with pybullet (DIRECT; EGL where it loads, else TinyRenderer).
+
+One pybullet client per renderer, reused across scenes: a scene is loaded as one compound visual
+body and replaced (``resetSimulation``) only when a different scene comes in. The robot is not drawn.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+
+import numpy as np
+
+from datagen.scene import Scene
+
+NEAR, FAR = 0.02, 5.0  # clip planes [m]; returns beyond FAR read as 0 (no return)
+CYLINDER_SECTIONS = 64  # tessellation of cylinders (pybullet's own GEOM_CYLINDER is coarser)
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level stdout (pybullet and its EGL plugin print banners there) for the block."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(os.devnull, "wb") as null:
+        os.dup2(null.fileno(), 1)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def projection_matrix(K: np.ndarray, width: int, height: int, near: float = NEAR, far: float = FAR) -> np.ndarray:
+    """OpenGL projection ``(4, 4)`` that renders OpenCV intrinsics ``K (3, 3)`` into a ``width × height`` image.
+
+    Pixel u's centre is NDC x = 2(u + 0.5)/W − 1, image row 0 is the top (NDC y = +1); the camera looks
+    along −z with y up. For ``K = intrinsics(H, fov)`` it equals ``computeProjectionMatrixFOV(fov, 1, near, far)``.
+    """
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    P = np.zeros((4, 4))
+    P[0, 0] = 2 * fx / width
+    P[0, 2] = 1 - 2 * (cx + 0.5) / width
+    P[1, 1] = 2 * fy / height
+    P[1, 2] = 2 * (cy + 0.5) / height - 1
+    P[2, 2] = -(far + near) / (far - near)
+    P[2, 3] = -2 * far * near / (far - near)
+    P[3, 2] = -1.0
+    return P
+
+
+def view_matrix(T_base_cam: np.ndarray) -> np.ndarray:
+    """OpenGL view matrix ``(4, 4)`` (base -> GL camera, which has y up and looks along −z) of an OpenCV camera."""
+    R, t = T_base_cam[:3, :3], T_base_cam[:3, 3]
+    T_cam_base = np.eye(4)
+    T_cam_base[:3, :3] = R.T
+    T_cam_base[:3, 3] = -R.T @ t
+    return np.diag([1.0, -1.0, -1.0, 1.0]) @ T_cam_base
+
+
+def buffer_to_depth(buf: np.ndarray, near: float = NEAR, far: float = FAR) -> np.ndarray:
+    """OpenGL depth buffer ``(H, W)`` in [0, 1] -> metric z-depth ``(H, W)`` float32 [m], 0 where nothing was hit."""
+    buf = np.asarray(buf, np.float64)
+    z = far * near / (far - (far - near) * buf)
+    return np.where(buf < 1.0, z, 0.0).astype(np.float32)
+
+
+def _scene_key(scene: Scene) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    for a in (scene.cuboid_centers, scene.cuboid_dims, scene.cuboid_quats, scene.cylinder_centers,
+              scene.cylinder_radii, scene.cylinder_heights, scene.cylinder_quats):
+        h.update(np.ascontiguousarray(a, np.float64).tobytes())
+        h.update(b"|")
+    return h.hexdigest()
+
+
+def _xyzw(quats: np.ndarray) -> np.ndarray:
+    return np.asarray(quats, float)[:, [1, 2, 3, 0]]
+
+
+class DepthRenderer:
+    """Renders ``depth (H, W)`` of a :class:`Scene` seen by an OpenCV camera ``(K, T_base_cam)``.
+
+    ``backend`` is ``'egl'`` (headless OpenGL plugin) or ``'tiny'`` (pybullet's CPU TinyRenderer, ~2 mm
+    bias on slanted surfaces); ask for one with ``backend=`` or let ``'auto'`` take EGL when it loads.
+    """
+
+    def __init__(self, resolution: int = 256, near: float = NEAR, far: float = FAR, backend: str = "auto"):
+        import pybullet as p
+
+        if resolution < 1:
+            raise ValueError(f"expected resolution >= 1, got {resolution}")
+        if not 0 < near < far:
+            raise ValueError(f"expected 0 < near < far, got near={near}, far={far}")
+        if backend not in ("auto", "egl", "tiny"):
+            raise ValueError(f"backend must be 'auto', 'egl' or 'tiny', got {backend!r}")
+        self._p = p
+        self.resolution = resolution
+        self.near, self.far = near, far
+        self._loaded: str | None = None
+        self._tmp = tempfile.TemporaryDirectory(prefix="seeder-render-")
+        with _quiet_stdout():
+            self._client = p.connect(p.DIRECT)
+            loaded = False
+            if backend != "tiny":
+                spec = importlib.util.find_spec("eglRenderer")
+                loaded = spec is not None and p.loadPlugin(
+                    spec.origin, "_eglRendererPlugin", physicsClientId=self._client) >= 0
+        if backend == "egl" and not loaded:
+            self.close()
+            raise RuntimeError("pybullet's EGL renderer plugin did not load; use backend='tiny' or 'auto'")
+        self.backend = "egl" if loaded else "tiny"
+        self._renderer = p.ER_BULLET_HARDWARE_OPENGL if loaded else p.ER_TINY_RENDERER
+
+    def _load(self, scene: Scene) -> None:
+        key = _scene_key(scene)
+        if key == self._loaded:
+            return
+        p, c = self._p, self._client
+        p.resetSimulation(physicsClientId=c)
+        for center, dims, quat in zip(scene.cuboid_centers, scene.cuboid_dims, _xyzw(scene.cuboid_quats)):
+            shape = p.createVisualShape(p.GEOM_BOX, halfExtents=(0.5 * np.asarray(dims)).tolist(),
+                                        physicsClientId=c)
+            p.createMultiBody(baseVisualShapeIndex=shape, basePosition=center.tolist(),
+                              baseOrientation=quat.tolist(), physicsClientId=c)
+        for center, r, h, quat in zip(scene.cylinder_centers, scene.cylinder_radii, scene.cylinder_heights,
+                                      _xyzw(scene.cylinder_quats)):
+            shape = p.createVisualShape(p.GEOM_MESH, fileName=self._cylinder_file(r, h), physicsClientId=c)
+            p.createMultiBody(baseVisualShapeIndex=shape, basePosition=center.tolist(),
+                              baseOrientation=quat.tolist(), physicsClientId=c)
+        self._loaded = key
+
+    def _cylinder_file(self, radius: float, height: float) -> str:
+        # The EGL plugin draws meshes from files only (not vertex lists) and caches them by file name,
+        # ignoring meshScale after the first use: one file per cylinder size.
+        path = os.path.join(self._tmp.name, f"cylinder_{radius:.6f}_{height:.6f}.obj")
+        if not os.path.exists(path):
+            _write_obj(path, *_cylinder_mesh(radius, height))
+        return path
+
+    def render(self, scene: Scene, K: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:
+        """``depth (H, W)`` float32 metric z-depth [m] of ``scene`` (0 = no return within ``far``)."""
+        K = np.asarray(K, float)
+        T_base_cam = np.asarray(T_base_cam, float)
+        if K.shape != (3, 3) or T_base_cam.shape != (4, 4):
+            raise ValueError(f"expected K (3, 3) and T_base_cam (4, 4), got {K.shape} and {T_base_cam.shape}")
+        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(T_base_cam))):
+            raise ValueError("K and T_base_cam must be finite")
+        self._load(scene)
+        n = self.resolution
+        view = view_matrix(T_base_cam).T.reshape(-1).tolist()  # pybullet wants column-major
+        proj = projection_matrix(K, n, n, self.near, self.far).T.reshape(-1).tolist()
+        with _quiet_stdout():  # the EGL plugin prints its GL vendor on the first image
+            _, _, _, buf, _ = self._p.getCameraImage(
+                n, n, view, proj, renderer=self._renderer, shadow=0,
+                flags=self._p.ER_NO_SEGMENTATION_MASK, physicsClientId=self._client)
+        return buffer_to_depth(np.reshape(buf, (n, n)), self.near, self.far)
+
+    def close(self) -> None:
+        if getattr(self, "_client", None) is not None:
+            with _quiet_stdout():
+                self._p.disconnect(physicsClientId=self._client)
+            self._client = None
+            self._tmp.cleanup()
+
+    def __enter__(self) -> DepthRenderer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        with contextlib.suppress(Exception):
+            self.close()
+
+
+def _cylinder_mesh(radius: float, height: float,
+                   sections: int = CYLINDER_SECTIONS) -> tuple[np.ndarray, np.ndarray]:
+    """A closed z-aligned cylinder about the origin: ``vertices (2S + 2, 3)``, triangles ``faces (4S, 3)``.
+
+    Vertices sit on a circle of radius r / cos(π/S): the facets touch the true side at their midlines
+    and bulge out by at most r (1/cos(π/S) − 1) — 0.12 % of r at 64 sections, never inside it.
+    """
+    a = 2 * np.pi * np.arange(sections) / sections
+    rr = radius / np.cos(np.pi / sections)
+    ring = np.stack([rr * np.cos(a), rr * np.sin(a)], axis=1)
+    h = 0.5 * height
+    vertices = np.concatenate([np.c_[ring, np.full(sections, -h)], np.c_[ring, np.full(sections, h)],
+                               [[0.0, 0.0, -h], [0.0, 0.0, h]]])
+    i = np.arange(sections)
+    j = (i + 1) % sections
+    bottom, top = 2 * sections, 2 * sections + 1
+    side = np.stack([i, j, sections + j, i, sections + j, sections + i], axis=1).reshape(-1, 3)
+    caps = np.concatenate([np.stack([np.full(sections, bottom), j, i], axis=1),
+                           np.stack([np.full(sections, top), sections + i, sections + j], axis=1)])
+    return vertices, np.concatenate([side, caps])
+
+
+def _write_obj(path: str, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Wavefront OBJ of ``vertices (V, 3)`` and 0-based triangles ``faces (F, 3)``."""
+    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")

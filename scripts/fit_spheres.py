@@ -1,0 +1,206 @@
+"""Make ``datagen/data/spheres.json``: the planning checker's sphere model of the Panda.
+
+Deterministic (fixed seed) and re-runnable: ``.venv/bin/python scripts/fit_spheres.py``.
+
+1. Coverage. The ground-truth checker treats every link as the solid convex hull of its collision
+   mesh, so that solid is what the spheres must contain. A ball is convex, so a triangle lies inside
+   it exactly when its three corners do: each hull is subdivided into triangles with edges of at most
+   ``MAX_EDGE``, a grid of interior points (spacing ``INTERIOR``) stands for the inside, and every
+   such element is assigned to one sphere that contains all of its corners. The surface is thus
+   covered exactly (not only at samples), and ``MARGIN`` is added to each radius for rounding.
+2. Fit. Per link, ``COUNTS`` spheres: k-means of interior points gives the start; then Lloyd-style
+   rounds assign each element to the sphere whose centre is nearest to its farthest corner and move
+   every centre to the (approximate) minimum enclosing ball of its elements; finally a shrink pass
+   hands elements that another sphere already contains over to it, so big spheres get smaller.
+   Fingers are fixed open, but keep their own spheres on their own frames.
+3. Self-collision pairs. Candidate sphere pairs are those between the link pairs the ground truth
+   checks (``datagen/data/self_collision.json``). Inflated spheres touch where the meshes do not, so
+   over ``SELF_SAMPLES`` random configurations (plus the nominal poses) a pair is dropped when (a) it
+   intersects at ``NEUTRAL_Q`` or ``RETRACT_Q``, or (b) greedily, most false alarms first, when every
+   sampled mesh collision of its link pair it detects is still detected by another kept pair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+from datagen.robot import NEUTRAL_Q, RETRACT_Q, default_robot
+from datagen.spheres import SPHERES_FILE, SphereModel, sphere_centers
+
+SEED = 20241214
+MAX_EDGE = 0.008  # m, longest edge of the covering triangles
+INTERIOR = 0.01  # m, spacing of the interior grid
+MARGIN = 0.0005  # m added to every radius
+LLOYD_ROUNDS = 25
+SELF_SAMPLES = 60000
+COUNTS = {
+    "panda_link0": 3, "panda_link1": 5, "panda_link2": 5, "panda_link3": 5, "panda_link4": 5,
+    "panda_link5": 9, "panda_link6": 6, "panda_link7": 4, "panda_hand": 10,
+    "panda_leftfinger": 2, "panda_rightfinger": 2,
+}
+NOMINAL = (NEUTRAL_Q, RETRACT_Q)
+
+
+def covering_elements(hull, rng: np.random.Generator) -> np.ndarray:
+    """Triangles ``(E, 3, 3)`` whose union contains the convex solid ``hull`` (a trimesh).
+
+    Surface triangles of edge <= MAX_EDGE, plus interior grid points as degenerate triangles.
+    """
+    import trimesh
+
+    V, F = trimesh.remesh.subdivide_to_size(hull.vertices, hull.faces, max_edge=MAX_EDGE)
+    lo, hi = hull.bounds
+    offset = rng.uniform(0, INTERIOR, 3)  # grid phase; fixed by the seed
+    axes = [np.arange(a + o, b, INTERIOR) for a, b, o in zip(lo, hi, offset)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    inside = grid[hull.contains(grid)]
+    return np.concatenate([V[F], np.repeat(inside[:, None], 3, axis=1)])
+
+
+def enclosing_center(P: np.ndarray, rounds: int = 200) -> np.ndarray:
+    """Approximate centre of the minimum enclosing ball of points ``P (n, 3)`` (Badoiu–Clarkson
+    on the convex hull's vertices). The radius is taken afterwards as the true farthest distance,
+    so an inexact centre costs a little size, never coverage."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        P = P[ConvexHull(P).vertices]
+    except (QhullError, ValueError):  # flat or tiny sets: use them all
+        pass
+    c = P.mean(0)
+    for k in range(1, rounds + 1):
+        far = P[np.argmax(((P - c) ** 2).sum(1))]
+        c = c + (far - c) / (k + 1)
+    return c
+
+
+def reach(elements: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Farthest-corner distance ``(E, k)`` of each element ``(E, 3, 3)`` from each centre ``(k, 3)``."""
+    return np.sqrt(((elements[:, :, None, :] - centers[None, None]) ** 2).sum(-1)).max(1)
+
+
+def fit_link(elements: np.ndarray, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``k`` spheres containing every element ``(E, 3, 3)``: centres ``(k, 3)``, radii ``(k,)``."""
+    from scipy.cluster.vq import kmeans2
+
+    solid = elements[np.all(elements[:, 0] == elements[:, 2], axis=1), 0]
+    C, _ = kmeans2(solid if len(solid) >= k else elements[:, 0], k, seed=rng, minit="++")
+    for _ in range(LLOYD_ROUNDS):
+        a = np.argmin(reach(elements, C), 1)
+        for i in range(k):
+            if np.any(a == i):
+                C[i] = enclosing_center(elements[a == i].reshape(-1, 3))
+    d = reach(elements, C)
+    a = np.argmin(d, 1)
+    R = np.array([d[a == i, i].max() if np.any(a == i) else 0.0 for i in range(k)])
+    for _ in range(3):  # shrink: biggest first, give away what others already contain
+        for i in np.argsort(-R):
+            mine = a == i
+            covered = d <= R[None, :]
+            covered[:, i] = False
+            other = mine & covered.any(1)
+            a[other] = np.argmax(covered[other], 1)
+            own = mine & ~other
+            if not own.any():
+                R[i] = 0.0
+                continue
+            C[i] = enclosing_center(elements[own].reshape(-1, 3))
+            d[:, i] = reach(elements, C[i][None])[:, 0]
+            R[i] = d[own, i].max()
+    keep = R > 0
+    C, R = C[keep], R[keep]
+    assert np.all((reach(elements, C) <= R[None] + 1e-12).any(1)), "coverage lost"
+    return C, R
+
+
+def fit_spheres(robot, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sphere frames ``(M,)``, centres ``(M, 3)`` in their link frame and radii ``(M,)``."""
+    links, centers, radii = [], [], []
+    for idx, mesh in robot.collision_meshes.items():
+        name = robot.names[idx]
+        C, R = fit_link(covering_elements(mesh.convex_hull, rng), COUNTS[name], rng)
+        links += [idx] * len(C)
+        centers.append(C)
+        radii.append(R + MARGIN)
+        print(f"{name:18s} {len(C):2d} spheres, radii {R.min():.3f}-{R.max():.3f} m")
+    return np.array(links), np.concatenate(centers), np.concatenate(radii)
+
+
+def prune_self_pairs(robot, model: SphereModel, link_pairs: list[list[str]], rng: np.random.Generator,
+                     samples: int) -> tuple[np.ndarray, dict]:
+    """Sphere pairs ``(P, 2)`` kept for self-collision and a summary of the pruning (see module doc)."""
+    from datagen.groundtruth import link_pairs_in_collision, robot_geometry
+
+    geom = robot_geometry(robot)
+    slot = {n: k for k, n in enumerate(geom.names)}
+    lp = np.array([[slot[a], slot[b]] for a, b in link_pairs])
+    q = np.concatenate([np.array(NOMINAL), rng.uniform(robot.limits.lower, robot.limits.upper, (samples, 7))])
+    mesh_hit = np.concatenate([link_pairs_in_collision(q[s:s + 5000], lp, robot)
+                               for s in range(0, len(q), 5000)])  # (N, L)
+    if mesh_hit[: len(NOMINAL)].any():
+        raise RuntimeError("a nominal pose is in mesh self-collision")
+    c = sphere_centers(robot, model, q)
+    kept, dropped_nominal, dropped_greedy = [], 0, 0
+    for li, (a, b) in enumerate(lp):
+        ia = np.flatnonzero(model.link == geom.links[a])
+        ib = np.flatnonzero(model.link == geom.links[b])
+        pa, pb = np.repeat(ia, len(ib)), np.tile(ib, len(ia))
+        X = np.linalg.norm(c[:, pa] - c[:, pb], axis=-1) < model.radius[pa] + model.radius[pb]  # (N, S)
+        alive = ~X[: len(NOMINAL)].any(0)
+        dropped_nominal += int((~alive).sum())
+        hits = X[mesh_hit[:, li]]  # sampled mesh collisions of this link pair
+        detect = (hits & alive).sum(1)
+        if np.any(detect == 0):
+            raise RuntimeError(f"{link_pairs[li]}: a mesh collision is only seen by pairs touching at a nominal pose")
+        false = (X & ~mesh_hit[:, li : li + 1]).sum(0)
+        for s in np.argsort(-false, kind="stable"):
+            if alive[s] and false[s] > 0 and np.all(detect[hits[:, s]] >= 2):
+                alive[s] = False
+                detect -= hits[:, s]
+                dropped_greedy += 1
+        kept.append(np.stack([pa[alive], pb[alive]], 1))
+    pairs = np.concatenate(kept)
+    summary = {"samples": samples, "candidates": int(sum(
+        np.sum(model.link == geom.links[a]) * np.sum(model.link == geom.links[b]) for a, b in lp)),
+               "dropped_at_nominal_poses": dropped_nominal, "dropped_redundant": dropped_greedy,
+               "kept": len(pairs)}
+    return pairs, summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--self-samples", type=int, default=SELF_SAMPLES)
+    ap.add_argument("--out", default=SPHERES_FILE)
+    args = ap.parse_args()
+    from datagen.groundtruth import SELF_COLLISION_FILE
+
+    robot = default_robot()
+    rng = np.random.default_rng(np.random.SeedSequence(SEED))
+    link, center, radius = fit_spheres(robot, rng)
+    model = SphereModel(link, center, radius, np.zeros((0, 2), int))
+    with open(SELF_COLLISION_FILE) as fh:
+        link_pairs = json.load(fh)["pairs"]
+    pairs, summary = prune_self_pairs(robot, model, link_pairs, rng, args.self_samples)
+    print(f"{len(link)} spheres; self pairs: {summary}")
+    out = {
+        "frames": [robot.names[i] for i in link],
+        "center": np.round(center, 6).tolist(),
+        "radius": np.round(radius + 1e-6, 6).tolist(),  # rounding up keeps coverage
+        "self_pairs": pairs.tolist(),
+        "method": {"seed": SEED, "max_edge": MAX_EDGE, "interior": INTERIOR, "margin": MARGIN,
+                   "counts": COUNTS, "self": summary, "urdf_sha256": robot.urdf_hash},
+    }
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    tmp = args.out + ".tmp"
+    with open(tmp, "w") as fh:
+        json.dump(out, fh, indent=1)
+    os.replace(tmp, args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

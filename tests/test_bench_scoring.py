@@ -1,0 +1,115 @@
+"""Scoring against ground truth, checked with independent references: pybullet contacts for where a
+trajectory first hits an obstacle, hand-computed goal offsets, jerk and duration."""
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from benchmark.scoring import DELTA, DELTA_LOOSE, Thresholds, max_jerk, pose_errors, score_plan
+from datagen.groundtruth import GroundTruthChecker
+from datagen.robot import NEUTRAL_Q, default_robot, urdf_path
+from datagen.scene import Cuboid, Scene
+from datagen.transforms import matrix_to_pose, pose_to_matrix, rotation_about
+
+ROBOT = default_robot()
+# Joint 1 sweeps the hand along a circle of radius ~0.31 m at z ~ 0.59 m (FK of NEUTRAL_Q).
+SWEEP = np.linspace(NEUTRAL_Q, NEUTRAL_Q + [1.2, 0, 0, 0, 0, 0, 0], 32)
+BOX = Cuboid(np.array([0.31 * np.cos(0.6), 0.31 * np.sin(0.6), 0.59]), np.array([0.05, 0.05, 0.05]))
+
+
+def pybullet_first_contact(q: np.ndarray, box: Cuboid) -> int:
+    """First waypoint of ``q (T, 7)`` where pybullet finds the arm touching ``box``."""
+    cid = pb.connect(pb.DIRECT)
+    try:
+        arm = pb.loadURDF(urdf_path(), useFixedBase=True, physicsClientId=cid)
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(box.dims / 2).tolist(), physicsClientId=cid)
+        body = pb.createMultiBody(0, shape, basePosition=box.center.tolist(), physicsClientId=cid)
+        joints = {pb.getJointInfo(arm, i, physicsClientId=cid)[1].decode(): i
+                  for i in range(pb.getNumJoints(arm, physicsClientId=cid))}
+        for name in ("panda_finger_joint1", "panda_finger_joint2"):
+            pb.resetJointState(arm, joints[name], ROBOT.finger_width, physicsClientId=cid)
+        for k, qk in enumerate(q):
+            for j in range(7):
+                pb.resetJointState(arm, joints[f"panda_joint{j + 1}"], qk[j], physicsClientId=cid)
+            pb.performCollisionDetection(physicsClientId=cid)
+            if pb.getClosestPoints(arm, body, 0.0, physicsClientId=cid):
+                return k
+        return -1
+    finally:
+        pb.disconnect(cid)
+
+
+def checker(*cuboids) -> GroundTruthChecker:
+    return GroundTruthChecker(Scene.from_primitives("cubby", list(cuboids)), ROBOT)
+
+
+def test_trajectory_through_an_obstacle_is_a_collision_at_the_right_waypoint():
+    k = pybullet_first_contact(SWEEP, BOX)
+    assert 0 < k < 31  # the fixture really crosses the box, and not at the ends
+    s = score_plan(checker(BOX), ROBOT, SWEEP, 0.1, ROBOT.ee_pose(SWEEP[-1]))
+    assert (s.failure, s.collision, s.success, s.success_loose) == ("collision", True, False, False)
+    assert k - 1 < s.waypoint <= k + 0.05  # dense check finds the contact between waypoints k-1 and k
+    assert s.penetration >= 0
+
+
+def test_goal_six_mm_off_fails_four_mm_passes():
+    free = checker()
+    end = ROBOT.ee_matrix(SWEEP[-1])
+    for off_mm, ok in ((6.0, False), (4.0, True)):
+        goal = matrix_to_pose(end) + np.array([off_mm / 1000 / np.sqrt(2), off_mm / 1000 / np.sqrt(2), 0, 0, 0, 0, 0])
+        s = score_plan(free, ROBOT, SWEEP, 0.1, goal)
+        assert s.translation_error_mm == pytest.approx(off_mm, abs=1e-6)
+        assert s.success is ok and s.success_loose  # both are within δ' = 1 cm
+        assert s.failure == ("" if ok else "goal_translation")
+
+
+def test_orientation_threshold_and_custom_thresholds():
+    free = checker()
+    end = ROBOT.ee_matrix(SWEEP[-1])
+    for deg, ok in ((3.0, False), (2.5, True)):
+        T = end.copy()
+        T[:3, :3] = end[:3, :3] @ rotation_about("x", np.radians(deg))
+        s = score_plan(free, ROBOT, SWEEP, 0.1, matrix_to_pose(T))
+        assert s.orientation_error_deg == pytest.approx(deg, abs=1e-6)
+        assert s.success is ok and s.failure == ("" if ok else "goal_orientation")
+    lax = score_plan(free, ROBOT, SWEEP, 0.1, matrix_to_pose(T) + [0.007, 0, 0, 0, 0, 0, 0],
+                     thresholds=Thresholds(8.0, 5.0))
+    assert lax.success
+
+
+def test_jerk_and_motion_time_match_hand_computed_values():
+    # q1(t) = c t^3 has third derivative 6c; backward differences of a cubic are exact.
+    dt, c, T = 0.05, 0.2, 32
+    t = dt * np.arange(T)
+    q = np.repeat(NEUTRAL_Q[None], T, 0)
+    q[:, 0] += c * t**3
+    assert max_jerk(q, dt) == pytest.approx(6 * c, rel=1e-6)
+    s = score_plan(checker(), ROBOT, q, dt, ROBOT.ee_pose(q[-1]))
+    assert s.success and s.max_jerk == pytest.approx(6 * c, rel=1e-6)
+    assert s.motion_time == pytest.approx((T - 1) * dt)
+    # toppra's time-optimal duration respects the velocity limit: at least distance / vmax
+    assert c * t[-1] ** 3 / ROBOT.limits.velocity[0] <= s.optimal_time < s.motion_time
+
+
+def test_limits_are_checked_at_the_planners_timing():
+    free = checker()
+    fast = score_plan(free, ROBOT, SWEEP, 0.01, ROBOT.ee_pose(SWEEP[-1]))  # 1.2 rad in 0.31 s > 2.175 rad/s
+    assert (fast.failure, fast.success, fast.collision) == ("velocity", False, False)
+    assert fast.translation_error_mm < 1e-6  # the goal metrics are still reported
+
+
+def test_pose_errors_are_batched_and_reject_bad_goals():
+    goals = ROBOT.ee_pose(SWEEP)
+    shifted = pose_to_matrix(goals)
+    shifted[:, 2, 3] += 0.003
+    mm, deg = pose_errors(ROBOT, SWEEP, matrix_to_pose(shifted))
+    np.testing.assert_allclose(mm, 3.0, atol=1e-9)
+    np.testing.assert_allclose(deg, 0.0, atol=1e-5)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 7\)"):
+        pose_errors(ROBOT, SWEEP[-1], goals[-1, :3])
+
+
+def test_paper_thresholds():
+    assert (DELTA.translation_mm, DELTA.orientation_deg) == (5.0, 2.86)
+    assert (DELTA_LOOSE.translation_mm, DELTA_LOOSE.orientation_deg) == (10.0, 15.0)
+    assert not DELTA.met(5.0, 0.0)  # strict

@@ -1,0 +1,75 @@
+"""The training loader: every (problem, kept view) of a split exactly once per epoch, shuffled."""
+
+import numpy as np
+import pytest
+from test_dataset import make_columns, write
+
+from datagen.dataset import SPLITS, open_dataset
+from datagen.loader import ShardLoader, collate
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    cols, _ = make_columns(np.random.default_rng(2), S=20, per_scene=3, views_per_scene=2)
+    path = tmp_path_factory.mktemp("loader") / "d.zarr"
+    write(path, cols)
+    return str(path), cols
+
+
+def expected_pairs(cols, split):
+    split_of = cols["scenes/split"][cols["problems/scene"]]
+    return {(p, int(v)) for p, row in enumerate(cols["problems/views"]) for v in row
+            if v >= 0 and split_of[p] == SPLITS.index(split)}
+
+
+@pytest.mark.parametrize("split", SPLITS)
+def test_epoch_covers_each_sample_once(store, split):
+    path, cols = store
+    loader = ShardLoader(path, split, shuffle_buffer=8, rng=np.random.default_rng(0))
+    got = [(s["problem"], s["view"]) for s in loader]
+    assert len(got) == len(set(got)) == len(loader)
+    assert set(got) == expected_pairs(cols, split)
+
+
+def test_sample_contents_match_the_store(store):
+    path, cols = store
+    s = next(iter(ShardLoader(path, "train", shuffle_buffer=0)))
+    p, v = s["problem"], s["view"]
+    np.testing.assert_allclose(s["depth"], cols["views/depth"][v] / 1000.0, rtol=1e-6)
+    np.testing.assert_array_equal(s["trajectory"], cols["problems/trajectory"][p])
+    np.testing.assert_array_equal(s["start_q"], cols["problems/start_q"][p])
+    np.testing.assert_array_equal(s["goal_pose"], cols["problems/goal_pose"][p])
+    np.testing.assert_array_equal(s["T_base_cam"], cols["views/T_base_cam"][v])
+    assert s["dt"] == cols["problems/dt"][p] and s["graph_planner"] == cols["problems/graph_planner"][p]
+    assert s["depth"].dtype == np.float32
+
+
+def test_shuffling_is_seeded_and_changes_per_epoch(store):
+    path, _ = store
+    order = lambda loader: [(s["problem"], s["view"]) for s in loader]  # noqa: E731
+    a = ShardLoader(path, "train", shuffle_buffer=16, rng=np.random.default_rng(5))
+    b = ShardLoader(path, "train", shuffle_buffer=16, rng=np.random.default_rng(5))
+    e1, e2 = order(a), order(a)
+    assert e1 == order(b)  # same seed, same order
+    assert e1 != e2 and sorted(e1) == sorted(e2)  # a new order each epoch, same samples
+    plain = order(ShardLoader(path, "train", shuffle_buffer=0))
+    assert plain == sorted(plain, key=lambda pv: (pv[1], pv[0])) and e1 != plain
+
+
+def test_collate_stacks(store):
+    path, _ = store
+    it = iter(ShardLoader(path, "train", shuffle_buffer=0))
+    batch = collate([next(it) for _ in range(5)])
+    assert batch["depth"].shape == (5, 16, 16) and batch["trajectory"].shape == (5, 32, 7)
+    assert batch["graph_planner"].dtype == bool
+    with pytest.raises(ValueError, match="at least one sample"):
+        collate([])
+
+
+def test_bad_arguments(store):
+    path, _ = store
+    with pytest.raises(ValueError, match="unknown split 'dev'"):
+        ShardLoader(path, "dev")
+    with pytest.raises(ValueError, match="needs rng"):
+        ShardLoader(path, "train", shuffle_buffer=4)
+    assert open_dataset(path).n_views == 40

@@ -1,0 +1,136 @@
+"""Optimizer, seeds and time steps: costs against finite differences, convergence, limits at the chosen dt."""
+
+import numpy as np
+import pytest
+
+from datagen.derivatives import finite_differences
+from datagen.groundtruth import GroundTruthChecker
+from datagen.optimizer import PIN, Objective, OptimizerConfig, jitter, linear_seeds, optimize, seed_profile
+from datagen.robot import NEUTRAL_Q, default_robot
+from datagen.scene import Scene
+from datagen.timing import DT_BOUNDS, choose_dt, required_dt, retime, toppra_duration
+from datagen.transforms import quat_angle
+
+ROBOT = default_robot()
+START = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.7])
+GOAL_Q = np.array([0.8, 0.3, 0.2, -1.5, 0.1, 2.0, 0.3])
+
+
+def test_linear_seeds_rest_at_both_ends():
+    seeds = linear_seeds(START, np.stack([GOAL_Q, NEUTRAL_Q]))
+    assert seeds.shape == (2, 32, 7)
+    assert np.allclose(seeds[:, :PIN], START) and np.allclose(seeds[0, -PIN:], GOAL_Q)
+    v, a, _ = finite_differences(seeds, 0.05)
+    assert np.allclose(v[:, [0, 1, -2, -1]], 0) and np.allclose(a[:, [0, -1]], 0)
+    # the path is the straight line: every waypoint is start + s (goal - start) with s = the profile
+    s = seed_profile()
+    assert np.allclose(seeds[0], START + s[:, None] * (GOAL_Q - START))
+    assert np.all(np.diff(s) >= 0) and s[0] == 0 and s[-1] == 1
+
+
+def test_jitter_keeps_end_blocks_and_is_reproducible():
+    seeds = linear_seeds(START, GOAL_Q[None])
+    a = jitter(seeds, 5, np.random.default_rng(3))
+    b = jitter(seeds, 5, np.random.default_rng(3))
+    assert a.shape == (5, 32, 7) and np.array_equal(a, b)
+    assert np.allclose(a[:, :PIN], START) and np.allclose(a[:, -PIN:], GOAL_Q)
+    assert np.abs(a[:, 10:20] - seeds[:, 10:20]).max() > 0.05
+
+
+def test_objective_gradient_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    cfg = OptimizerConfig(w_collision=0.0, bound_margin=0.2, velocity_fraction=0.05)  # hinges active
+    pose = ROBOT.ee_pose(GOAL_Q)
+    obj = Objective(ROBOT, START[None], pose[None], [None], np.zeros(2, int), cfg, 32)
+    x = linear_seeds(START, np.stack([GOAL_Q + 0.1, GOAL_Q - 0.2]))
+    x = np.concatenate([x[:, PIN:-PIN], x[:, -1:]], axis=1) + rng.normal(0, 0.05, (2, 27, 7))
+    seed = np.arange(2)
+    f, g, _ = obj.cost(x, seed)
+    h = 1e-6
+    for k in rng.choice(x[0].size, 25, replace=False):
+        e = np.zeros(x[0].size)
+        e[k] = h
+        e = e.reshape(x.shape[1:])
+        num = (obj.cost(x + e, seed)[0] - obj.cost(x - e, seed)[0]) / (2 * h)
+        assert np.allclose(num, g.reshape(2, -1)[:, k], rtol=1e-4, atol=1e-4 * np.abs(g).max())
+
+
+def test_optimizer_reaches_goal_pose_in_free_space():
+    """Seeds aim at wrong configurations; only the pose cost pulls the last waypoint to the goal."""
+    pose = ROBOT.ee_pose(GOAL_Q)
+    seeds = linear_seeds(START, np.stack([GOAL_Q + 0.15, GOAL_Q - 0.1]))
+    cfg = OptimizerConfig(w_collision=0.0)
+    obj = Objective(ROBOT, START[None], pose[None], [None], np.zeros(2, int), cfg, 32)
+    x0 = np.concatenate([seeds[:, PIN:-PIN], seeds[:, -1:]], axis=1)
+    f0 = obj.cost(x0, np.arange(2))[0]
+    res = optimize(seeds, START, pose, None, cfg)
+    assert np.all(res.finite) and np.all(res.cost < 0.1 * f0)
+    # independent check of the reported errors with FK
+    final = ROBOT.ee_pose(res.q[:, -1])
+    assert np.allclose(np.linalg.norm(final[:, :3] - pose[:3], axis=1), res.position_error)
+    assert np.all(res.position_error < 1e-3)
+    assert np.all(np.degrees(quat_angle(final[:, 3:], pose[3:])) < 0.5)
+    assert np.allclose(res.q[:, :PIN], START) and np.allclose(res.q[:, -PIN:], res.q[:, -1:])
+    assert np.all(ROBOT.limits.within(res.q))
+
+
+def test_optimizer_batches_several_problems():
+    """Two problems in one call give the same answer as each alone."""
+    other_start, other_goal = NEUTRAL_Q, GOAL_Q - np.array([1.2, 0.2, 0, 0.3, 0, 0, 0])
+    poses = ROBOT.ee_pose(np.stack([GOAL_Q, other_goal]))
+    seeds = np.concatenate([linear_seeds(START, GOAL_Q[None] + 0.1), linear_seeds(other_start, other_goal[None])])
+    cfg = OptimizerConfig(w_collision=0.0, iterations=30)
+    both = optimize(seeds, np.stack([START, other_start]), poses, [None, None], cfg, problem=np.array([0, 1]))
+    alone = optimize(seeds[1:], other_start, poses[1], None, cfg)
+    assert np.allclose(both.q[1], alone.q[0]) and np.allclose(both.q[0, 0], START)
+
+
+def test_optimizer_rejects_bad_input():
+    seeds = linear_seeds(START, GOAL_Q[None])
+    pose = ROBOT.ee_pose(GOAL_Q)
+    with pytest.raises(ValueError, match=r"seeds of shape \(B>=1, T>=7, 7\)"):
+        optimize(seeds[0], START, pose, None)
+    bad = seeds.copy()
+    bad[0, 5, 2] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        optimize(bad, START, pose, None)
+    with pytest.raises(ValueError, match="problem indices"):
+        optimize(seeds, np.stack([START, START]), np.stack([pose, pose]), [None, None])
+
+
+def test_choose_dt_just_meets_limits():
+    lim = ROBOT.limits
+    rng = np.random.default_rng(1)
+    q = linear_seeds(START, GOAL_Q[None] + 0.5)[0] + 0.002 * rng.normal(size=(32, 7))
+    dt = float(choose_dt(q, lim))
+    v, a, j = finite_differences(q, dt)
+    ratio = max((np.abs(v) / lim.velocity).max(), (np.abs(a) / lim.acceleration).max(),
+                (np.abs(j) / lim.jerk).max())
+    assert DT_BOUNDS[0] < dt < DT_BOUNDS[1] and 0.999 < ratio <= 1.0
+    # the ground-truth limit check agrees, and fails at a 2 % shorter step
+    gt = GroundTruthChecker(Scene.from_primitives("empty"))
+    assert gt.check_trajectory(q, dt=dt).ok
+    assert not gt.check_trajectory(q, dt=0.98 * dt).ok
+    # a trajectory that barely moves is clamped to the shortest step
+    assert choose_dt(np.repeat(START[None], 32, 0), lim) == DT_BOUNDS[0]
+    assert required_dt(np.stack([q, q]), lim).shape == (2,)
+    with pytest.raises(ValueError, match=r"\(\.\.\., T, 7\)"):
+        required_dt(q[:, :6], lim)
+
+
+def test_toppra_duration_and_retime_respect_limits():
+    lim = ROBOT.limits
+    # one joint moving 1 rad, rest to rest: bang-bang acceleration bound T >= 2 sqrt(D / a), and D / v
+    path = np.repeat(START[None], 5, 0)
+    path[:, 0] += np.linspace(0.0, 1.0, 5)
+    duration = toppra_duration(path, lim)
+    a, v = lim.acceleration[0], lim.velocity[0]
+    t_acc = v / a  # trapezoid: accelerate to v, cruise, decelerate
+    exact = 1.0 / v + t_acc
+    assert exact - 1e-3 <= duration <= exact * 1.03
+    q, dt = retime(path, lim)
+    assert q.shape == (32, 7) and np.allclose(q[[0, -1]], path[[0, -1]])
+    assert dt * 31 >= duration - 1e-9
+    gt = GroundTruthChecker(Scene.from_primitives("empty"))
+    assert gt.check_trajectory(q, dt=dt).ok
+    assert toppra_duration(np.repeat(START[None], 4, 0), lim) == 0.0
