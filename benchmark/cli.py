@@ -104,10 +104,11 @@ def score(
     Example: seeder-bench score --trajectories mine.npz --dataset data/dataset.zarr --out results/
     """
     from benchmark.cases import DatasetCases
-    from benchmark.offline import score_file
+    from benchmark.offline import load_trajectories, score_file
     from benchmark.runner import RunSpec
 
     try:
+        load_trajectories(trajectories)  # the file's problems before the dataset's
         spec = RunSpec(name or os.path.splitext(os.path.basename(trajectories))[0],
                        {"trajectories": os.path.abspath(trajectories)}, observation=observation,
                        thresholds=_thresholds(translation_mm, orientation_deg), dataset=dataset, split="all")

@@ -14,9 +14,8 @@ import os
 import numpy as np
 
 from benchmark.protocol import PlanError, as_plan
-from benchmark.registry import config_name
 from benchmark.results import ResultsDB
-from benchmark.runner import Outcome, RunSpec, score_row
+from benchmark.runner import Outcome, Recorder, RunSpec
 
 REQUIRED = ("problem", "waypoints", "dt")
 
@@ -44,25 +43,18 @@ def load_trajectories(path: str) -> dict[str, np.ndarray]:
 def score_file(path: str, cases, out: str, spec: RunSpec) -> int:
     """Score every trajectory of ``path`` into ``out``'s database as experiment ``spec``; ``cases[j]``
     must be problem j (a ``DatasetCases`` of split 'all'). Returns the number of rows added."""
-    from datagen.groundtruth import GroundTruthChecker
-    from datagen.robot import default_robot
-
     data = load_trajectories(path)
-    robot = default_robot()
     T = data["waypoints"].shape[1]
     n_wp = data.get("n_waypoints", np.full(len(data["problem"]), T))
     added = 0
     with ResultsDB(out) as db:
-        pid = db.planner_id(config_name(spec.planner, spec.planner_args), spec.planner_args)
-        eid = db.experiment_id(spec.name, spec.setup(), spec.timeout, spec.seed)
-        done = db.done(eid)
-        checkers = {}
+        record = Recorder(db, spec)
+        done = db.done(record.experiment_id)
         for i, j in enumerate(data["problem"].astype(int)):
             if j in done:
                 continue
             if not 0 <= j < len(cases):
                 raise ValueError(f"{path}: problem {j} is not in the dataset ({len(cases)} problems)")
-            case = cases[j]
             times = [float(data[k][i]) if k in data else float("nan") for k in ("plan_time", "total_time")]
             t_plan, wall = (times[0] if np.isfinite(times[0]) else times[1]), \
                 (times[1] if np.isfinite(times[1]) else times[0])  # one given counts for both
@@ -72,10 +64,6 @@ def score_file(path: str, cases, out: str, spec: RunSpec) -> int:
                 outcome = Outcome(plan, "" if plan is not None else "no_solution", "", wall)
             except PlanError as e:
                 outcome = Outcome(None, e.reason, str(e), wall)
-            if case.problem.scene not in checkers:
-                checkers = {case.problem.scene: GroundTruthChecker(case.scene, robot)}
-            row = score_row(case, [], outcome, checkers[case.problem.scene], robot, spec)
-            row["time"], row["total_time"] = t_plan, wall
-            db.add_run(eid, pid, row)
+            record(cases[j], [], outcome, time=t_plan, total_time=wall)
             added += 1
     return added

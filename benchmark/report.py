@@ -120,7 +120,7 @@ def tables(cols: list[Column]) -> list[tuple[str, list[str], list[list[str]]]]:
     out = [("Main table (means over successful problems)", header,
             [[label] + [_fmt(fmt, s[key]) for s in sums] for key, label, fmt in TABLE_ROWS])]
 
-    def split(title, key, values, names):
+    def split(title, key, values, names, first):
         rows = []
         for v in values:
             cells = []
@@ -129,14 +129,15 @@ def tables(cols: list[Column]) -> list[tuple[str, list[str], list[list[str]]]]:
                 s = summary(subset(c.runs, m))
                 cells.append(f"{_fmt('{:.1f}', s['success'])} % · {_fmt('{:.3f}', s['time'])} s (n={int(m.sum())})")
             rows.append([names(v)] + cells)
-        out.append((title, header, rows))
+        out.append((title, [first] + header[1:], rows))
 
     kinds = sorted({k for c in cols for k in c.runs["scene_kind"]})
-    split("By scene family: success · mean plan time", "scene_kind", kinds, str)
-    split("By difficulty: success · mean plan time", "graph_planner", [0, 1], lambda v: DIFFICULTY[bool(v)])
+    split("By scene family: success · mean plan time", "scene_kind", kinds, str, "scene family")
+    split("By difficulty: success · mean plan time", "graph_planner", [0, 1], lambda v: DIFFICULTY[bool(v)],
+          "expert trajectory")
     reasons = sorted({f for c in cols for f in c.runs["failure"] if f},
                      key=lambda f: -sum(int(np.sum(c.runs["failure"] == f)) for c in cols))
-    out.append(("Failure reasons: problems (share of all)", header,
+    out.append(("Failure reasons: problems (share of all)", ["reason"] + header[1:],
                 [[r] + [f"{int(np.sum(c.runs['failure'] == r))} "
                         f"({100.0 * np.mean(c.runs['failure'] == r) if len(c.runs['failure']) else 0:.1f} %)"
                         for c in cols] for r in reasons]))

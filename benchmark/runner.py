@@ -13,7 +13,7 @@ import multiprocessing as mp
 import os
 import signal
 import time
-from collections import OrderedDict, deque
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from multiprocessing.connection import wait
@@ -197,52 +197,68 @@ class RunSummary:
     failures: dict[str, int]
 
 
+class Recorder:
+    """Scores outcomes against ground truth and appends their rows to one experiment of ``db``,
+    counting as it goes; keeps the last scene's checker (a scene's problems are consecutive)."""
+
+    def __init__(self, db: ResultsDB, spec: RunSpec, on_result: Callable[[dict], None] | None = None):
+        from datagen.robot import default_robot
+
+        self.db, self.spec, self.on_result = db, spec, on_result
+        self.robot = default_robot()
+        self.planner_id = db.planner_id(config_name(spec.planner, spec.planner_args), spec.planner_args)
+        self.experiment_id = db.experiment_id(spec.name, spec.setup(), spec.timeout, spec.seed)
+        self.done, self.success, self.failures = 0, 0, {}
+        self._checker: tuple[int, object] | None = None
+
+    def checker(self, case: Case):
+        from datagen.groundtruth import GroundTruthChecker
+
+        if self._checker is None or self._checker[0] != case.problem.scene:
+            self._checker = (case.problem.scene, GroundTruthChecker(case.scene, self.robot))
+        return self._checker[1]
+
+    def __call__(self, case: Case, views: list[int], outcome: Outcome, **override) -> dict:
+        """Score and append one problem; ``override`` replaces columns (e.g. times from a file)."""
+        checker = self.checker(case) if outcome.plan is not None else None
+        row = {**score_row(case, views, outcome, checker, self.robot, self.spec), **override}
+        self.db.add_run(self.experiment_id, self.planner_id, row)
+        self.done += 1
+        self.success += bool(row["success"])
+        if row["failure"]:
+            self.failures[row["failure"]] = self.failures.get(row["failure"], 0) + 1
+        if self.on_result:
+            self.on_result(row)
+        return row
+
+
 def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit: int | None = None,
         on_result: Callable[[dict], None] | None = None, start_method: str = "forkserver") -> RunSummary:
     """Plan and score ``cases[:limit]`` with ``workers`` processes; append rows to ``out``'s database.
 
     Problems already recorded for the same spec are skipped, so rerunning resumes.
     """
-    from datagen.groundtruth import GroundTruthChecker
-    from datagen.robot import default_robot
-
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    robot = default_robot()
     cases = cases[:limit] if limit is not None else cases
     t_start = time.perf_counter()
     with ResultsDB(out) as db:
-        pid = db.planner_id(config_name(spec.planner, spec.planner_args), spec.planner_args)
-        eid = db.experiment_id(spec.name, spec.setup(), spec.timeout, spec.seed)
-        done = db.done(eid)
+        record = Recorder(db, spec, on_result)
+        done = db.done(record.experiment_id)
         todo = deque(c for c in cases if c.index not in done)
-        summary = RunSummary(eid, len(cases), len(cases) - len(todo), 0, 0, {})
-        checkers: OrderedDict[int, object] = OrderedDict()
-
-        def record(case: Case, views: list[int], outcome: Outcome) -> None:
-            key = case.problem.scene
-            if key not in checkers:
-                checkers[key] = GroundTruthChecker(case.scene, robot)
-                if len(checkers) > 8:
-                    checkers.popitem(last=False)
-            row = score_row(case, views, outcome, checkers[key], robot, spec)
-            db.add_run(eid, pid, row)
-            summary.done += 1
-            summary.success += bool(row["success"])
-            if row["failure"]:
-                summary.failures[row["failure"]] = summary.failures.get(row["failure"], 0) + 1
-            if on_result:
-                on_result(row)
-
+        skipped = len(cases) - len(todo)
         # Depth mode without a view showing the goal: nothing to plan from.
         if spec.observation == "depth":
             for case in [c for c in todo if not c.views]:
                 record(case, [], Outcome(None, "no_view", "no view of this problem shows its goal", 0.0))
             todo = deque(c for c in todo if c.views)
         if todo:
-            _drive(spec, todo, workers, record, mp.get_context(start_method))
-        db.add_time(eid, time.perf_counter() - t_start)
-    return summary
+            ctx = mp.get_context(start_method)
+            if start_method == "forkserver":  # workers (and their replacements) fork with these imported
+                ctx.set_forkserver_preload(["benchmark.runner", "datagen.robot"])
+            _drive(spec, todo, workers, record, ctx)
+        db.add_time(record.experiment_id, time.perf_counter() - t_start)
+    return RunSummary(record.experiment_id, len(cases), skipped, record.done, record.success, record.failures)
 
 
 def _drive(spec: RunSpec, todo: deque, n_workers: int, record, ctx) -> None:
@@ -317,7 +333,8 @@ def _on_lost(w: _Worker, hung: bool, spec: RunSpec, record) -> None:
 
 
 def score_row(case: Case, views: list[int], outcome: Outcome, checker, robot, spec: RunSpec) -> dict:
-    """The ``runs`` row of one problem: the planner's outcome scored against ground truth."""
+    """The ``runs`` row of one problem: the planner's outcome scored against ground truth (``checker``, a
+    ``GroundTruthChecker`` of the case's scene, is needed only when the outcome has a plan)."""
     row = {"problem": case.index, "scene_kind": case.kind, "graph_planner": bool(case.graph_planner),
            "views": json.dumps(views), "failure": outcome.failure, "failure_detail": outcome.detail,
            "solved": outcome.plan is not None, "success": False, "success_loose": False, "collision": False}

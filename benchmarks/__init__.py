@@ -25,13 +25,17 @@ def bench(name: str):
     return deco
 
 
-def median_time(fn: Callable[[], object], n: int = 20, warmup: int = 2) -> tuple[float, np.ndarray]:
-    """Median wall time [s] of ``fn()`` over ``n`` runs after ``warmup`` untimed ones; and all times."""
+def median_time(fn: Callable[[], object], n: int = 20, warmup: int = 2,
+                clock: Callable[[], float] = time.perf_counter) -> tuple[float, np.ndarray]:
+    """Median wall time [s] of ``fn()`` over ``n`` runs after ``warmup`` untimed ones; and all times.
+
+    ``clock=time.process_time`` measures this process's CPU time instead (robust to a loaded machine).
+    """
     for _ in range(warmup):
         fn()
     ts = np.empty(n)
     for i in range(n):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        ts[i] = time.perf_counter() - t0
+        ts[i] = clock() - t0
     return float(np.median(ts)), ts

@@ -1,9 +1,11 @@
 """Ground-truth checker figures: dense trajectory checks and batches of configurations."""
 
+import time
+
 import numpy as np
 
 from benchmarks import bench, median_time
-from datagen.groundtruth import GroundTruthChecker
+from datagen.groundtruth import GroundTruthChecker, place
 from datagen.robot import default_robot
 from datagen.scenes import make_scene
 from datagen.types import T_WAYPOINTS
@@ -35,20 +37,21 @@ def fcl_manager_check(gt: GroundTruthChecker, q: np.ndarray, max_step: float) ->
     world = fcl.DynamicAABBTreeCollisionManager()
     world.registerObjects(gt.obstacles)
     world.setup()
+    objs = geom.objects()
     links = fcl.DynamicAABBTreeCollisionManager()
-    links.registerObjects(geom.objects)
+    links.registerObjects(objs)
     links.setup()
     frames = robot.fk(dense)
     for f in frames:
-        for s in range(len(geom.links)):
-            geom.place(s, f[geom.links[s]])
+        for o, link in zip(objs, geom.links):
+            place(o, f[link])
         links.update()
         data = fcl.CollisionData(request=fcl.CollisionRequest())
         links.collide(world, data, fcl.defaultCollisionCallback)
         if data.result.is_collision:
             return False
         req = fcl.CollisionRequest()
-        if any(fcl.collide(geom.objects[a], geom.objects[b], req, fcl.CollisionResult()) for a, b in gt.pairs):
+        if any(fcl.collide(objs[a], objs[b], req, fcl.CollisionResult()) for a, b in gt.pairs):
             return False
     return True
 
@@ -61,11 +64,15 @@ def gt_check_trajectory():
     for kind in ("cubby", "tabletop", "dresser"):
         gt = GroundTruthChecker(make_scene(kind, 0, 0, check_reach=False))
         cases += [(gt, t) for t in free_trajectories(gt, rng, 4)]
-    times = [median_time(lambda: gt.check_trajectory(t), n=7)[0] for gt, t in cases]
-    base = [median_time(lambda: fcl_manager_check(gt, t, 0.005), n=3, warmup=1)[0] for gt, t in cases[::4]]
+    times = [median_time(lambda gt=gt, t=t: gt.check_trajectory(t), n=7)[0] for gt, t in cases]
+    cpu = [median_time(lambda gt=gt, t=t: gt.check_trajectory(t), n=7, clock=time.process_time)[0]
+           for gt, t in cases]
+    base = [median_time(lambda gt=gt, t=t: fcl_manager_check(gt, t, 0.005), n=3, warmup=1)[0]
+            for gt, t in cases[::4]]
     assert all(fcl_manager_check(gt, t, 0.005) for gt, t in cases[::4])  # the baseline agrees
     med, med_base = float(np.median(times)), float(np.median(base))
     return {"median_s": med, "n": len(cases), "p90_s": float(np.percentile(times, 90)),
+            "cpu_median_s": float(np.median(cpu)),
             "baseline": "fcl_manager_uniform_subdivision", "baseline_median_s": med_base,
             "ratio": med_base / med}
 
@@ -77,4 +84,5 @@ def gt_config_collision_free_1000():
     lim = default_robot().limits
     q = np.random.default_rng(8).uniform(lim.lower, lim.upper, (1000, 7))
     med, _ = median_time(lambda: gt.config_collision_free(q), n=9)
-    return {"median_s": med, "n": 9, "configs": 1000, "per_config_s": med / 1000}
+    cpu, _ = median_time(lambda: gt.config_collision_free(q), n=9, clock=time.process_time)
+    return {"median_s": med, "n": 9, "configs": 1000, "per_config_s": med / 1000, "cpu_median_s": cpu}

@@ -5,10 +5,10 @@ import time
 
 import numpy as np
 
-from benchmarks import bench, median_time
 from benchmark.cases import Case
 from benchmark.runner import RunSpec, run
 from benchmark.scoring import score_plan
+from benchmarks import bench, median_time
 from datagen.groundtruth import GroundTruthChecker
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Scene

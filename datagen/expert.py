@@ -33,9 +33,10 @@ from datagen.types import Problem, Trajectory
 class ExpertConfig:
     """``n_seeds`` trajectories per optimizer call: straight lines to up to ``n_goals`` IK solutions
     (fresh IK when the problem carries fewer), the rest jittered copies (``jitter`` rad). ``attempts``
-    optimizer calls with fresh seeds before the graph fallback (0: BIT* seeds only); BIT* gets ``graph_time_limit`` s and
-    its path ``graph_jitter``-rad copies. Tolerances in m and degrees; ``check_step`` [rad] is the
-    joint-space step of the dense planning-collision check."""
+    optimizer calls with fresh seeds before the graph fallback (0: BIT* seeds only); BIT* gets
+    ``graph_time_limit`` s and its path ``graph_jitter``-rad copies. Tolerances in m and degrees; ``check_step`` [rad] is the
+    joint-space step of the dense planning-collision check; every ``check_every`` optimizer
+    iterations the seeds are checked and the run stops at the first acceptable one."""
 
     n_seeds: int = 12
     n_goals: int = 4
@@ -47,6 +48,7 @@ class ExpertConfig:
     position_tol: float = 0.005
     rotation_tol_deg: float = 2.86
     check_step: float = 0.01
+    check_every: int = 25  # optimizer iterations between looks for an acceptable seed
 
 
 @dataclass(frozen=True)
@@ -103,9 +105,8 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
         # later attempts start from the goals not used yet (fresh IK lands at the end)
         seeds = linear_seeds(start, np.roll(goals, -attempt * config.n_goals, axis=0)[: config.n_goals])
         seeds = np.concatenate([seeds, jitter(seeds, config.n_seeds - len(seeds), rng, config.jitter)])
-        res = optimize(seeds, start, goal_pose, checker, config.optimizer, robot=robot)
-        iterations += int(res.iterations.max())
-        traj, why = _pick(res, checker, robot, config, accept, graph=False)
+        traj, why, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=False)
+        iterations += n
         if traj is not None:
             return done(traj, "")
     if not use_graph:
@@ -114,9 +115,8 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     if path is None:
         return done(None, f"unsolved: {why}; BIT* found no path in {config.graph_time_limit:g} s")
     seeds = np.concatenate([path[None], jitter(path[None], config.n_seeds - 1, rng, config.graph_jitter)])
-    res = optimize(seeds, start, goal_pose, checker, config.optimizer, robot=robot)
-    iterations += int(res.iterations.max())
-    traj, gwhy = _pick(res, checker, robot, config, accept, graph=True)
+    traj, gwhy, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=True)
+    iterations += n
     return done(traj, "" if traj is not None else f"unsolved: {why}; from BIT* seeds: {gwhy}")
 
 
@@ -127,6 +127,22 @@ def score(q: np.ndarray, dt: np.ndarray, position_error: np.ndarray, rotation_er
     jerk = np.stack([np.abs(finite_differences(qi, d)[2]).max() for qi, d in zip(q, dt)])
     return (q.shape[1] - 1) * dt + jerk / 1000.0 + (position_error / position_tol
                                                     + rotation_error / rotation_tol) / 10.0
+
+
+def _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph):
+    """Optimise, looking for an acceptable seed every ``config.check_every`` iterations ->
+    ``(trajectory | None, why not, iterations)``."""
+    found: list[tuple[Trajectory | None, str]] = []
+
+    def until(res: OptimizeResult) -> bool:
+        found.append(_pick(res, checker, robot, config, accept, graph))
+        return found[-1][0] is not None
+
+    res = optimize(seeds, start, goal_pose, checker, config.optimizer, robot=robot, until=until,
+                   check_every=config.check_every)
+    if not found or found[-1][0] is None:
+        found.append(_pick(res, checker, robot, config, accept, graph))
+    return *found[-1], int(res.iterations.max())
 
 
 def _pick(res: OptimizeResult, checker, robot: Robot, config: ExpertConfig, accept: Accept | None,

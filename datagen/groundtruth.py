@@ -8,7 +8,10 @@ gives the penetration depth. Obstacles are ``fcl.Box`` / ``fcl.Cylinder``, never
 
 Speed comes from a vectorised broad phase: oriented bounding boxes of every link at every
 configuration are tested against the obstacles' boxes (and against each other for self-collision)
-in numpy, and only overlapping pairs reach FCL. A far-away robot costs no FCL call at all.
+with a compiled separating-axis test, and only overlapping pairs reach FCL; a far-away robot costs
+no FCL call at all. Along a trajectory, a segment is subdivided only where a link's box grown by
+its motion bound touches something. Wrist pairs whose boxes always overlap are settled by
+clearance tables (:class:`ClearanceTable`).
 """
 
 from __future__ import annotations
@@ -64,14 +67,12 @@ class RobotGeometry:
         self.robot = robot
         self.links = np.array(robot.collision_links())
         self.names = [robot.names[i] for i in self.links]
-        self.slot = {int(f): k for k, f in enumerate(self.links)}
         hulls = [robot.collision_meshes[int(i)].convex_hull for i in self.links]
-        self.objects = []
+        self.shapes = []
         centers, axes, halves = [], [], []
         for hull in hulls:
             faces = np.hstack([np.full((len(hull.faces), 1), 3), hull.faces]).ravel()
-            geom = fcl.Convex(np.asarray(hull.vertices, float), len(hull.faces), faces)
-            self.objects.append(fcl.CollisionObject(geom, fcl.Transform()))
+            self.shapes.append(fcl.Convex(np.asarray(hull.vertices, float), len(hull.faces), faces))
             obb = hull.bounding_box_oriented
             centers.append(obb.primitive.transform[:3, 3])
             axes.append(obb.primitive.transform[:3, :3])
@@ -88,38 +89,106 @@ class RobotGeometry:
         centers = (R @ self.obb_center[:, :, None])[..., 0] + T[..., :3, 3]
         return centers, R @ self.obb_axes
 
-    def place(self, slot: int, frame: np.ndarray):
-        """Move link ``slot``'s FCL object to the base-frame pose ``frame (4, 4)``; returns the object."""
+    def objects(self) -> list:
+        """Fresh FCL collision objects of the links (``(L,)``, one per slot). Each checker owns its
+        own, so checkers in different threads never move each other's links."""
         import fcl
 
-        obj = self.objects[slot]
-        obj.setTransform(fcl.Transform(frame[:3, :3], frame[:3, 3]))
-        return obj
+        return [fcl.CollisionObject(shape, fcl.Transform()) for shape in self.shapes]
 
 
-@functools.lru_cache(maxsize=4)
+def place(obj, frame: np.ndarray):
+    """Move an FCL object to the base-frame pose ``frame (4, 4)``; returns the object."""
+    import fcl
+
+    obj.setTransform(fcl.Transform(frame[:3, :3], frame[:3, 3]))
+    return obj
+
+
 def robot_geometry(robot: Robot | None = None) -> RobotGeometry:
     """The cached :class:`RobotGeometry` of ``robot`` (default: the shared Panda)."""
-    return RobotGeometry(robot or default_robot())
+    return _geometry(robot or default_robot())
 
 
 @functools.lru_cache(maxsize=4)
+def _geometry(robot: Robot) -> RobotGeometry:
+    return RobotGeometry(robot)
+
+
 def self_collision_pairs(robot: Robot | None = None) -> np.ndarray:
     """Link pairs checked for self-collision, as ``(P, 2)`` slots into :class:`RobotGeometry` links.
 
     Read from the package data made by ``scripts/self_collision_pairs.py``.
     """
-    geom = robot_geometry(robot)
+    return _pairs(robot or default_robot())
+
+
+def _read_pair_file() -> dict:
     if not os.path.exists(SELF_COLLISION_FILE):
         raise FileNotFoundError(f"self-collision pair list not found: {SELF_COLLISION_FILE} "
                                 "(make it with scripts/self_collision_pairs.py)")
     with open(SELF_COLLISION_FILE) as fh:
-        pairs = json.load(fh)["pairs"]
+        return json.load(fh)
+
+
+@functools.lru_cache(maxsize=4)
+def _pairs(robot: Robot) -> np.ndarray:
+    geom = robot_geometry(robot)
+    pairs = _read_pair_file()["pairs"]
     unknown = sorted({n for p in pairs for n in p} - set(geom.names))
     if unknown:
         raise ValueError(f"{SELF_COLLISION_FILE}: links {unknown} are not collision links of the robot")
     slot = {n: k for k, n in enumerate(geom.names)}
     return np.array([[slot[a], slot[b]] for a, b in pairs], dtype=int).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class ClearanceTable:
+    """Lower bound of one self pair's clearance as a function of one joint.
+
+    For pairs two joints apart (``scripts/self_collision_pairs.py``): ``clearance (G,)`` [m] bounds
+    the pair's signed distance from below at joint ``joint`` = ``start + i * step``, whatever the
+    other joint; ``lever`` bounds the pair's relative point motion per radian of ``joint``.
+    """
+
+    pair: int  # row in the self-collision pair list
+    joint: int
+    start: float
+    step: float
+    clearance: np.ndarray
+    lever: float
+
+    def free(self, qj: np.ndarray, slack: np.ndarray | float = 0.0) -> np.ndarray:
+        """``qj (M,)`` joint values, each allowed to move by ``slack (M,)`` rad -> ``(M,)`` bool: the
+        pair is certainly apart."""
+        i = np.clip(np.rint((qj - self.start) / self.step).astype(int), 0, len(self.clearance) - 1)
+        return self.clearance[i] - self.lever * (np.abs(qj - (self.start + i * self.step)) + slack) > 0
+
+
+def clearance_tables(robot: Robot | None = None) -> tuple[ClearanceTable, ...]:
+    """The :class:`ClearanceTable` s of the self-collision package data: none for a robot other
+    than the one they were computed for (another URDF or finger width)."""
+    return _tables(robot or default_robot())
+
+
+@functools.lru_cache(maxsize=4)
+def _tables(robot: Robot) -> tuple[ClearanceTable, ...]:
+    geom = robot_geometry(robot)
+    pairs = self_collision_pairs(robot)
+    doc = _read_pair_file()
+    made_for = doc.get("method", {})
+    if made_for.get("urdf_sha256") != robot.urdf_hash or made_for.get("finger_width") != robot.finger_width:
+        return ()
+    doc = doc.get("clearance_tables", {})
+    slot = {n: k for k, n in enumerate(geom.names)}
+    row = {(int(a), int(b)): i for i, (a, b) in enumerate(pairs)}
+    out = []
+    for key, t in doc.items():
+        a, b = (slot[n] for n in key.split("/"))
+        out.append(ClearanceTable(row[a, b], int(t["joint"]), float(t["start"]), float(t["step"]),
+                                  np.asarray(t["clearance"], float) * float(t["unit"]),
+                                  float(geom.lever[int(t["joint"]), b])))
+    return tuple(out)
 
 
 def obb_overlap(ca, Ra, ha, cb, Rb, hb) -> np.ndarray:
@@ -185,13 +254,14 @@ def link_pairs_in_collision(q: np.ndarray, pairs: np.ndarray, robot: Robot | Non
     geom = robot_geometry(robot)
     frames = geom.robot.fk(q)
     out = np.zeros((len(q), len(pairs)), bool)
+    objs = geom.objects()
     lc, la = geom.link_boxes(frames)
     n, p = _self_candidates(lc, la, np.broadcast_to(geom.obb_half, lc.shape), pairs)
     req = fcl.CollisionRequest()
     for ni, pi in zip(n, p):
         a, b = pairs[pi]
-        oa = geom.place(a, frames[ni, geom.links[a]])
-        ob = geom.place(b, frames[ni, geom.links[b]])
+        oa = place(objs[a], frames[ni, geom.links[a]])
+        ob = place(objs[b], frames[ni, geom.links[b]])
         out[ni, pi] = fcl.collide(oa, ob, req, fcl.CollisionResult()) > 0
     return out
 
@@ -210,12 +280,16 @@ class GroundTruthChecker:
             raise TypeError(f"expected a datagen.scene.Scene, got {type(scene).__name__}")
         self.robot = robot or default_robot()
         self.geometry = robot_geometry(robot)
+        self.link_objects = self.geometry.objects()
         self.pairs = self_collision_pairs(robot)
+        self.tables = clearance_tables(robot)
         s = scene
-        for name, arr in (("cuboid_dims", s.cuboid_dims), ("cylinder_radii", s.cylinder_radii),
-                          ("cylinder_heights", s.cylinder_heights)):
-            if not np.all(np.isfinite(arr)) or np.any(np.asarray(arr) < 0):
-                raise ValueError(f"scene {name} must be finite and non-negative")
+        for name in ("cuboid_centers", "cuboid_dims", "cuboid_quats", "cylinder_centers", "cylinder_radii",
+                     "cylinder_heights", "cylinder_quats"):
+            arr = np.asarray(getattr(s, name), float)
+            if not np.all(np.isfinite(arr)) or (name.endswith(("dims", "radii", "heights")) and np.any(arr < 0)):
+                raise ValueError(f"scene {name} must be finite" +
+                                 (" and non-negative" if name.endswith(("dims", "radii", "heights")) else ""))
         R_cub = quat_to_matrix(s.cuboid_quats).reshape(-1, 3, 3)
         R_cyl = quat_to_matrix(s.cylinder_quats).reshape(-1, 3, 3)
         self.obstacle_names = [f"cuboid {k}" for k in range(s.n_cuboids)] + \
@@ -249,7 +323,7 @@ class GroundTruthChecker:
 
         frame = self.robot.fk(_one_config(q))
         geom = self.geometry
-        objs = [geom.place(s, frame[geom.links[s]]) for s in range(len(geom.links))]
+        objs = [place(o, frame[link]) for o, link in zip(self.link_objects, geom.links)]
         req = fcl.DistanceRequest(enable_signed_distance=True)
         pairs = [(o, b) for o in objs for b in self.obstacles] + [(objs[a], objs[b]) for a, b in self.pairs]
         return float(min(fcl.distance(a, b, req, fcl.DistanceResult()) for a, b in pairs))
@@ -300,11 +374,13 @@ class GroundTruthChecker:
         are sampled densely, at the step the links involved need.
         """
         geom = self.geometry
+        if len(q) == 1:  # a failure at waypoint 0 still needs that waypoint checked
+            q = np.repeat(q, 2, axis=0)
         lc, la = geom.link_boxes(self.robot.fk(q[:-1]))
         motion = np.abs(np.diff(q, axis=0)) @ geom.lever  # (T-1, L) bound on each link's point motion
         grown = geom.obb_half + motion[..., None]
         wk, wl, wb = self._world_candidates(lc, la, grown)
-        sk, sp = _self_candidates(lc, la, grown, self.pairs)
+        sk, sp = self._untabulated(*_self_candidates(lc, la, grown, self.pairs), q[:-1], np.abs(np.diff(q, axis=0)))
         need = np.zeros(len(q) - 1)
         np.maximum.at(need, wk, motion[wk, wl])
         np.maximum.at(need, sk, np.maximum(motion[sk, self.pairs[sp, 0]], motion[sk, self.pairs[sp, 1]]))
@@ -328,7 +404,8 @@ class GroundTruthChecker:
                            self.box_half[wb])
         a, b = self.pairs[sp, 0], self.pairs[sp, 1]
         keep_s = obb_overlap(dc[sn, a], da[sn, a], geom.obb_half[a], dc[sn, b], da[sn, b], geom.obb_half[b])
-        first = self._narrow(frames, (wn[keep], wl[keep], wb[keep]), (sn[keep_s], sp[keep_s]), stop_at_first=True)
+        own = self._untabulated(sn[keep_s], sp[keep_s], dense)
+        first = self._narrow(frames, (wn[keep], wl[keep], wb[keep]), own, stop_at_first=True)
         hit = np.flatnonzero(first >= 0)
         if len(hit) == 0:
             return None
@@ -345,8 +422,17 @@ class GroundTruthChecker:
         lc, la = self.geometry.link_boxes(frames)
         half = np.broadcast_to(self.geometry.obb_half, lc.shape)
         world = self._world_candidates(lc, la, half)
-        own = _self_candidates(lc, la, half, self.pairs)
+        own = self._untabulated(*_self_candidates(lc, la, half, self.pairs), q)
         return self._narrow(frames, world, own, stop_at_first=False)
+
+    def _untabulated(self, n: np.ndarray, p: np.ndarray, q: np.ndarray, slack: np.ndarray | None = None):
+        """Drop self candidates ``(config n, pair p)`` that a clearance table proves apart at ``q (N, 7)``
+        (each joint free to move by ``slack (N, 7)``)."""
+        drop = np.zeros(len(n), bool)
+        for t in self.tables:
+            m = np.flatnonzero(p == t.pair)
+            drop[m] = t.free(q[n[m], t.joint], 0.0 if slack is None else slack[n[m], t.joint])
+        return n[~drop], p[~drop]
 
     def _narrow(self, frames: np.ndarray, world: tuple, own: tuple, stop_at_first: bool) -> np.ndarray:
         """FCL on broad-phase survivors. ``world = (config, link slot, obstacle)`` and ``own = (config,
@@ -378,9 +464,9 @@ class GroundTruthChecker:
     def _placed(self, placed: dict, n: int, slot: int, frames: np.ndarray):
         # each link object is moved once per configuration; the cache remembers the last one
         if placed.get(slot) != n:
-            self.geometry.place(slot, frames[n, self.geometry.links[slot]])
+            place(self.link_objects[slot], frames[n, self.geometry.links[slot]])
             placed[slot] = n
-        return self.geometry.objects[slot]
+        return self.link_objects[slot]
 
     def _world_candidates(self, lc: np.ndarray, la: np.ndarray, half: np.ndarray) -> tuple:
         """Broad phase: link boxes ``lc (N,L,3)``, ``la (N,L,3,3)``, ``half (N,L,3)`` against the
@@ -402,7 +488,7 @@ class GroundTruthChecker:
         geom = self.geometry
         req, dreq = fcl.CollisionRequest(), fcl.DistanceRequest(enable_signed_distance=True)
         bodies, depth = [], 0.0
-        objs = [geom.place(s, frame[geom.links[s]]) for s in range(len(geom.links))]
+        objs = [place(o, frame[link]) for o, link in zip(self.link_objects, geom.links)]
         tests = [(objs[s], self.obstacles[k], geom.names[s], self.obstacle_names[k])
                  for s in range(len(objs)) for k in range(len(self.obstacles))]
         tests += [(objs[a], objs[b], geom.names[a], geom.names[b]) for a, b in self.pairs]

@@ -14,7 +14,7 @@ belong to different problems (start, goal, checker), so one call amortises the p
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -209,13 +209,16 @@ class Objective:
 
 def optimize(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, checker,
              config: OptimizerConfig = OptimizerConfig(), problem: np.ndarray | None = None,
-             robot: Robot | None = None) -> OptimizeResult:
+             robot: Robot | None = None, until: Callable[[OptimizeResult], bool] | None = None,
+             check_every: int = 25) -> OptimizeResult:
     """Optimise ``seeds (B, T, 7)`` towards their problems.
 
     One problem: ``start_q (7,)``, ``goal_pose (7,)`` (xyz + wxyz of ``panda_hand``), ``checker`` a
     ``PlanningChecker``. Several: ``start_q (P, 7)``, ``goal_pose (P, 7)``, ``checker`` a sequence of P
     checkers and ``problem (B,)`` the problem index of each seed. A seed's start block is overwritten
-    by its start; the rest is the initial guess. Returns :class:`OptimizeResult`.
+    by its start; the rest is the initial guess. ``until(result) -> bool`` is asked every
+    ``check_every`` iterations whether the current result suffices (it stops the run early, keeping
+    one L-BFGS state throughout). Returns :class:`OptimizeResult`.
     """
     robot = robot or default_robot()
     seeds = np.asarray(seeds, dtype=np.float64)
@@ -240,7 +243,7 @@ def optimize(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, chec
     if problem.min() < 0 or problem.max() >= P:
         raise ValueError(f"problem indices must lie in [0, {P}), got [{problem.min()}, {problem.max()}]")
     return _lbfgs(Objective(robot, start_q, goal_pose, checkers, problem, config, T),
-                  np.concatenate([seeds[:, PIN:-PIN], seeds[:, -1:]], axis=1), config)
+                  np.concatenate([seeds[:, PIN:-PIN], seeds[:, -1:]], axis=1), config, until, check_every)
 
 
 def _project(P: Objective, x: np.ndarray) -> np.ndarray:
@@ -248,7 +251,17 @@ def _project(P: Objective, x: np.ndarray) -> np.ndarray:
     return np.clip(x, lim.lower, lim.upper)
 
 
-def _lbfgs(P: Objective, x: np.ndarray, c: OptimizerConfig) -> OptimizeResult:
+def _result(P: Objective, x, f, coll, iters, finite) -> OptimizeResult:
+    everyone = np.arange(len(x))
+    q = P.expand(x, everyone)
+    ep, R, _ = P.pose_errors(x[:, -1], everyone)
+    rot = quat_angle(matrix_to_quat(R), matrix_to_quat(P.goal_R))
+    return OptimizeResult(q=q, dt=choose_dt(q, P.robot.limits), position_error=np.linalg.norm(ep, axis=1),
+                          rotation_error=rot, cost=f.copy(), collision=coll.copy(), iterations=iters.copy(),
+                          finite=finite)
+
+
+def _lbfgs(P: Objective, x: np.ndarray, c: OptimizerConfig, until, check_every: int) -> OptimizeResult:
     B, n = len(x), x[0].size
     x = _project(P, x)
     everyone = np.arange(B)
@@ -263,7 +276,9 @@ def _lbfgs(P: Objective, x: np.ndarray, c: OptimizerConfig) -> OptimizeResult:
     iters = np.zeros(B, dtype=int)
     scales = np.asarray(c.line_search, dtype=np.float64)
     active = finite.copy()
-    for _ in range(c.iterations):
+    for it in range(c.iterations):
+        if until is not None and it > 0 and it % check_every == 0 and until(_result(P, x, f, coll, iters, finite)):
+            break
         idx = np.flatnonzero(active)
         if len(idx) == 0:
             break
@@ -300,11 +315,7 @@ def _lbfgs(P: Objective, x: np.ndarray, c: OptimizerConfig) -> OptimizeResult:
         trust[stay] *= 0.1
         S[stay], Y[stay], rho[stay] = 0.0, 0.0, 0.0
         active &= stall < c.patience
-    q = P.expand(x, everyone)
-    ep, R, _ = P.pose_errors(x[:, -1], everyone)
-    rot = quat_angle(matrix_to_quat(R), matrix_to_quat(P.goal_R))
-    return OptimizeResult(q=q, dt=choose_dt(q, P.robot.limits), position_error=np.linalg.norm(ep, axis=1),
-                          rotation_error=rot, cost=f, collision=coll, iterations=iters, finite=finite)
+    return _result(P, x, f, coll, iters, finite)
 
 
 def _two_loop(g: np.ndarray, S: np.ndarray, Y: np.ndarray, rho: np.ndarray, head: np.ndarray,

@@ -21,7 +21,6 @@ Target poses are sampled for MπNet's ``right_gripper`` frame and stored as ``pa
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections import Counter
 
 import numpy as np
@@ -44,10 +43,13 @@ NEUTRAL_OFFSET = (0.0, 0.25)  # rad per joint added to NEUTRAL_Q (MπNet's "unif
 P_NEUTRAL_START = 0.5
 NEUTRAL_TRIES = 50
 POSE_TRIES = 24  # candidate poses per base end before the region pair is given up
+FIRST_CHUNK = 2  # poses solved together when looking for a base end; doubles after each miss
 BASE_ATTEMPTS = 4  # region pairs tried for the base problem
 BOX_RESAMPLES = 8  # poses drawn per augmented end until one has a collision-free gripper
 GOAL_SOLUTIONS = 8
-IK_STARTS = 32
+IK_STARTS = 32  # per goal pose: several distinct solutions are kept
+START_IK_STARTS = 16  # per start pose: one solution is enough
+IK_ITERS = 40  # measured: as many poses solved as with 100 iterations
 START_AT_GOAL = (0.005, np.deg2rad(2.86))  # m, rad: the benchmark's success thresholds
 IK_TOL = (1e-4, np.deg2rad(0.05))  # m, rad: FK(goal_q) must meet goal_pose this well
 # Orientation noise per approach rule: (yaw, pitch, roll) ranges about the base frame's world
@@ -61,7 +63,8 @@ APPROACH_NOISE = {
 # (MπNet: most grasps close to the surface); other regions are sampled uniformly.
 LINEAR_LIFT = frozenset({"top_down"})
 MIN_REACHABLE = {"cubby": 2, "merged_cubby": 1, "tabletop": 1, "dresser": 2}
-REACH_POSES = 6  # poses tried per region when checking a scene's reachability
+REACH_SAMPLES = 32  # poses drawn per region when checking a scene's reachability,
+REACH_POSES = 6  # of which at most this many gripper-free ones are solved
 REACH_STARTS = 8  # IK starts per pose there: one solution anywhere in the region is enough
 DROP_REASONS = ("no_base_problem", "start_no_ik", "goal_no_ik", "start_at_goal", "ik_tolerance")
 
@@ -97,18 +100,18 @@ def region_weights(regions: tuple[TargetRegion, ...]) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------- checks
-@functools.lru_cache(maxsize=4)
-def _gripper_points(robot: Robot) -> np.ndarray:
-    """Hull vertices of the hand and fingers in the panda_hand frame ``(V, 3)`` (fingers are fixed)."""
+GRIPPER_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+
+
+def _gripper_spheres(robot: Robot, spheres) -> tuple[np.ndarray, np.ndarray]:
+    """The planning spheres of the hand and fingers in the panda_hand frame: centres ``(G, 3)``,
+    radii ``(G,)`` (the fingers are fixed, so they move rigidly with the hand)."""
     frames = robot.fk(NEUTRAL_Q)
     T_hand_world = invert_transform(frames[robot.ee_index])
-    pts = []
-    for i, mesh in robot.collision_meshes.items():
-        if robot.names[i] in ("panda_hand", "panda_leftfinger", "panda_rightfinger"):
-            T = T_hand_world @ frames[i]
-            v = np.asarray(mesh.convex_hull.vertices)
-            pts.append(v @ T[:3, :3].T + T[:3, 3])
-    return np.concatenate(pts)
+    keep = np.isin(spheres.link, [robot.index[n] for n in GRIPPER_LINKS])
+    T = T_hand_world @ frames[spheres.link[keep]]  # (G, 4, 4) link -> hand
+    centers = np.einsum("gij,gj->gi", T[:, :3, :3], spheres.center[keep]) + T[:, :3, 3]
+    return centers, spheres.radius[keep]
 
 
 class ProblemChecks:
@@ -122,7 +125,7 @@ class ProblemChecks:
         self.robot = robot or default_robot()
         self.planning = PlanningChecker(scene, self.robot)
         self.truth = GroundTruthChecker(scene, self.robot)
-        self.gripper = _gripper_points(self.robot)
+        self.gripper_centers, self.gripper_radii = _gripper_spheres(self.robot, self.planning.spheres)
 
     def valid(self, q: np.ndarray) -> np.ndarray:
         """``(N, 7)`` -> ``(N,)``: collision-free for the planning spheres and for the exact meshes."""
@@ -132,14 +135,14 @@ class ProblemChecks:
         return ok
 
     def gripper_free(self, poses: np.ndarray) -> np.ndarray:
-        """``(P, 7)`` hand poses -> ``(P,)``: no hand/finger hull vertex inside an obstacle (a cheap
-        filter before IK; the exact check runs on the IK solutions)."""
+        """``(P, 7)`` hand poses -> ``(P,)``: the hand's and fingers' planning spheres clear the
+        obstacles — a cheap test before IK that rejects nothing ``valid`` would accept."""
         from datagen.sdf import primitive_sdf
 
         T = pose_to_matrix(poses)
-        pts = np.einsum("pij,vj->pvi", T[:, :3, :3], self.gripper) + T[:, None, :3, 3]
-        d, _ = primitive_sdf(self.scene, pts.reshape(-1, 3))
-        return (d.reshape(len(poses), -1) > 0).all(axis=1)
+        pts = np.einsum("pij,gj->pgi", T[:, :3, :3], self.gripper_centers) + T[:, None, :3, 3]
+        d, _ = primitive_sdf(self.planning.primitives, pts.reshape(-1, 3))
+        return (d.reshape(len(poses), -1) > self.gripper_radii).all(axis=1)
 
     def solve(self, poses: np.ndarray, rng: np.random.Generator, max_solutions: int,
               screened: bool = False, n_starts: int = IK_STARTS) -> list[np.ndarray]:
@@ -150,7 +153,7 @@ class ProblemChecks:
         out = [np.zeros((0, 7)) for _ in range(len(poses))]
         free = np.arange(len(poses)) if screened else np.flatnonzero(self.gripper_free(poses))
         if len(free):
-            sols = solve_ik_batch(self.robot, poses[free], rng, n_starts=n_starts,
+            sols = solve_ik_batch(self.robot, poses[free], rng, n_starts=n_starts, max_iters=IK_ITERS,
                                   max_solutions=max_solutions, valid=self.valid)
             for i, s in zip(free, sols):
                 out[i] = np.asarray(s).reshape(-1, 7)
@@ -165,14 +168,18 @@ def _neutral_start(checks: ProblemChecks, rng: np.random.Generator) -> np.ndarra
     return q[ok[0]] if len(ok) else None
 
 
-def _first_solved(checks, region, rng, max_solutions) -> tuple[np.ndarray, np.ndarray] | None:
-    """(pose (7,), solutions (S,7)) for the first of POSE_TRIES poses in ``region`` that IK solves."""
+def _first_solved(checks, region, rng, max_solutions, n_starts) -> tuple[np.ndarray, np.ndarray] | None:
+    """(pose (7,), solutions (S,7)) of the first of POSE_TRIES poses in ``region`` that IK solves,
+    solving the gripper-free ones in batches of FIRST_CHUNK, 2 FIRST_CHUNK, ..."""
     poses = sample_region_poses(region, rng, POSE_TRIES)
     poses = poses[checks.gripper_free(poses)]
-    for pose in poses:
-        sols = checks.solve(pose[None], rng, max_solutions, screened=True)[0]
-        if len(sols):
-            return pose, sols
+    i, chunk = 0, FIRST_CHUNK
+    while i < len(poses):
+        batch = poses[i:i + chunk]
+        for pose, sols in zip(batch, checks.solve(batch, rng, max_solutions, screened=True, n_starts=n_starts)):
+            if len(sols):
+                return pose, sols
+        i, chunk = i + chunk, 2 * chunk
     return None
 
 
@@ -194,11 +201,11 @@ def _base_problem(checks: ProblemChecks, scene: Scene, rng: np.random.Generator)
         a, b = _pick_regions(scene, rng)
         start_q = _neutral_start(checks, rng) if rng.uniform() < P_NEUTRAL_START else None
         if start_q is None:
-            start = _first_solved(checks, scene.targets[a], rng, 1)
+            start = _first_solved(checks, scene.targets[a], rng, 1, START_IK_STARTS)
             if start is None:
                 continue
             start_q = start[1][0]
-        goal = _first_solved(checks, scene.targets[b], rng, GOAL_SOLUTIONS)
+        goal = _first_solved(checks, scene.targets[b], rng, GOAL_SOLUTIONS, IK_STARTS)
         if goal is None:
             continue
         if _meets(checks.robot.ee_pose(start_q), goal[0]):
@@ -259,9 +266,13 @@ def make_problems(scene: Scene, scene_index: int, rng: np.random.Generator, n: i
     sides = np.array([NEAR_BOX] * (2 * n - 1) + [FREE_CUBE] * (2 * n))
     poses = _free_poses_in_boxes(checks, centers, sides, rng)
     found = np.isfinite(poses).all(axis=1)
+    is_start = np.zeros(len(poses), bool)
+    is_start[:n - 1] = is_start[2 * n - 1:3 * n - 1] = True
     sols = [np.zeros((0, 7)) for _ in poses]
-    for i, s in zip(np.flatnonzero(found), checks.solve(poses[found], rng, GOAL_SOLUTIONS, screened=True)):
-        sols[i] = s
+    for which, most, starts in ((is_start, 1, START_IK_STARTS), (~is_start, GOAL_SOLUTIONS, IK_STARTS)):
+        idx = np.flatnonzero(found & which)
+        for i, s in zip(idx, checks.solve(poses[idx], rng, most, screened=True, n_starts=starts)):
+            sols[i] = s
     near_start, near_end = sols[:n - 1], sols[n - 1:2 * n - 1]
     free_starts, free_goals = sols[2 * n - 1:3 * n - 1], sols[3 * n - 1:]
 
@@ -297,13 +308,19 @@ def _drop_reason(robot: Robot, starts: np.ndarray, goal_pose: np.ndarray, goal_i
 
 # ---------------------------------------------------------------------------------- scenes
 def reachable_scene(scene: Scene, rng: np.random.Generator, robot: Robot | None = None) -> Scene | None:
-    """``scene`` keeping only target regions where one of ``REACH_POSES`` sampled poses has a
-    collision-free IK solution; None when fewer than the family needs remain (its problems need
-    two different pockets / drawers, or one region)."""
+    """``scene`` keeping only the target regions where one of ``REACH_POSES`` gripper-free poses
+    (out of ``REACH_SAMPLES`` drawn) has a collision-free IK solution; None when fewer remain than
+    the family's problems need (two different pockets / drawers, or one region)."""
     checks = ProblemChecks(scene, robot)
-    poses = np.concatenate([sample_region_poses(r, rng, REACH_POSES) for r in scene.targets])
-    sols = checks.solve(poses, rng, 1, n_starts=REACH_STARTS)
-    solved = np.array([len(s) > 0 for s in sols]).reshape(len(scene.targets), REACH_POSES).any(axis=1)
+    poses, owner = [], []
+    for k, r in enumerate(scene.targets):
+        cand = sample_region_poses(r, rng, REACH_SAMPLES)
+        cand = cand[checks.gripper_free(cand)][:REACH_POSES]
+        poses.append(cand)
+        owner += [k] * len(cand)
+    sols = checks.solve(np.concatenate(poses), rng, 1, screened=True, n_starts=REACH_STARTS)
+    solved = np.zeros(len(scene.targets), bool)
+    solved[[o for o, s in zip(owner, sols) if len(s)]] = True
     if solved.sum() < MIN_REACHABLE.get(scene.kind, 1):
         return None
     return dataclasses.replace(scene, targets=tuple(r for r, ok in zip(scene.targets, solved) if ok))

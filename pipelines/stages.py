@@ -14,6 +14,7 @@ on with the rest — a crash loses one problem, never the stage.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import multiprocessing
@@ -43,6 +44,8 @@ from pipelines.config import EXECUTION_KEYS, RunConfig, expert_config, stage_fin
 
 STAGES = ("scenes", "problems", "solve", "render")
 STAGE_KEYS = {name: i for i, name in enumerate(STAGES)}
+# Solver children start from a clean single-threaded fork server: forking a dask worker (threads) is unsafe.
+SOLVER_START_METHOD = "forkserver"
 log = logging.getLogger("seeder.pipeline")
 
 
@@ -286,7 +289,10 @@ def _solve_child(conn, cfg: RunConfig, b: int, todo: list[int]) -> None:
 def _isolated_results(cfg: RunConfig, b: int, n: int) -> dict[int, dict]:
     """Solve problems 0..n-1 of batch ``b`` in child processes; a child killed by a signal costs the
     problem it was on (reason ``crash``) and a new child resumes after it."""
-    ctx = multiprocessing.get_context("forkserver")
+    ctx = multiprocessing.get_context(SOLVER_START_METHOD)
+    if SOLVER_START_METHOD == "forkserver":
+        # imported once in the fork server, not per child (trimesh alone takes seconds to import)
+        ctx.set_forkserver_preload(["pipelines.stages", "datagen.expert", "datagen.groundtruth", "trimesh"])
     results: dict[int, dict] = {}
     while len(results) < n:
         todo = [j for j in range(n) if j not in results]
@@ -339,7 +345,6 @@ def render_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
     """12 cameras per scene, keep up to ``max_views`` that show solved goals; per solved problem the
     kept views (batch-local indices, -1 padded) that show its goal."""
     from render.cameras import sample_cameras
-    from render.depth import DepthRenderer
     from render.visibility import goal_visible, problem_views, select_views
 
     sb, pb, vb = load(cfg, "scenes", b), load(cfg, "problems", b), load(cfg, "solve", b)
@@ -348,31 +353,36 @@ def render_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
     goals = pb["goal_pose"][vb["solved"]][:, :3]
     depth, Ks, Ts, view_scene = [], [], [], []
     views_of = np.full((len(solved_scene), rc.max_views), -1, np.int32)
-    renderer = DepthRenderer(resolution=rc.resolution)
-    try:
-        for i, scene in zip(sb["index"].tolist(), scenes_from_batch(sb)):
-            rng = stage_rng(cfg, "render", i)
-            cams = sample_cameras(scene, rng, resolution=rc.resolution)
-            mine = np.flatnonzero(solved_scene == i)
-            if len(mine) == 0:  # nothing solved here: no problem needs a view of this scene
-                continue
-            views = [View(renderer.render(scene, K, T), K, T) for K, T in cams]
-            visible = np.stack([goal_visible(v, goals[mine], tol=rc.tol) for v in views])  # (12, P_i)
-            kept = select_views(visible, rng, max_views=rc.max_views)
-            local = problem_views(visible, kept, width=rc.max_views)
-            views_of[mine] = np.where(local >= 0, local + len(view_scene), -1)
-            for k in kept:
-                view_scene.append(i)
-                depth.append(depth_to_mm(views[k].depth))
-                Ks.append(views[k].K)
-                Ts.append(views[k].T_base_cam)
-        backend = renderer.backend
-    finally:
-        renderer.close()
+    renderer = _renderer(rc.resolution)
+    for i, scene in zip(sb["index"].tolist(), scenes_from_batch(sb)):
+        rng = stage_rng(cfg, "render", i)
+        cams = sample_cameras(scene, rng, resolution=rc.resolution)
+        mine = np.flatnonzero(solved_scene == i)
+        if len(mine) == 0:  # nothing solved here: no problem needs a view of this scene
+            continue
+        views = [View(renderer.render(scene, K, T), K, T) for K, T in cams]
+        visible = np.stack([goal_visible(v, goals[mine], tol=rc.tol) for v in views])  # (12, P_i)
+        kept = select_views(visible, rng, max_views=rc.max_views)
+        local = problem_views(visible, kept, width=rc.max_views)
+        views_of[mine] = np.where(local >= 0, local + len(view_scene), -1)
+        for k in kept:
+            view_scene.append(i)
+            depth.append(depth_to_mm(views[k].depth))
+            Ks.append(views[k].K)
+            Ts.append(views[k].T_base_cam)
+    backend = renderer.backend
     H = W = rc.resolution
     return {"view_scene": np.array(view_scene, np.int32), "depth": np.array(depth, np.uint16).reshape(-1, H, W),
             "K": np.array(Ks, float).reshape(-1, 3, 3), "T_base_cam": np.array(Ts, float).reshape(-1, 4, 4),
             "problem_views": views_of, "backend": np.array(backend)}
+
+
+@functools.lru_cache(maxsize=2)
+def _renderer(resolution: int):
+    """One renderer per process and resolution: starting pybullet and its EGL plugin costs ~1 s."""
+    from render.depth import DepthRenderer
+
+    return DepthRenderer(resolution=resolution)
 
 
 STAGE_FUNCTIONS = {"scenes": scenes_stage, "problems": problems_stage, "solve": solve_stage,

@@ -150,8 +150,11 @@ class DepthRenderer:
             raise ValueError(f"expected K (3, 3) and T_base_cam (4, 4), got {K.shape} and {T_base_cam.shape}")
         if not (np.all(np.isfinite(K)) and np.all(np.isfinite(T_base_cam))):
             raise ValueError("K and T_base_cam must be finite")
-        self._load(scene)
         n = self.resolution
+        if not (0 <= K[0, 2] < n and 0 <= K[1, 2] < n):
+            raise ValueError(f"K's principal point ({K[0, 2]}, {K[1, 2]}) is outside this renderer's {n}×{n} "
+                             f"image: intrinsics made for another resolution?")
+        self._load(scene)
         view = view_matrix(T_base_cam).T.reshape(-1).tolist()  # pybullet wants column-major
         proj = projection_matrix(K, n, n, self.near, self.far).T.reshape(-1).tolist()
         with _quiet_stdout():  # the EGL plugin prints its GL vendor on the first image

@@ -6,9 +6,9 @@ A Euclidean distance transform gives, at each voxel centre, the distance to the 
 voxel centre (free voxels, positive) and, inside occupied regions, minus the distance to the
 nearest free voxel less one voxel (so surface voxels read 0: the zero level runs through the
 centres of the voxels the surface was seen in). Only surfaces are observed, so solids are thin
-shells, and unobserved space counts as free (as nvblox does). Measured on a test scene at 1.5 cm:
-within 5 mm (median) of the exact distance in observed free space, slightly conservative (the
-voxel staircase sticks out of slanted surfaces); blind, of course, to what no view saw.
+shells, and unobserved space counts as free (as nvblox does). Measured at 1.5 cm on the four scene
+families: within 4 mm (median) of the exact distance in observed free space, a few mm conservative
+on slanted surfaces (the voxel staircase sticks out), and blind, of course, to what no view saw.
 
 Lookup is trilinear between voxel centres, with its analytic gradient. Outside the grid it adds the
 distance to the grid's edge: continuous there, and since the grid covers every observed point plus
@@ -28,8 +28,9 @@ from datagen.types import View
 from render.cameras import backproject
 
 VOXEL = 0.015  # m
-# Where planning happens: the Panda's reach around its base, with room for the scenes in front of it.
-WORKSPACE = (np.array([-1.0, -1.2, -0.3]), np.array([1.4, 1.2, 1.5]))
+# Where planning happens: the box around the Panda's reach (≤ 1.15 m from its shoulder at z = 0.333,
+# fingertips included); surfaces beyond it cannot touch the robot and would only grow the grid.
+WORKSPACE = (np.array([-1.15, -1.15, -0.3]), np.array([1.15, 1.15, 1.5]))
 MAX_VOXELS = 40_000_000  # ~1 GB of working arrays
 MARGIN = 0.1  # m of free space kept around the observed points (larger than any activation distance)
 
@@ -77,10 +78,7 @@ class ESDF:
         idx = np.minimum(((points - lo) / voxel).astype(int), shape - 1)
         occupied = np.zeros(shape, bool)
         occupied[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-        outside = np.sqrt(_squared_edt(occupied))
-        inside = np.sqrt(_squared_edt(~occupied))
-        grid = np.where(occupied, 1.0 - inside, outside) * voxel
-        return ESDF(lo, float(voxel), grid.astype(np.float32))
+        return ESDF(lo, float(voxel), _signed_distance(occupied, voxel))
 
     def sdf(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance ``d (N,)`` [m] and its gradient ``grad (N, 3)`` at base-frame ``points (N, 3)``."""
@@ -125,7 +123,7 @@ def _squared_edt(target):
     """
     nx, ny, nz = target.shape
     big = 1e12
-    g = np.empty((nx, ny, nz))
+    g = np.empty((nx, ny, nz), np.float32)  # squared integer distances < 2²⁴ are exact in float32
     for i in range(nx):  # along z: exact 1-D distances by a forward and a backward sweep
         for j in range(ny):
             d = big
@@ -154,6 +152,19 @@ def _squared_edt(target):
             for i in range(nx):
                 g[i, j, k] = out[i]
     return g
+
+
+@njit(cache=True)
+def _signed_distance(occupied, voxel):
+    """``(X, Y, Z)`` float32 [m]: distance to the nearest occupied voxel centre where free; where occupied,
+    minus the distance to the nearest free voxel plus one voxel (surface voxels read 0)."""
+    outside = _squared_edt(occupied)
+    inside = _squared_edt(~occupied)
+    out = np.empty(occupied.shape, np.float32)
+    o, i, r, m = outside.ravel(), inside.ravel(), out.ravel(), occupied.ravel()
+    for k in range(m.size):
+        r[k] = (1.0 - np.sqrt(i[k]) if m[k] else np.sqrt(o[k])) * voxel
+    return out
 
 
 @njit(cache=True)

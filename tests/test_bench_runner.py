@@ -68,7 +68,7 @@ def test_rerun_resumes_without_duplicates(tmp_path):
     cs, goals = cases(4)
     spec = RunSpec(f"{PLANNERS}:straight", {"goals": goals}, observation="mesh", timeout=10.0)
     first = run(spec, cs, str(tmp_path), limit=2)
-    second = run(spec, cs, str(tmp_path))
+    second = run(spec, cs, str(tmp_path), workers=2)
     third = run(spec, cs, str(tmp_path))
     assert (first.done, second.skipped, second.done, third.done) == (2, 2, 2, 0)
     assert sorted(r["problem"] for r in rows(str(tmp_path))) == [0, 1, 2, 3]

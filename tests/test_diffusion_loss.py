@@ -18,7 +18,7 @@ def setup():
     robot = default_robot()
     norm = Normalisation.for_robot(robot)
     link, pts = link_surface_points(robot, 6, np.random.default_rng(0))
-    loss = FKLoss(LinkPointsFK(robot, link, pts), norm).double()
+    loss = FKLoss(LinkPointsFK(robot, link, pts), norm, joint_weight=0.0).double()
     q = np.random.default_rng(3).uniform(robot.limits.lower + 0.3, robot.limits.upper - 0.3, (2, 32, 7))
     return robot, norm, link, pts, loss, q
 
@@ -64,6 +64,11 @@ def test_hand_computed_last_joint_error(setup):
     value, per = loss(x0, x0_hat, 1 + 4 * graph)
     np.testing.assert_allclose(per.numpy(), expected_per, rtol=1e-6)  # float32 link geometry
     np.testing.assert_allclose(float(value), (expected_per[0] + 5 * expected_per[1]) / 2, rtol=1e-6)
+    # the joint term adds joint_weight x the mean squared normalised error: only joint 7 is off
+    dx = 2 * theta / (norm.upper[6] - norm.lower[6])
+    with_joints = FKLoss(loss.fk, norm, joint_weight=2.0).double()
+    _, per2 = with_joints(x0, x0_hat, torch.ones(2, dtype=torch.float64))
+    np.testing.assert_allclose(per2.numpy(), expected_per + 2.0 * dx**2 / 7, rtol=1e-6)
 
 
 def test_shape_errors(setup):

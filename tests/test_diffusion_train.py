@@ -17,7 +17,7 @@ from datagen.types import View
 
 torch.set_num_threads(1)
 TINY = ModelConfig(image_size=16, patch=8, vit_dim=32, vit_layers=1, vit_heads=2, problem_dim=32,
-                   unet_channels=(32, 64, 128), step_dim=32)
+                   unet_channels=(16, 32, 64), step_dim=32)
 VIEW = View(depth=np.full((32, 32), 1.0, np.float32), K=np.array([[30.0, 0, 15.5], [0, 30.0, 15.5], [0, 0, 1]]),
             T_base_cam=make_transform(rotation_about("x", np.pi), np.array([0.5, 0.0, 1.4])))
 
@@ -53,11 +53,11 @@ def test_reverse_problems_swaps_start_and_goal():
 
 def test_tiny_model_overfits_a_handful_of_trajectories():
     robot = default_robot()
-    cfg = TrainConfig(model=TINY, steps=500, batch=16, lr=2e-3, warmup=20, ema_decay=0.95, reverse_p=0.0,
-                      points_per_link=4)
+    cfg = TrainConfig(model=TINY, steps=300, batch=8, lr=3e-3, warmup=20, ema_decay=0.9, reverse_p=0.0,
+                      points_per_link=2)
     trainer = Trainer(cfg, robot, "cpu")
     data = handful(robot)
-    batch = {k: np.concatenate([v] * 4) for k, v in data.items()}
+    batch = {k: np.concatenate([v] * 2) for k, v in data.items()}
     rng = np.random.default_rng(0)
     losses = [trainer.train_step(batch, rng) for _ in range(cfg.steps)]
     assert np.mean(losses[-50:]) < 0.05 * np.mean(losses[:10])

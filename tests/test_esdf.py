@@ -152,3 +152,21 @@ def test_is_a_world_sdf_and_handles_empty_and_bad_input(wall_view):
         ESDF.from_views([wall_view], voxel=0.02, margin=0.01)
     with pytest.raises(ValueError, match="too large"):
         ESDF.from_points(np.array([[-0.9, -1.1, -0.2], [1.3, 1.1, 1.4]]), voxel=0.003)
+
+
+def test_plugs_into_the_planning_checker(shelf_views):
+    from datagen.collision import PlanningChecker
+    from datagen.robot import default_robot
+
+    robot = default_robot()
+    exact = PlanningChecker(SHELF, robot)
+    observed = PlanningChecker(ESDF.from_views(shelf_views[::2], voxel=VOXEL), robot)
+    self_only = PlanningChecker(Scene.from_primitives("empty"), robot)
+    q = np.random.default_rng(4).uniform(robot.limits.lower, robot.limits.upper, (1500, 7))
+    d_exact, d_obs = exact.config_distance(q), observed.config_distance(q)
+    # Configurations whose clearance is set by the shelf (not self-collision), near it but not deep
+    # inside it (observed solids are thin shells, so deeper penetration reads shallower).
+    near = (d_exact < self_only.config_distance(q) - 1e-9) & (d_exact > -0.01) & (d_exact < 0.05)
+    assert near.sum() > 20
+    np.testing.assert_allclose(d_obs[near], d_exact[near], atol=VOXEL)
+    assert np.mean(observed.config_valid(q) == exact.config_valid(q)) > 0.97

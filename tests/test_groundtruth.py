@@ -10,8 +10,8 @@ import pybullet as pb
 import pytest
 
 from datagen import groundtruth
-from datagen.groundtruth import GroundTruthChecker, robot_geometry, self_collision_pairs
-from datagen.robot import NEUTRAL_Q, default_robot
+from datagen.groundtruth import GroundTruthChecker, place, robot_geometry, self_collision_pairs
+from datagen.robot import NEUTRAL_Q, Robot, default_robot
 from datagen.scene import Cuboid, Cylinder, Scene
 
 ROBOT = default_robot()
@@ -120,8 +120,9 @@ def test_broad_phase_misses_nothing_that_brute_force_fcl_sees():
     frames = ROBOT.fk(q)
     req = fcl.CollisionRequest()
     brute = np.ones(len(q), bool)
+    links = geom.objects()
     for n in range(len(q)):
-        objs = [geom.place(s, frames[n, geom.links[s]]) for s in range(len(geom.links))]
+        objs = [place(o, frames[n, link]) for o, link in zip(links, geom.links)]
         tests = [(o, b) for o in objs for b in gt.obstacles] + [(objs[a], objs[b]) for a, b in gt.pairs]
         brute[n] = not any(fcl.collide(a, b, req, fcl.CollisionResult()) for a, b in tests)
     np.testing.assert_array_equal(gt.config_collision_free(q), brute)
@@ -234,6 +235,35 @@ def test_earliest_failure_wins():
     early[1, 6] = LIM.upper[6] + 0.05  # before it (a wrist roll, no collision on the way)
     res = gt.check_trajectory(early)
     assert (res.reason, res.waypoint) == ("joint_limits", 1.0)
+    # both at waypoint 0: the collision is named
+    both = np.stack([q_mid, q_mid])
+    both[:, 6] = LIM.upper[6] + 0.05
+    hit = GroundTruthChecker(board_scene(both[0]))
+    assert (hit.check_trajectory(both).reason, hit.check_trajectory(both).waypoint) == ("collision", 0.0)
+
+
+def test_clearance_tables_bound_the_true_pair_distance():
+    rng = np.random.default_rng(6)
+    geom, pairs = robot_geometry(), self_collision_pairs()
+    tables = groundtruth.clearance_tables()
+    assert {tuple(geom.names[i] for i in pairs[t.pair]) for t in tables} >= {("panda_link5", "panda_link7"),
+                                                                                ("panda_link5", "panda_hand")}
+    q = rng.uniform(LIM.lower, LIM.upper, (1500, 7))
+    frames = ROBOT.fk(q)
+    objs = geom.objects()
+    req = fcl.DistanceRequest(enable_signed_distance=True)
+    slack = rng.uniform(0, 0.02, len(q))
+    for t in tables:
+        a, b = pairs[t.pair]
+        d = np.array([fcl.distance(place(objs[a], f[geom.links[a]]), place(objs[b], f[geom.links[b]]), req,
+                                   fcl.DistanceResult()) for f in frames])
+        # "free with slack s" must hold for every joint value within s: test at the far end
+        moved = np.clip(q[:, t.joint] + slack * rng.choice([-1, 1], len(q)), LIM.lower[t.joint], LIM.upper[t.joint])
+        proved = t.free(moved, slack)
+        assert np.all(d[proved] > 0)
+        assert np.all(d[t.free(q[:, t.joint])] > 0) and t.free(q[:, t.joint]).mean() > 0.3
+    # tables are computed for the default robot only
+    assert groundtruth.clearance_tables(Robot(finger_width=0.025)) == ()
 
 
 def test_self_collision_pairs_file_is_what_the_script_makes():
@@ -271,9 +301,9 @@ def test_bad_input_raises_clear_errors(monkeypatch, tmp_path):
     with pytest.raises(ValueError, match="cuboid_dims"):
         GroundTruthChecker(Scene.from_primitives("bad", [Cuboid(np.zeros(3), np.array([0.1, np.nan, 0.1]))]))
     monkeypatch.setattr(groundtruth, "SELF_COLLISION_FILE", str(tmp_path / "missing.json"))
-    groundtruth.self_collision_pairs.cache_clear()
+    groundtruth._pairs.cache_clear()
     try:
         with pytest.raises(FileNotFoundError, match="self_collision_pairs.py"):
             GroundTruthChecker(Scene.from_primitives("empty"))
     finally:
-        groundtruth.self_collision_pairs.cache_clear()
+        groundtruth._pairs.cache_clear()

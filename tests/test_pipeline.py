@@ -139,3 +139,99 @@ def _yaml(tmp_path, text):
     path = tmp_path / f"cfg{abs(hash(text))}.yaml"
     path.write_text(text)
     return str(path)
+
+
+# ------------------------------------------------------------------------- native crashes
+def test_a_solver_crash_costs_one_problem_not_the_batch(tmp_path, monkeypatch):
+    def stand_in(cfg, scene, problem, k, checker):  # a solver killed by a signal on the scene's 2nd problem
+        if k == 1:  # SIGKILL, not SIGSEGV: same death for the parent, without faulthandler's dump in the log
+            os.kill(os.getpid(), signal.SIGKILL)
+        return {"solved": False, "reason": f"stand-in {k}", "solve_time": 0.0}
+
+    cfg = from_dict({"work": str(tmp_path), "scenes": {"count": 1}})
+    P = 4
+    stages.write_batch(stages.batch_path(cfg.work_dir, "scenes", 0),
+                       {**stages.scenes_to_batch([_box_scene()]), "index": np.array([0], np.int32)},
+                       stages.batch_fingerprint(cfg, "scenes", 0))
+    z = np.zeros((P, 7))
+    stages.write_batch(stages.batch_path(cfg.work_dir, "problems", 0),
+                       {"scene": np.zeros(P, np.int32), "start_q": z, "goal_pose": z, "goal_q": z,
+                        "goal_ik": z[:, None], "n_goal_ik": np.ones(P, np.int32), "origin": np.zeros(P, np.int8)},
+                       stages.batch_fingerprint(cfg, "problems", 0))
+    monkeypatch.setattr(stages, "_solve_one", stand_in)
+    monkeypatch.setattr(stages, "SOLVER_START_METHOD", "fork")  # the child must see the stand-in
+    out = stages.solve_stage(cfg, 0)
+    assert out["reason"].tolist() == ["stand-in 0", "crash", "stand-in 2", "stand-in 3"]
+    assert not out["solved"].any()
+
+
+def _box_scene():
+    from datagen.scene import Cuboid, Scene
+
+    return Scene.from_primitives("cubby", [Cuboid(np.array([0.6, 0, 0.2]), np.array([0.1, 0.1, 0.1]))])
+
+
+# -------------------------------------------------------------- the real stages, tiny settings
+TINY = """\
+scenes: {count: 2, batch_size: 1, kinds: [cubby, tabletop]}
+problems: {n: 1}
+solve: {use_graph: false, isolate: false, expert: {attempts: 1, n_seeds: 4, optimizer: {iterations: 15}}}
+render: {resolution: 24}
+"""  # isolation (a child per solve batch) has its own test below: here it would only add start-up time
+CLI = os.path.join(os.path.dirname(sys.executable), "seeder-data")
+
+
+def _run(tmp, name, *extra):
+    out = str(tmp / f"{name}.zarr")
+    res = subprocess.run([CLI, "run", "--config", str(tmp / "tiny.yaml"), "--out", out, "--quiet", *extra],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-2000:]
+    return out, res.stdout
+
+
+def assert_same_dataset(a, b):
+    za, zb = zarr.open_group(a, mode="r"), zarr.open_group(b, mode="r")
+    assert dict(za.attrs) == dict(zb.attrs)
+    for name in ARRAYS:
+        if name not in MEASURED:
+            np.testing.assert_array_equal(za[name][...], zb[name][...], err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted run on a local dask cluster of two workers."""
+    tmp = tmp_path_factory.mktemp("ref")
+    (tmp / "tiny.yaml").write_text(TINY)
+    out, stdout = _run(tmp, "ref", "--workers", "2")
+    assert "made 2 scenes" in stdout
+    return out
+
+
+def test_dataset_validates(reference):
+    res = runner.invoke(app, ["validate", reference, "--full"])
+    assert res.exit_code == 0 and res.stdout.startswith("valid: 2 scenes"), res.output
+
+
+def test_killed_one_worker_run_resumes_to_the_two_worker_dataset_and_corrupt_batches_are_redone(
+        reference, tmp_path):
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    out = str(tmp_path / "k.zarr")
+    work = tmp_path / "k.work"
+    proc = subprocess.Popen([CLI, "run", "--config", str(tmp_path / "tiny.yaml"), "--out", out, "--quiet",
+                             "--workers", "1"], cwd=ROOT, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not (work / "solve" / "batch_00000.npz").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the run, its dask workers and solver children, mid-way
+    assert proc.wait() == -signal.SIGKILL and not os.path.exists(out)
+    assert not (work / "render").exists()
+    _run(tmp_path, "k", "--workers", "1")
+    assert_same_dataset(reference, out)  # nothing lost or duplicated; 1 worker == 2 workers
+    # a truncated batch is found, recomputed, reported; the dataset comes out the same
+    with open(work / "solve" / "batch_00001.npz", "r+b") as fh:
+        fh.truncate(64)
+    _, stdout = _run(tmp_path, "k", "--scheduler", "inline", "--overwrite")
+    assert "recomputed solve batch 1: unreadable" in stdout
+    assert_same_dataset(reference, out)
+    assert "solve batch 1: unreadable" in (work / "pipeline.log").read_text()

@@ -106,7 +106,7 @@ def test_egl_depth_matches_exact_ray_cast_to_a_millimetre(renderer, cameras):
         assert mismatch < 0.01  # hit / no-hit disagree only along silhouettes
 
 
-def test_tiny_renderer_is_a_coarser_but_unbiased_fallback(cameras):
+def test_tiny_renderer_fallback_is_within_a_few_millimetres(cameras):
     with DepthRenderer(256, backend="tiny") as tiny:
         assert tiny.backend == "tiny"
         K, T = cameras[5]
@@ -148,6 +148,8 @@ def test_bad_camera_input_is_rejected(renderer):
         renderer.render(SCENE, np.eye(4), np.eye(4))
     with pytest.raises(ValueError, match="finite"):
         renderer.render(SCENE, np.full((3, 3), np.nan), np.eye(4))
+    with pytest.raises(ValueError, match="another resolution"):
+        renderer.render(SCENE, intrinsics(640), np.eye(4))
     with pytest.raises(ValueError, match="backend"):
         DepthRenderer(backend="vulkan")
 

@@ -69,10 +69,12 @@ class Seeder:
 
         gen = torch.Generator().manual_seed(int(rng.integers(2**63)))
         x_T = torch.randn((n, 32, 7), generator=gen).to(self.device)
+
         def eps_fn(x, t):
             return self.schedule.eps_from_x0(x, t, self.net(x, t, cond))
 
         x = self.schedule.sample(eps_fn, x_T, steps, eta=eta, generator=gen,
                                  project_x0=project)
-        q = self.norm.q_inv(x.cpu().double().numpy())
-        return np.clip(q, self.robot.limits.lower, self.robot.limits.upper)
+        q = np.clip(self.norm.q_inv(x.cpu().double().numpy()), self.robot.limits.lower, self.robot.limits.upper)
+        q[:, 0] = start_q  # exactly (the normalised copy went through float32)
+        return q

@@ -59,7 +59,7 @@ class Trainer:
         self.ema = copy.deepcopy(self.net).requires_grad_(False)
         # The link points are part of the loss definition: fixed by a constant seed, not the run's.
         link, pts = link_surface_points(robot, cfg.points_per_link, np.random.default_rng(0))
-        self.loss = FKLoss(LinkPointsFK(robot, link, pts), self.norm).to(self.device)
+        self.loss = FKLoss(LinkPointsFK(robot, link, pts), self.norm, cfg.joint_weight).to(self.device)
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.lr_sched = torch.optim.lr_scheduler.LambdaLR(self.opt, self._lr_factor)
         self.step = 0

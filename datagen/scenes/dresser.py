@@ -4,7 +4,8 @@ Built in the dresser's own frame — x across its width, y from back to front (d
 along +y), z up from the floor — then yawed and placed. The front is split recursively into cells
 (MπNet's rule: split with probability p, p decays by ``SPLIT_DECAY`` per level; a side under
 ``MIN_CELL`` is never split across), each cell holds one drawer of five boards. Targets are the
-interiors of the two open drawers, from the drawer floor to ``RIM_CLEARANCE`` below the rim.
+interiors of the two open drawers, from just above the drawer floor to ``RIM_CLEARANCE`` below
+the rim, gripper top-down with its reference yaw along the drawer.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ DRAWER_WALL = 0.004
 P_DIFFERENT_LEVEL = 0.7  # MπNet prefers open drawers whose rims are not at one height
 SAME_LEVEL_TOL = 0.05
 RIM_CLEARANCE = 0.05  # targets are at least this far below the open drawer's rim
-TARGET_INSET = 0.02  # and this far inside its walls
+TARGET_INSET = 0.02  # and this far inside its walls (MπNet erodes the drawer floor by 2 cm)
+FLOOR_CLEARANCE = 0.02  # and above its floor: the fingertips reach 1.6 cm below the target point
 
 
 def split_front(rng: np.random.Generator, width: float, height: float) -> list[tuple[list, list]]:
@@ -119,7 +121,7 @@ def generate(rng: np.random.Generator) -> Scene | None:
         if k in opened:
             u, v, w, h = moved
             dd = DRAWER_DEPTH * depth
-            floor = t + v + DRAWER_WALL
+            floor = t + v + DRAWER_WALL + FLOOR_CLEARANCE
             rim = t + v + h
             inner_y0, inner_y1 = depth / 2 + out - dd + DRAWER_WALL, depth / 2 + out
             dims = (w - 2 * DRAWER_WALL - 2 * TARGET_INSET, inner_y1 - inner_y0 - 2 * TARGET_INSET,
@@ -129,5 +131,9 @@ def generate(rng: np.random.Generator) -> Scene | None:
     place = np.array([x, y, 0.0])
     q = yaw_quat(yaw)
     cuboids = [Cuboid(R @ np.array(c, float) + place, np.array(d, float), q) for c, d in boxes]
-    targets = [region(R @ np.array(c, float) + place, d, yaw, "drawer", TOP_DOWN_FRAME) for c, d in targets_local]
+    # The gripper's reference yaw follows the drawer (hand's long axis along the drawer's width);
+    # MπNet keeps it world-fixed, which at yaw far from pi/2 turns the hand across narrow drawers:
+    # measured 5 % of such IK solutions collision-free.
+    frame = rotation_about("z", yaw - np.pi / 2) @ TOP_DOWN_FRAME
+    targets = [region(R @ np.array(c, float) + place, d, yaw, "drawer", frame) for c, d in targets_local]
     return Scene.from_primitives("dresser", cuboids, (), targets)
