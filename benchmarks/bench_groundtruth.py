@@ -11,8 +11,9 @@ from datagen.scenes import make_scene
 from datagen.types import T_WAYPOINTS
 
 
-def free_trajectories(gt: GroundTruthChecker, rng: np.random.Generator, k: int) -> list[np.ndarray]:
-    """``k`` collision-free straight joint-space trajectories ``(32, 7)`` of ~1 rad per joint."""
+def free_trajectories(gt: GroundTruthChecker, rng: np.random.Generator, k: int, near: float | None = None):
+    """``k`` collision-free straight joint-space trajectories ``(32, 7)`` of up to 1 rad per joint;
+    with ``near`` [m], only ones that pass within ``near`` of an obstacle or of the robot itself."""
     lim = default_robot().limits
     out = []
     while len(out) < k:
@@ -20,7 +21,9 @@ def free_trajectories(gt: GroundTruthChecker, rng: np.random.Generator, k: int) 
         b = np.clip(a + rng.uniform(-1, 1, a.shape), lim.lower, lim.upper)
         for qa, qb in zip(a, b):
             traj = qa + np.linspace(0, 1, T_WAYPOINTS)[:, None] * (qb - qa)
-            if len(out) < k and gt.check_trajectory(traj).ok:
+            if len(out) == k or not gt.check_trajectory(traj).ok:
+                continue
+            if near is None or min(gt.signed_distance(q) for q in traj[::4]) < near:
                 out.append(traj)
     return out
 
@@ -58,12 +61,15 @@ def fcl_manager_check(gt: GroundTruthChecker, q: np.ndarray, max_step: float) ->
 
 @bench("gt_check_trajectory")
 def gt_check_trajectory():
-    """A collision-free 32-waypoint trajectory checked densely (5 mm), over cubby/tabletop/dresser."""
+    """A collision-free 32-waypoint trajectory checked densely (5 mm), over cubby/tabletop/dresser:
+    4 anywhere and 4 passing within 3 cm of something per scene (``near_*``)."""
     rng = np.random.default_rng(np.random.SeedSequence(7))
-    cases = []
+    cases, near = [], []
     for kind in ("cubby", "tabletop", "dresser"):
         gt = GroundTruthChecker(make_scene(kind, 0, 0, check_reach=False))
         cases += [(gt, t) for t in free_trajectories(gt, rng, 4)]
+        near += [(gt, t) for t in free_trajectories(gt, rng, 4, near=0.03)]
+    near_times = [median_time(lambda gt=gt, t=t: gt.check_trajectory(t), n=7)[0] for gt, t in near]
     times = [median_time(lambda gt=gt, t=t: gt.check_trajectory(t), n=7)[0] for gt, t in cases]
     cpu = [median_time(lambda gt=gt, t=t: gt.check_trajectory(t), n=7, clock=time.process_time)[0]
            for gt, t in cases]
@@ -72,7 +78,8 @@ def gt_check_trajectory():
     assert all(fcl_manager_check(gt, t, 0.005) for gt, t in cases[::4])  # the baseline agrees
     med, med_base = float(np.median(times)), float(np.median(base))
     return {"median_s": med, "n": len(cases), "p90_s": float(np.percentile(times, 90)),
-            "cpu_median_s": float(np.median(cpu)),
+            "cpu_median_s": float(np.median(cpu)), "near_median_s": float(np.median(near_times)),
+            "near_p90_s": float(np.percentile(near_times, 90)),
             "baseline": "fcl_manager_uniform_subdivision", "baseline_median_s": med_base,
             "ratio": med_base / med}
 

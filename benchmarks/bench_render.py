@@ -25,12 +25,18 @@ def _scenes_and_cameras():
     return out
 
 
-def _per_view(renderer, scene, cams, n):
-    """Median wall time and mean CPU time (all threads; robust to a busy machine) per view [s]."""
-    renderer.render(scene, *cams[0])  # scene loaded outside the timing: a batch renders 12 views per scene
+def _timed(fn, n):
+    """Median wall time and mean CPU time (all threads; steadier on a busy machine) of ``fn()`` [s]."""
     cpu0 = time.process_time()
-    med, _ = median_time(lambda: [renderer.render(scene, K, T) for K, T in cams], n=n, warmup=1)
-    return med / len(cams), (time.process_time() - cpu0) / ((n + 1) * len(cams))
+    med, _ = median_time(fn, n=n, warmup=1)
+    return med, (time.process_time() - cpu0) / (n + 1)
+
+
+def _per_view(renderer, scene, cams, n):
+    """``_timed`` per view of rendering all ``cams`` of ``scene``."""
+    renderer.render(scene, *cams[0])  # scene loaded outside the timing: a batch renders 12 views per scene
+    wall, cpu = _timed(lambda: [renderer.render(scene, K, T) for K, T in cams], n)
+    return wall / len(cams), cpu / len(cams)
 
 
 @bench("render_view_256")
@@ -66,7 +72,8 @@ def esdf_build():
 
     views = _views(4)
     n = 5
-    one = [median_time(lambda v=v: ESDF.from_views([v]), n=n)[0] for _, vs in views for v in vs]
+    single = {kind: [_timed(lambda v=v: ESDF.from_views([v]), n) for v in vs] for kind, vs in views}
+    one = [t for ts in single.values() for t in ts]
     four = {kind: median_time(lambda vs=vs: ESDF.from_views(vs), n=n)[0] for kind, vs in views}
     voxels = [ESDF.from_views([v]).grid.size for _, vs in views for v in vs]
     # The two distance transforms of one build, ours (numba) vs scipy's, on a 4-view occupancy grid.
@@ -74,9 +81,11 @@ def esdf_build():
     occupied = grid <= 0
     ours, _ = median_time(lambda: (_squared_edt(occupied), _squared_edt(~occupied)), n=n)
     scipy_s, _ = median_time(lambda: (distance_transform_edt(~occupied), distance_transform_edt(occupied)), n=n)
-    return {"median_s": float(np.median(one)), "n": n * len(one), "voxels_median": int(np.median(voxels)),
-            "four_views_s": four, "edt_s": ours, "baseline": "scipy distance_transform_edt",
-            "baseline_s": scipy_s, "ratio": scipy_s / ours}
+    return {"median_s": float(np.median([t[0] for t in one])), "n": n * len(one),
+            "cpu_s": float(np.median([t[1] for t in one])),
+            "per_kind_s": {kind: float(np.median([t[0] for t in ts])) for kind, ts in single.items()},
+            "voxels_median": int(np.median(voxels)), "four_views_s": four, "edt_s": ours,
+            "baseline": "scipy distance_transform_edt", "baseline_s": scipy_s, "ratio": scipy_s / ours}
 
 
 @bench("esdf_query_23k")

@@ -4,6 +4,7 @@ Besides wall time, each figure reports the process CPU time (``*_cpu_s``): on a 
 wall time mostly measures the neighbours, CPU time what one core would take.
 """
 
+import functools
 import time
 
 import numpy as np
@@ -15,6 +16,14 @@ from datagen.scenes import make_scene
 
 SCENES = 4  # scene indices timed per family (scenes differ a lot in cost)
 TARGET_S = 0.5
+
+
+def _scenes(kind: str, check_reach: bool = True) -> list:
+    return [make_scene(kind, 0, i, check_reach=check_reach) for i in range(SCENES)]
+
+
+def _problems(scenes: list, kept: list) -> None:
+    kept[:] = [len(make_problems(s, i, np.random.default_rng(i), n=5)[0]) for i, s in enumerate(scenes)]
 
 
 def _timed(fn, n: int, warmup: int) -> tuple[float, float]:
@@ -36,8 +45,8 @@ def scene_generate():
     make_scene("cubby", 0, 0)  # compile the numba kernels outside the timing
     out, wall, cpu = {"n": 5}, [], []
     for kind in KINDS:
-        w, c = _timed(lambda: [make_scene(kind, 0, i) for i in range(SCENES)], n=5, warmup=0)
-        geo, _ = _timed(lambda: [make_scene(kind, 0, i, check_reach=False) for i in range(SCENES)], n=5, warmup=1)
+        w, c = _timed(functools.partial(_scenes, kind), n=5, warmup=0)
+        geo, _ = _timed(functools.partial(_scenes, kind, False), n=5, warmup=1)
         out[f"{kind}_s"], out[f"{kind}_cpu_s"], out[f"{kind}_geometry_s"] = w / SCENES, c / SCENES, geo / SCENES
         wall.append(w / SCENES)
         cpu.append(c / SCENES)
@@ -52,15 +61,9 @@ def problems_per_scene():
     make_scene("cubby", 0, 0)
     out, wall, cpu, total = {"n": 3}, [], [], []
     for kind in KINDS:
-        scenes = [make_scene(kind, 0, i) for i in range(SCENES)]
-        kept = []
-
-        def run():
-            kept.clear()
-            kept.extend(len(make_problems(s, i, np.random.default_rng(i), n=5)[0]) for i, s in enumerate(scenes))
-
-        w, c = _timed(run, n=3, warmup=1)
-        _, scene_cpu = _timed(lambda: [make_scene(kind, 0, i) for i in range(SCENES)], n=3, warmup=0)
+        kept: list = []
+        w, c = _timed(functools.partial(_problems, _scenes(kind), kept), n=3, warmup=1)
+        _, scene_cpu = _timed(functools.partial(_scenes, kind), n=3, warmup=0)
         out[f"{kind}_s"], out[f"{kind}_cpu_s"], out[f"{kind}_kept"] = w / SCENES, c / SCENES, sum(kept) / SCENES
         wall.append(w / SCENES)
         cpu.append(c / SCENES)

@@ -139,8 +139,17 @@ def _solve(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed
         bounds.setHigh(i, float(upper[i]))
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
-    si.setStateValidityChecker(lambda s: bool(checker.config_valid(np.array([[s[i] for i in range(7)]]))[0]))
-    si.setStateValidityCheckingResolution(resolution / space.getMaximumExtent())
+    def vec(s) -> np.ndarray:
+        return np.array([s[i] for i in range(7)])
+
+    class EdgeValidator(ob.MotionValidator):
+        """A whole edge in one batched call (a per-state Python callback costs ~0.1 ms a state)."""
+
+        def checkMotion(self, s1, s2):
+            return checker.motion_valid(vec(s1), vec(s2), resolution=resolution)
+
+    si.setStateValidityChecker(lambda s: bool(checker.config_valid(vec(s)[None])[0]))
+    si.setMotionValidator(EdgeValidator(si))
     si.setup()
 
     def state(q):

@@ -32,11 +32,11 @@ from datagen.types import Problem, Trajectory
 @dataclass(frozen=True)
 class ExpertConfig:
     """``n_seeds`` trajectories per optimizer call: straight lines to up to ``n_goals`` IK solutions
-    (fresh IK when the problem carries fewer), the rest jittered copies (``jitter`` rad). ``attempts``
-    optimizer calls with fresh seeds before the graph fallback (0: BIT* seeds only); BIT* gets
-    ``graph_time_limit`` s and its path ``graph_jitter``-rad copies. Tolerances in m and degrees; ``check_step`` [rad] is the
-    joint-space step of the dense planning-collision check; every ``check_every`` optimizer
-    iterations the seeds are checked and the run stops at the first acceptable one."""
+    (fresh IK when the problem carries fewer), the rest jittered copies (``jitter`` rad).
+    ``attempts`` optimizer calls with fresh seeds before the graph fallback (0: BIT* seeds only);
+    BIT* gets ``graph_time_limit`` s and its path ``graph_jitter``-rad copies. Tolerances in m and
+    degrees; ``check_step`` [rad] is the joint step of the dense planning-collision check; every
+    ``check_every`` optimizer iterations the seeds are checked, stopping at the first acceptable one."""
 
     n_seeds: int = 12
     n_goals: int = 4
@@ -48,7 +48,7 @@ class ExpertConfig:
     position_tol: float = 0.005
     rotation_tol_deg: float = 2.86
     check_step: float = 0.01
-    check_every: int = 25  # optimizer iterations between looks for an acceptable seed
+    check_every: int = 10  # optimizer iterations between looks for an acceptable seed
 
 
 @dataclass(frozen=True)

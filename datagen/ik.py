@@ -33,10 +33,11 @@ def solve_ik(robot: Robot, pose: np.ndarray, rng: np.random.Generator, n_starts:
     """Distinct IK solutions of one end-effector pose.
 
     ``pose (7,)`` xyz + wxyz of ``panda_hand`` in the base frame; ``seeds (K, 7)`` optional first
-    starts (the rest are uniform in the joint limits); ``valid`` a filter ``(N, 7) -> (N,) bool``
-    (e.g. collision-free). Returns ``(S, 7)``, ``0 <= S <= max_solutions``, within the joint limits,
-    each within ``pos_tol`` [m] and ``rot_tol`` [rad] of the pose, pairwise at least ``min_distance``
-    apart (max abs joint difference). Keyword options as :func:`solve_ik_batch`.
+    starts (at most ``n_starts``, clipped to the limits; the rest uniform in them); ``valid`` a
+    filter ``(N, 7) -> (N,) bool`` (e.g. collision-free). Returns ``(S, 7)``,
+    ``0 <= S <= max_solutions``, within the joint limits, each within ``pos_tol`` [m] and
+    ``rot_tol`` [rad] of the pose, pairwise at least ``min_distance`` apart (max abs joint
+    difference). Keyword options as :func:`solve_ik_batch`.
     """
     pose = np.asarray(pose, dtype=np.float64)
     if pose.shape != (7,):

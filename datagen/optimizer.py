@@ -1,13 +1,18 @@
 """A cuRobo-style trajectory optimizer on the CPU: batched L-BFGS over 32×7 waypoint trajectories.
 
-Structure of a trajectory ``Q (T, 7)``: the first three waypoints are the start and the last three are
-one free goal configuration, so velocity and acceleration (backward differences, as in
-:mod:`datagen.derivatives`) are zero at both ends. The free variables per seed are waypoints 3..T-4
-and the goal block, ``x (T-5, 7)``. Costs: goal pose of the last waypoint (position² and
-rotation ``3 - tr(R_goalᵀ R)`` ≈ θ²), smoothness (acceleration² and jerk² of unit-step differences),
-joint-position and per-step velocity hinges, and world + self collision from
-``PlanningChecker.trajectory_cost``. Every seed runs its own L-BFGS; a step is chosen per seed from a
-parallel line search over fixed step scales, all candidates evaluated in one batched call. Seeds may
+Structure of a trajectory ``Q (T, 7)``: the first three waypoints are the start and the last three
+are one free goal configuration, so velocity and acceleration (backward differences, as in
+:mod:`datagen.derivatives`) are zero at both ends. The free variables per seed are waypoints
+3..T-4 and the goal block, ``x (T-5, 7)``.
+
+Costs: the goal pose of the last waypoint (pseudo-Huber of the position error and of the rotation
+angle, θ² ≈ ``3 - tr(R_goalᵀ R)``); smoothness (acceleration² and jerk² of unit-step differences);
+hinges on joint positions and on velocity/acceleration at the longest dt; world + self collision
+from ``PlanningChecker.trajectory_cost`` (activation distance, swept midpoints).
+
+Every seed runs its own L-BFGS, preconditioned by the inverse smoothness Hessian. A step is chosen
+per seed among ``line_search`` scales, all candidates evaluated in one batched call; a step that
+decreases nothing shrinks that seed's trust factor tenfold and restarts its history. Seeds may
 belong to different problems (start, goal, checker), so one call amortises the per-call overhead.
 """
 
@@ -33,16 +38,20 @@ class OptimizerConfig:
 
     iterations: int = 100
     history: int = 15  # L-BFGS memory
-    line_search: tuple[float, ...] = (0.1, 0.3, 0.7, 1.0)  # step scales tried in parallel
+    # step scales tried in parallel; cuRobo uses (0.1, 0.3, 0.7, 1.0): measured here, one unit step
+    # with a trust factor solves as many problems at a quarter of the collision evaluations
+    line_search: tuple[float, ...] = (1.0,)
     max_step: float = 0.3  # rad, largest change of any variable in one step
-    w_position: float = 3e4  # per m²
-    w_rotation: float = 3e3  # per (3 - tr), ≈ per rad²
+    w_position: float = 2e4  # per m, on sqrt(|δt|² + eps²) - eps
+    position_eps: float = 1e-3  # m
+    w_rotation: float = 2e3  # per rad, on sqrt(θ² + eps²) - eps with θ² ≈ 3 - tr(R_goalᵀ R)
+    rotation_eps: float = 1e-2  # rad
     w_acceleration: float = 30.0
     w_jerk: float = 3.0
     w_bounds: float = 1e3  # hinge² on joint positions
     bound_margin: float = 0.01  # fraction of the joint range kept free of the hinge
-    w_velocity: float = 1e4  # hinge² on the per-step joint change
-    velocity_fraction: float = 0.8  # per-step change allowed: this × vmax × longest dt
+    w_velocity: float = 1e4  # hinge² on unit-step velocity and acceleration
+    velocity_fraction: float = 0.8  # allowed: this × (vmax × longest dt, amax × longest dt²)
     w_collision: float = 1e3  # on PlanningChecker.trajectory_cost (hinge in metres)
     activation: float = 0.02  # m, collision activation distance
     swept: bool = True
@@ -142,11 +151,14 @@ class Objective:
         lim = robot.limits
         m = config.bound_margin * (lim.upper - lim.lower)
         self.lo, self.hi = lim.lower + m, lim.upper - m
-        self.vstep = config.velocity_fraction * lim.velocity * DT_BOUNDS[1]
+        f, dt = config.velocity_fraction, DT_BOUNDS[1]
+        self.derivative_caps = ((np.diff(np.eye(T), n=1, axis=0), f * lim.velocity * dt),
+                                (np.diff(np.eye(T), n=2, axis=0), f * lim.acceleration * dt**2))
         self.H = _smoothness_hessian(T, config.w_acceleration, config.w_jerk)
-        # pose curvature ≈ 2 w |J|², with |J| ~ 0.5 m/rad for the position part
+        # the pose cost's curvature at the goal ≈ w / eps |J|², with |J| ~ 0.5 m/rad for the position
         self.precond = _preconditioner(T, config.w_acceleration, config.w_jerk, config.precond_ridge,
-                                       2.0 * config.w_position * 0.25 + 2.0 * config.w_rotation)
+                                       config.w_position / config.position_eps * 0.25
+                                       + config.w_rotation / config.rotation_eps)
 
     def expand(self, x: np.ndarray, seed: np.ndarray) -> np.ndarray:
         """Free variables ``x (N, T-5, 7)`` of seeds ``seed (N,)`` -> trajectories ``(N, T, 7)``."""
@@ -175,13 +187,12 @@ class Objective:
         over, under = np.maximum(Q - self.hi, 0.0), np.maximum(self.lo - Q, 0.0)
         cost = cost + c.w_bounds * np.sum(over**2 + under**2, axis=(1, 2))
         G = G + 2.0 * c.w_bounds * (over - under)
-        # per-step velocity hinge: r = max(|Δq| - vstep, 0)
-        dq = np.diff(Q, axis=1)
-        r = np.maximum(np.abs(dq) - self.vstep, 0.0) * np.sign(dq)
-        cost = cost + c.w_velocity * np.sum(r**2, axis=(1, 2))
-        gr = 2.0 * c.w_velocity * r
-        G[:, 1:] += gr
-        G[:, :-1] -= gr
+        # velocity and acceleration hinges on unit-step differences, at the longest dt allowed
+        for D, cap in self.derivative_caps:
+            dq = D @ Q
+            r = np.maximum(np.abs(dq) - cap, 0.0) * np.sign(dq)
+            cost = cost + c.w_velocity * np.sum(r**2, axis=(1, 2))
+            G = G + 2.0 * c.w_velocity * (D.T @ r)
         # collision (world + self), per checker group
         coll = np.zeros(len(x))
         if c.w_collision > 0:
@@ -198,12 +209,16 @@ class Objective:
         ep, R, frames = self.pose_errors(g, seed)
         M = np.einsum("nij,nkj->nik", R, self.goal_R[seed])  # R R_gᵀ
         w = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1)
-        cost = cost + c.w_position * np.sum(ep**2, -1) + c.w_rotation * (3.0 - np.einsum("nii->n", M))
+        # pseudo-Huber shaping: the pull towards the goal stays ~w even at small errors, so collision
+        # costs near a goal set close to obstacles cannot hold the pose millimetres away
+        sp = np.sqrt(np.sum(ep**2, -1) + c.position_eps**2)
+        sr = np.sqrt(np.maximum(3.0 - np.einsum("nii->n", M), 0.0) + c.rotation_eps**2)
+        cost = cost + c.w_position * (sp - c.position_eps) + c.w_rotation * (sr - c.rotation_eps)
         ee = self.robot.ee_index
         Jv = self.robot.point_jacobian(frames, np.array([ee]), frames[:, ee, None, :3, 3])[:, 0]
         Jw = frames[:, self.robot.joint_frame][..., :3, 2] * self.robot.moved_by[ee][None, :, None]  # (N, 7, 3)
-        gx[:, -1] += 2.0 * c.w_position * np.einsum("nij,ni->nj", Jv, ep) + c.w_rotation * np.einsum(
-            "nji,ni->nj", Jw, w)
+        gx[:, -1] += (c.w_position / sp)[:, None] * np.einsum("nij,ni->nj", Jv, ep) + (
+            0.5 * c.w_rotation / sr)[:, None] * np.einsum("nji,ni->nj", Jw, w)
         return cost, gx, coll
 
 

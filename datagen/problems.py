@@ -12,7 +12,8 @@ Per scene (N = ``n``):
 - ``free_space`` × N — a new start and a new goal, both positions uniform in a 0.6 m cube centred
   between the base start and goal, keeping their orientations: pairs away from the task regions.
 
-Every pose is solved with collision-free IK (planning spheres first, then the exact ground truth);
+A box pose whose gripper collides is redrawn (up to ``BOX_RESAMPLES`` times; MπNet drops poses in
+collision). Every pose is solved with collision-free IK (planning spheres, then the exact ground truth);
 goals keep up to ``GOAL_SOLUTIONS`` distinct solutions as ``goal_ik``. Problems whose start or goal
 has no solution, or whose start already meets the goal, are dropped and counted by reason.
 Target poses are sampled for MπNet's ``right_gripper`` frame and stored as ``panda_hand`` poses.

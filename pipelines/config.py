@@ -237,9 +237,9 @@ def save_config(cfg: RunConfig, path: str) -> None:
 
 
 def stage_fingerprint(cfg: RunConfig, stage: str) -> str:
-    """Hash of the settings ``stage``'s outputs depend on (seed + its and earlier stages' sections)."""
+    """Hash of what ``stage``'s outputs depend on: seed, package version, its and earlier stages' sections."""
     data = to_dict(cfg)
-    relevant = {"seed": data["seed"], **{s: data[s] for s in STAGE_SECTIONS[stage]}}
+    relevant = {"seed": data["seed"], "package": _package_version(), **{s: data[s] for s in STAGE_SECTIONS[stage]}}
     relevant["scenes"].pop("count")  # a batch's scene range is hashed with it; a longer run reuses batches
     return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -249,3 +249,9 @@ def work_config(work: str, **changes) -> RunConfig:
     path = os.path.join(work, "config.yaml")
     cfg = load_config(path) if os.path.exists(path) else RunConfig()
     return override(cfg, work=work, **changes)
+
+
+def _package_version() -> str:
+    import importlib.metadata
+
+    return importlib.metadata.version("seeder")

@@ -12,6 +12,7 @@ import importlib.util
 import os
 import sys
 import tempfile
+import weakref
 
 import numpy as np
 
@@ -69,6 +70,12 @@ def buffer_to_depth(buf: np.ndarray, near: float = NEAR, far: float = FAR) -> np
     return np.where(buf < 1.0, z, 0.0).astype(np.float32)
 
 
+def _disconnect(p, client: int, tmp: tempfile.TemporaryDirectory) -> None:
+    with _quiet_stdout():  # the EGL plugin says goodbye on stdout
+        p.disconnect(physicsClientId=client)
+    tmp.cleanup()
+
+
 def _scene_key(scene: Scene) -> str:
     h = hashlib.blake2b(digest_size=16)
     for a in (scene.cuboid_centers, scene.cuboid_dims, scene.cuboid_quats, scene.cylinder_centers,
@@ -110,6 +117,7 @@ class DepthRenderer:
                 spec = importlib.util.find_spec("eglRenderer")
                 loaded = spec is not None and p.loadPlugin(
                     spec.origin, "_eglRendererPlugin", physicsClientId=self._client) >= 0
+        self._finalizer = weakref.finalize(self, _disconnect, p, self._client, self._tmp)
         if backend == "egl" and not loaded:
             self.close()
             raise RuntimeError("pybullet's EGL renderer plugin did not load; use backend='tiny' or 'auto'")
@@ -144,6 +152,8 @@ class DepthRenderer:
 
     def render(self, scene: Scene, K: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:
         """``depth (H, W)`` float32 metric z-depth [m] of ``scene`` (0 = no return within ``far``)."""
+        if not self._finalizer.alive:
+            raise RuntimeError("DepthRenderer.render: the renderer is closed")
         K = np.asarray(K, float)
         T_base_cam = np.asarray(T_base_cam, float)
         if K.shape != (3, 3) or T_base_cam.shape != (4, 4):
@@ -164,21 +174,14 @@ class DepthRenderer:
         return buffer_to_depth(np.reshape(buf, (n, n)), self.near, self.far)
 
     def close(self) -> None:
-        if getattr(self, "_client", None) is not None:
-            with _quiet_stdout():
-                self._p.disconnect(physicsClientId=self._client)
-            self._client = None
-            self._tmp.cleanup()
+        """Disconnect pybullet and remove the temporary mesh files (also done when collected or at exit)."""
+        self._finalizer()
 
     def __enter__(self) -> DepthRenderer:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-    def __del__(self):
-        with contextlib.suppress(Exception):
-            self.close()
 
 
 def _cylinder_mesh(radius: float, height: float,

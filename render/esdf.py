@@ -123,7 +123,7 @@ def _squared_edt(target):
     """
     nx, ny, nz = target.shape
     big = 1e12
-    g = np.empty((nx, ny, nz), np.float32)  # squared integer distances < 2²⁴ are exact in float32
+    g = np.empty((nx, ny, nz))
     for i in range(nx):  # along z: exact 1-D distances by a forward and a backward sweep
         for j in range(ny):
             d = big

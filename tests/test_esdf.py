@@ -151,7 +151,7 @@ def test_is_a_world_sdf_and_handles_empty_and_bad_input(wall_view):
     with pytest.raises(ValueError, match="margin >= voxel"):
         ESDF.from_views([wall_view], voxel=0.02, margin=0.01)
     with pytest.raises(ValueError, match="too large"):
-        ESDF.from_points(np.array([[-0.9, -1.1, -0.2], [1.3, 1.1, 1.4]]), voxel=0.003)
+        ESDF.from_points(np.array([[-1.1, -1.1, -0.2], [1.1, 1.1, 1.4]]), voxel=0.003)
 
 
 def test_plugs_into_the_planning_checker(shelf_views):

@@ -138,8 +138,19 @@ def test_region_pose_sampling_rules():
     rg = hand_to_right_gripper(P.sample_region_poses(table, rng, 4000))
     lift = (rg[:, 2] - (table.center[2] - table.dims[2] / 2)) / table.dims[2]
     assert abs(lift.mean() - 1 / 3) < 0.02  # 1 - sqrt(U): density falling linearly with height
-    down = quat_to_matrix(rg[:, 3:])[:, 2, 2]  # gripper z . world z
-    assert down.max() <= -np.cos(np.pi / 4) * np.cos(np.pi / 8) + 1e-9  # roll +-45 deg, pitch +-22.5 deg
+    R = quat_to_matrix(rg[:, 3:])  # URDF rpy of R = Rz(yaw) Ry(pitch) Rx(roll), FACTS' tabletop rule
+    roll = np.arctan2(R[:, 2, 1], R[:, 2, 2]) % (2 * np.pi)
+    pitch, yaw = -np.arcsin(R[:, 2, 0]), np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    assert roll.min() >= 3 * np.pi / 4 - 1e-9 and roll.max() <= 5 * np.pi / 4 + 1e-9
+    assert np.abs(pitch).max() <= np.pi / 8 + 1e-9 and np.abs(yaw).max() <= np.pi / 2 + 1e-9
+    assert np.abs(yaw).max() > 0.9 * np.pi / 2  # the full range is used
+    drawer_scene = make_scene("dresser", 0, 0, check_reach=False)
+    drawer = drawer_scene.targets[0]
+    hand = P.sample_region_poses(drawer, rng, 1000)
+    R = quat_to_matrix(hand[:, 3:])
+    width_axis = quat_to_matrix(drawer_scene.cuboid_quats[0])[:, 0]
+    assert np.allclose(R[:, 2, 2], -1.0)  # hand z straight down
+    assert np.degrees(np.arccos(np.abs(R[:, :, 1] @ width_axis))).max() <= 45 + 1e-6  # fingers across the drawer
     with pytest.raises(ValueError, match="unknown approach 'side'"):
         P.sample_region_poses(type(table)(table.center, table.dims, table.quat, "side", table.frame_quat), rng, 1)
 

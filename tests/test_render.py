@@ -152,6 +152,10 @@ def test_bad_camera_input_is_rejected(renderer):
         renderer.render(SCENE, intrinsics(640), np.eye(4))
     with pytest.raises(ValueError, match="backend"):
         DepthRenderer(backend="vulkan")
+    closed = DepthRenderer(32, backend="tiny")
+    closed.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        closed.render(SCENE, intrinsics(32), np.eye(4))
 
 
 # ---------------------------------------------------------------- cameras

@@ -149,10 +149,11 @@ def test_right_gripper_conversion():
 
 def test_right_gripper_matches_mpinets_own_problems():
     """MπNet wrote each goal in both frames and the IK solution it used: all three must agree."""
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # the C parser reads the 340 kB files 10x faster
     with open(os.path.join(DATA, "mpinets_sample.yaml")) as fh:
-        rg_sets = yaml.safe_load(fh)
+        rg_sets = yaml.load(fh, Loader=loader)
     with open(os.path.join(DATA, "mpinets_sample_panda_hand.yaml")) as fh:
-        hand_sets = yaml.safe_load(fh)
+        hand_sets = yaml.load(fh, Loader=loader)
     n = 0
     for name, problems in rg_sets.items():
         for p_rg, p_hand in zip(problems, hand_sets[name]):

@@ -169,6 +169,12 @@ def test_dresser_ranges(scenes):
         local = (s.cuboid_centers - np.array([*bottom[:2], 0])) @ R  # dresser frame, front towards +y
         fronts = np.isclose(s.cuboid_dims[:, 1], dresser.FRONT_BOARD)
         assert fronts.sum() == n_drawers
+        # a cell under MIN_CELL is never split across, so no drawer is narrower than half of one
+        assert s.cuboid_dims[fronts][:, [0, 2]].min() >= (dresser.MIN_CELL - dresser.BOARD) / 2 - EPS
+        walls = s.cuboid_dims[5:5 + int(n_drawers) - 1]  # dividing boards follow the body
+        assert np.allclose(walls[:, 1], depth) and np.all(np.isclose(walls[:, [0, 2]], t).sum(axis=1) == 1)
+        tiled = s.cuboid_dims[fronts][:, [0, 2]].prod(axis=1).sum() + walls[:, [0, 2]].prod(axis=1).sum()
+        assert np.isclose(tiled, width * height)  # drawer fronts and walls tile the front exactly
         out = local[fronts, 1] - depth / 2 - dresser.FRONT_BOARD / 2
         opened = out > EPS
         assert opened.sum() == dresser.N_OPEN

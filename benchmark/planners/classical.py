@@ -77,15 +77,17 @@ class _BITstar(_IKFirst):
 
 class _Expert(_Classical):
     """:func:`datagen.expert.solve` with no acceptance test (a planner never sees ground truth). The
-    problem carries no IK: the solver solves IK for the goal pose itself."""
+    problem carries no IK: the solver solves IK for the goal pose itself. ``overrides`` are
+    ``ExpertConfig`` fields (``time_limit`` is its ``graph_time_limit``); the rest are the dataset's defaults."""
 
-    def __init__(self, use_graph: bool, attempts: int = 1, time_limit: float = 5.0, **config):
-        voxel = config.pop("voxel", 0.015)
+    def __init__(self, use_graph: bool, voxel: float = 0.015, **overrides):
         super().__init__(voxel=voxel)
         from datagen.expert import ExpertConfig
 
+        if "time_limit" in overrides:
+            overrides["graph_time_limit"] = float(overrides.pop("time_limit"))
         self.use_graph = bool(use_graph)
-        self.config = ExpertConfig(attempts=int(attempts), graph_time_limit=float(time_limit), **config)
+        self.config = ExpertConfig(**overrides)
 
     def _solve(self, query, world, rng):
         from datagen.expert import solve
@@ -103,7 +105,7 @@ def linear(**args):
 
 def optimizer(attempts: int = 1, **args):
     """Trajectory optimizer from linear seeds only; ``attempts`` retries with fresh seeds (cuRobo-N)."""
-    return _Expert(use_graph=False, attempts=attempts, **args)
+    return _Expert(use_graph=False, attempts=int(attempts), **args)
 
 
 def bitstar(time_limit: float = 5.0, **args):
@@ -111,6 +113,6 @@ def bitstar(time_limit: float = 5.0, **args):
     return _BITstar(time_limit=time_limit, **args)
 
 
-def expert(attempts: int = 1, time_limit: float = 5.0, **args):
-    """The dataset's expert: optimizer from linear seeds, BIT* seeds when they fail."""
-    return _Expert(use_graph=True, attempts=attempts, time_limit=time_limit, **args)
+def expert(**args):
+    """The dataset's expert (its ExpertConfig defaults): optimizer from linear seeds, BIT* seeds when they fail."""
+    return _Expert(use_graph=True, **args)

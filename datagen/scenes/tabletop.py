@@ -2,9 +2,10 @@
 
 Each table is split along its length into a task part (objects and targets) and a clear part, as
 in MπNet. MπNet's mount plate under the robot (a box with its top at z = 0) is left out: the
-robot's base spheres and mesh reach below z = 0, so every configuration would touch it. Objects are z-aligned cylinders (30 %) or yawed
-boxes standing on the task tables, with footprints at least ``MIN_GAP`` apart. Targets are the
-volumes 1–12 cm above the free task-table tops and above each object's top, gripper top-down.
+robot's base spheres and mesh reach below z = 0, so every configuration would touch it. Objects
+are z-aligned cylinders (30 %) or yawed boxes standing on the task tables, with footprints at
+least ``MIN_GAP`` apart. Targets are the volumes 1–12 cm above the task-table tops and above each
+object's top, gripper top-down.
 """
 
 from __future__ import annotations

@@ -1,0 +1,72 @@
+"""BIT* fallback: solves around a wall the straight line hits, is reproducible, bounded in time,
+survives a crash of its worker; path shortcutting and arc-length resampling."""
+
+import os
+import signal
+import time
+
+import numpy as np
+
+from datagen.bitstar import GRACE_S, plan_bitstar, resample_path, shortcut
+from datagen.collision import PlanningChecker
+from datagen.optimizer import PIN, seed_profile
+from datagen.scene import Cuboid, Scene
+
+WALL = Scene.from_primitives("test", [Cuboid(np.array([0.5, 0.0, 0.3]), np.array([0.3, 0.05, 0.6]))])
+START = np.array([-0.8, 0.3, 0.0, -1.8, 0.0, 2.1, 0.7])
+GOAL = np.array([0.8, 0.3, 0.0, -1.8, 0.0, 2.1, 0.7])
+
+
+def test_bitstar_goes_around_a_wall():
+    checker = PlanningChecker(WALL)
+    assert checker.config_valid(np.stack([START, GOAL])).all()
+    assert not checker.motion_valid(START, GOAL)
+    path = plan_bitstar(START, GOAL[None], checker, 5.0, rng=np.random.default_rng(0))
+    assert path.shape == (32, 7) and np.all(np.isfinite(path))
+    assert np.allclose(path[:PIN], START) and np.allclose(path[-PIN:], GOAL)
+    assert all(checker.motion_valid(a, b, resolution=0.02) for a, b in zip(path[:-1], path[1:]))
+    again = plan_bitstar(START, GOAL[None], checker, 5.0, rng=np.random.default_rng(0))
+    assert np.array_equal(path, again)  # OMPL's seed comes from the generator
+
+
+def test_bitstar_without_valid_ends_returns_none():
+    checker = PlanningChecker(WALL)
+    inside = np.array([0.0, 0.5, 0.0, -1.2, 0.0, 1.8, 0.7])  # reaches into the wall
+    assert not checker.config_valid(inside[None])[0]
+    t0 = time.perf_counter()
+    assert plan_bitstar(inside, GOAL[None], checker, rng=np.random.default_rng(0)) is None
+    assert plan_bitstar(START, inside[None], checker, rng=np.random.default_rng(0)) is None
+    assert time.perf_counter() - t0 < 1.0
+
+
+class _CrashingChecker(PlanningChecker):
+    """A checker whose process dies as native code would (SIGSEGV) once BIT* starts checking."""
+
+    def motion_valid(self, q0, q1, resolution=0.01):
+        if os.environ.get("_BITSTAR_PARENT") != str(os.getpid()):
+            os.kill(os.getpid(), signal.SIGSEGV)
+        return super().motion_valid(q0, q1, resolution)
+
+
+def test_bitstar_survives_a_native_crash_and_keeps_its_time_limit():
+    os.environ["_BITSTAR_PARENT"] = str(os.getpid())
+    t0 = time.perf_counter()
+    assert plan_bitstar(START, GOAL[None], _CrashingChecker(WALL), 2.0, rng=np.random.default_rng(0)) is None
+    assert time.perf_counter() - t0 < 2.0 + GRACE_S
+
+
+def test_shortcut_and_resample():
+    # an L-shaped detour in free space collapses to the straight segment
+    a, b = np.zeros(7), np.ones(7)
+    corner = np.array([1.0, 0, 0, 0, 0, 0, 0])
+    path = np.stack([a, corner, b])
+    short = shortcut(path, lambda p, q: True, np.random.default_rng(0), rounds=5)
+    assert np.allclose(short, [a, b])
+    # a motion checker that forbids the direct segment keeps the corner
+    kept = shortcut(path, lambda p, q: not (np.allclose(p, a) and np.allclose(q, b)), np.random.default_rng(0), 0)
+    assert np.allclose(kept, path)
+    # resampling by arc length: the points lie on the polyline at the requested fractions
+    out = resample_path(np.stack([a, corner, corner + np.array([0, 1.0, 0, 0, 0, 0, 0])]), seed_profile(32))
+    assert out.shape == (32, 7) and np.allclose(out[0], a) and np.allclose(out[-1, :2], [1, 1])
+    assert np.allclose(out[:, 2:], 0) and np.all((out[:, 0] == 1) | (out[:, 1] == 0))  # on the two legs
+    assert np.allclose((out[:, 0] + out[:, 1]) / 2, seed_profile(32))  # arc length along the legs

@@ -1,0 +1,164 @@
+"""The training stage on a real (tiny) zarr store, its CLI, and the diffusion planners on its problems."""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from benchmark.diffusion.checkpoint import CheckpointError
+from benchmark.diffusion.config import ModelConfig, TrainConfig
+from benchmark.protocol import Query, as_plan
+from datagen.dataset import ARRAYS, DatasetWriter, open_dataset, scenes_to_columns
+from datagen.robot import NEUTRAL_Q, default_robot
+from datagen.scene import Cuboid, Scene
+from datagen.types import View
+from pipelines.train import train
+
+torch.set_num_threads(1)
+TINY = ModelConfig(image_size=16, patch=8, vit_dim=32, vit_layers=1, vit_heads=2, problem_dim=32,
+                   unet_channels=(16, 32, 64), step_dim=32)
+CFG = TrainConfig(model=TINY, steps=150, batch=8, lr=3e-3, warmup=10, ema_decay=0.9, points_per_link=2,
+                  shuffle_buffer=16, val_every=50, val_samples=8, checkpoint_every=50)
+PER_SCENE = 4
+
+
+def write_store(path: str) -> None:
+    """Three scenes (train, val, test) with a small box out of the arm's way, short smooth motions near the
+    neutral pose as expert trajectories, and one rendered 64 x 64 view per scene."""
+    from render.cameras import sample_cameras
+    from render.depth import DepthRenderer
+
+    robot = default_robot()
+    rng = np.random.default_rng(0)
+    scene = Scene.from_primitives("tabletop", cuboids=[Cuboid(np.array([0.7, 0.6, 0.1]), np.array([0.1, 0.1, 0.2]),
+                                                              np.array([1.0, 0, 0, 0]))])
+    cols = scenes_to_columns([scene] * 3)
+    cols["split"] = np.array([0, 1, 2], np.int8)
+    P = 3 * PER_SCENE
+    q0 = NEUTRAL_Q + rng.uniform(-0.3, 0.3, (P, 7))
+    q1 = q0 + rng.uniform(-0.3, 0.3, (P, 7))
+    s = np.linspace(0, 1, 32)[None, :, None]
+    traj = q0[:, None] + (q1 - q0)[:, None] * (s * s * (3 - 2 * s))
+    with DepthRenderer(64) as r:
+        cams = [sample_cameras(scene, rng, 64)[0] for _ in range(3)]
+        depth = np.stack([r.render(scene, K, T) for K, T in cams])
+    views = -np.ones((P, 4), np.int32)
+    views[:, 0] = np.repeat(np.arange(3), PER_SCENE)
+    blocks = {f"scenes/{k}": v for k, v in cols.items()}
+    blocks.update({
+        "problems/scene": np.repeat(np.arange(3), PER_SCENE).astype(np.int32),
+        "problems/origin": np.zeros(P, np.int8), "problems/start_q": traj[:, 0], "problems/goal_pose":
+        robot.ee_pose(traj[:, -1]), "problems/goal_q": traj[:, -1], "problems/goal_ik": traj[:, -1:],
+        "problems/n_goal_ik": np.ones(P, np.int32), "problems/trajectory": traj.astype(np.float32),
+        "problems/dt": np.full(P, 0.05), "problems/graph_planner": np.arange(P) % 2 == 0,
+        "problems/solve_time": np.zeros(P, np.float32), "problems/iterations": np.zeros(P, np.int32),
+        "problems/views": views, "views/scene": np.arange(3, dtype=np.int32),
+        "views/depth": np.round(depth * 1000).astype(np.uint16), "views/K": np.stack([K for K, _ in cams]),
+        "views/T_base_cam": np.stack([T for _, T in cams])})
+    blocks = {k: np.asarray(v, dtype=ARRAYS[k].dtype) for k, v in blocks.items()}
+    w = DatasetWriter(path, {"scenes": 3, "problems": P, "views": 3},
+                      {"K": 1, "C": 0, "G": 1, "M": 4, "H": 64, "W": 64},
+                      {"schema": "seeder-dataset", "version": 1, "seed": 0, "config": {"note": "test store"}})
+    w.append(blocks)
+    w.close()
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("diffusion")
+    store = str(root / "ds.zarr")
+    write_store(store)
+    out = str(root / "models" / "m.pt")
+    logs = []
+    history = train(store, out, CFG, device="cpu", progress=False, log=logs.append)
+    return store, out, history, logs
+
+
+def test_training_writes_checkpoint_curve_and_validation(trained):
+    store, out, history, logs = trained
+    assert os.path.exists(out) and os.path.exists(out.replace(".pt", "_loss.png"))
+    assert history["step"] == CFG.steps and len(history["loss"]) == CFG.steps
+    assert history["val_step"] == [50, 100, 150]
+    assert history["val_loss"][-1] < history["val_loss"][0]
+    assert "trained 150 steps" in logs[-1]
+
+
+def test_resume_extends_and_refuses_mismatches(trained, tmp_path):
+    import dataclasses
+    import shutil
+
+    store, out, history, _ = trained
+    copy = str(tmp_path / "m.pt")
+    shutil.copy(out, copy)
+    logs = []
+    again = train(store, copy, CFG, device="cpu", progress=False, log=logs.append)
+    assert again["step"] == CFG.steps and "already trained" in logs[-1]
+    more = train(store, copy, dataclasses.replace(CFG, steps=CFG.steps + 5), device="cpu", progress=False,
+                 log=logs.append)
+    assert more["step"] == CFG.steps + 5 and len(more["loss"]) == CFG.steps + 5
+    assert any("resuming" in m and "step 150" in m for m in logs)
+    with pytest.raises(CheckpointError, match=r"different config \(lr differ\).*--overwrite"):
+        train(store, copy, dataclasses.replace(CFG, lr=1e-3), device="cpu", progress=False, log=logs.append)
+    other = str(tmp_path / "other.zarr")
+    shutil.copytree(store, other)
+    import zarr
+
+    zarr.open_group(other, mode="r+").attrs["seed"] = 1
+    with pytest.raises(CheckpointError, match="trained on another dataset"):
+        train(other, copy, CFG, device="cpu", progress=False, log=logs.append)
+
+
+def test_cli_errors_are_one_line(trained, tmp_path):
+    from pipelines.cli import app
+
+    store, out, _, _ = trained
+    res = CliRunner().invoke(app, ["train", "--dataset", str(tmp_path / "missing.zarr"), "--out",
+                                   str(tmp_path / "x.pt")])
+    assert res.exit_code == 1 and "no dataset at" in res.output and len(res.output.strip().splitlines()) == 1
+    bad = tmp_path / "c.yaml"
+    bad.write_text("stepz: 3\n")
+    res = CliRunner().invoke(app, ["train", "--dataset", store, "--config", str(bad)])
+    assert res.exit_code == 1 and "unknown training config keys" in res.output
+
+
+@pytest.mark.parametrize("mode", ["depth", "mesh"])
+def test_planners_return_valid_trajectories(trained, mode):
+    from benchmark.planners.diffusion import diffusion, diffusion_only
+
+    store, out, _, _ = trained
+    ds = open_dataset(store)
+    robot = default_robot()
+    j = 1  # a training problem: the tiny model has seen it, so its samples are near a solution
+    p = ds.problem(j)
+    q = Query(problem=j, start_q=p.start_q, goal_pose=p.goal_pose, robot=robot, views=tuple(ds.views_of(j)),
+              scene=ds.scene(p.scene) if mode == "mesh" else None, seed=3)
+    for planner in (diffusion(checkpoint=out, iters=50, device="cpu"), diffusion_only(checkpoint=out,
+                                                                                      device="cpu")):
+        plan = as_plan(planner.plan(q))
+        assert plan is not None, f"{type(planner).__name__} found no trajectory for an easy problem"
+        assert plan.waypoints.shape == (32, 7) and plan.dt > 0
+        assert robot.limits.within(plan.waypoints).all()
+        np.testing.assert_allclose(plan.waypoints[0], p.start_q, atol=1e-9)
+        assert "encode_sample" in plan.phase_times
+    # the optimized plan reaches the goal (the optimizer's 5 mm acceptance)
+    err = np.linalg.norm(robot.ee_pose(diffusion(checkpoint=out, device="cpu").plan(q).waypoints[-1])[:3]
+                         - p.goal_pose[:3])
+    assert err < 0.005
+
+
+def test_planner_errors(tmp_path, trained):
+    from benchmark.planners.diffusion import diffusion
+
+    with pytest.raises(CheckpointError, match="checkpoint not found"):
+        diffusion(checkpoint=str(tmp_path / "none.pt"))
+    store, out, _, _ = trained
+    planner = diffusion(checkpoint=out, device="cpu")
+    q = Query(problem=0, start_q=NEUTRAL_Q, goal_pose=default_robot().ee_pose(NEUTRAL_Q), robot=default_robot(),
+              views=(), scene=open_dataset(store).scene(0))
+    with pytest.raises(ValueError, match="needs a depth view"):
+        planner.plan(q)
+    with pytest.raises(ValueError, match=r"denoising steps must be in \[1, 100\]"):
+        diffusion(checkpoint=out, denoise_steps=0)
+    assert isinstance(View, type)
