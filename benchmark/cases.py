@@ -1,7 +1,7 @@
 """Benchmark cases: a problem with everything the runner needs to pose it and score it.
 
-The runner takes any sequence of :class:`Case`; :class:`DatasetCases` reads them lazily from a
-dataset split, tests build small lists by hand.
+The runner takes any sequence of :class:`Case`; :class:`DatasetCases` reads them from a dataset
+split on access (depth images only when a query uses them), tests build small lists by hand.
 """
 
 from __future__ import annotations
@@ -20,15 +20,35 @@ SPLITS = ("train", "val", "test", "all")
 @dataclass(frozen=True)
 class Case:
     """Problem ``index`` (in the dataset's problems), the ``problem``, its true ``scene``, the depth
-    ``views`` whose image shows its goal, and its labels: ``kind`` (scene family) and ``graph_planner``
-    (the expert needed the graph planner — the difficulty split)."""
+    ``views`` whose image shows its goal (any sequence of View), and its labels: ``kind`` (scene
+    family) and ``graph_planner`` (the expert needed the graph planner — the difficulty split)."""
 
     index: int
     problem: Problem
     scene: Scene
-    views: tuple[View, ...]
+    views: Sequence[View]
     kind: str
     graph_planner: bool
+
+
+def problem_ids(cases: Sequence[Case]) -> np.ndarray:
+    """``(n,)`` problem indices of ``cases``, without loading them where the sequence knows them."""
+    if isinstance(cases, DatasetCases):
+        return cases.indices
+    return np.array([c.index for c in cases], dtype=int)
+
+
+class _Views(Sequence):
+    """A problem's views, read from the store when indexed."""
+
+    def __init__(self, dataset, view_ids: list[int]):
+        self.dataset, self.view_ids = dataset, view_ids
+
+    def __len__(self) -> int:
+        return len(self.view_ids)
+
+    def __getitem__(self, i):
+        return self.dataset.view(self.view_ids[i])
 
 
 class DatasetCases(Sequence):
@@ -58,5 +78,6 @@ class DatasetCases(Sequence):
         if self._scene_cache is None or self._scene_cache[0] != problem.scene:
             self._scene_cache = (problem.scene, ds.scene(problem.scene))
         scene = self._scene_cache[1]
-        return Case(index=j, problem=problem, scene=scene, views=tuple(ds.views_of(j)), kind=scene.kind,
+        views = _Views(ds, [int(v) for v in ds.problem_views[j] if v >= 0])
+        return Case(index=j, problem=problem, scene=scene, views=views, kind=scene.kind,
                     graph_planner=bool(self.graph_planner[j]))

@@ -222,7 +222,10 @@ def pick_failures(cols: list[Column], n: int = 4) -> list[tuple[Column, int]]:
     queues = []
     for c in cols:
         idx = np.flatnonzero(c.runs["solved"].astype(bool) & ~c.runs["success"].astype(bool))
-        idx = idx[np.argsort(~c.runs["collision"][idx].astype(bool), kind="stable")]
+        # collisions first, and one scene family after another
+        kinds = c.runs["scene_kind"][idx]
+        rank = np.array([np.sum(kinds[:k] == kinds[k]) for k in range(len(idx))])
+        idx = idx[np.lexsort((rank, ~c.runs["collision"][idx].astype(bool)))]
         queues.append([(c, int(i)) for i in idx])
     out = []
     while len(out) < n and any(queues):
@@ -241,6 +244,7 @@ def plot_failures(picks: list[tuple[Column, int]], path: str) -> None:
     from datagen.robot import default_robot
 
     robot = default_robot()
+    hulls = {i: m.convex_hull for i, m in robot.collision_meshes.items()}  # few faces, same silhouette
     datasets = {}
     fig = plt.figure(figsize=(5 * len(picks), 5))
     for k, (col, i) in enumerate(picks):
@@ -259,18 +263,22 @@ def plot_failures(picks: list[tuple[Column, int]], path: str) -> None:
         ax.plot(*ee.T, "b-", lw=1.5, label="planned hand path")
         w = r["collision_waypoint"]
         at = q[min(len(q) - 1, int(np.ceil(w)))] if np.isfinite(w) else q[-1]
-        chain = robot.fk(at)[robot.collision_links(), :3, 3]
-        ax.plot(*chain.T, "o-", color="tab:red", lw=2, ms=3, label="arm at failure")
+        frames = robot.fk(at)
+        triangles = np.concatenate([(h.vertices @ frames[i, :3, :3].T + frames[i, :3, 3])[h.faces]
+                                    for i, h in hulls.items()])
+        ax.add_collection3d(Poly3DCollection(triangles, alpha=0.35, facecolor="tab:red", edgecolor="none"))
+        ax.plot([], [], color="tab:red", lw=6, alpha=0.5, label="arm at failure")
         ax.scatter(*problem.goal_pose[:3], color="tab:green", s=40, label="goal")
         lo, hi = scene.bounds()
         lo, hi = np.minimum(lo, ee.min(0)), np.maximum(hi, ee.max(0))
         c, h = (lo + hi) / 2, max(0.3, float((hi - lo).max()) / 2)
         ax.set(xlim=(c[0] - h, c[0] + h), ylim=(c[1] - h, c[1] + h), zlim=(max(-0.05, c[2] - h), c[2] + h))
         where = f" at waypoint {w:.1f}" if np.isfinite(w) else ""
-        ax.set_title(f"{col.label}\nproblem {int(r['problem'])} ({r['scene_kind']}): {r['failure']}{where}",
-                     fontsize=8)
+        ax.text2D(0.0, 1.0, f"{col.label}\nproblem {int(r['problem'])} ({r['scene_kind']}): {r['failure']}{where}",
+                  transform=ax.transAxes, va="top", fontsize=8)
+        ax.view_init(elev=25, azim=-140)  # from behind the robot, looking into the scene
         if k == 0:
-            ax.legend(fontsize=7, loc="upper left")
+            ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

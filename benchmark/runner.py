@@ -13,14 +13,13 @@ import multiprocessing as mp
 import os
 import signal
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from multiprocessing.connection import wait
 
 import numpy as np
 
-from benchmark.cases import Case
+from benchmark.cases import Case, problem_ids
 from benchmark.protocol import Plan, PlanError, Query, as_plan, split_times
 from benchmark.registry import config_name
 from benchmark.results import ResultsDB, encode_trajectory
@@ -236,43 +235,52 @@ def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit:
         on_result: Callable[[dict], None] | None = None, start_method: str = "forkserver") -> RunSummary:
     """Plan and score ``cases[:limit]`` with ``workers`` processes; append rows to ``out``'s database.
 
-    Problems already recorded for the same spec are skipped, so rerunning resumes.
+    Problems already recorded for the same spec are skipped, so rerunning resumes. Cases are loaded
+    one at a time, as they are dispatched.
     """
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    cases = cases[:limit] if limit is not None else cases
+    ids = problem_ids(cases)[:limit]
     t_start = time.perf_counter()
     with ResultsDB(out) as db:
         record = Recorder(db, spec, on_result)
         done = db.done(record.experiment_id)
-        todo = deque(c for c in cases if c.index not in done)
-        skipped = len(cases) - len(todo)
-        # Depth mode without a view showing the goal: nothing to plan from.
-        if spec.observation == "depth":
-            for case in [c for c in todo if not c.views]:
-                record(case, [], Outcome(None, "no_view", "no view of this problem shows its goal", 0.0))
-            todo = deque(c for c in todo if c.views)
+        todo = [i for i, j in enumerate(ids) if int(j) not in done]
         if todo:
             ctx = mp.get_context(start_method)
             if start_method == "forkserver":  # workers (and their replacements) fork with these imported
                 ctx.set_forkserver_preload(["benchmark.runner", "datagen.robot"])
-            _drive(spec, todo, workers, record, ctx)
+            _drive(spec, cases, todo, workers, record, ctx)
         db.add_time(record.experiment_id, time.perf_counter() - t_start)
-    return RunSummary(record.experiment_id, len(cases), skipped, record.done, record.success, record.failures)
+    return RunSummary(record.experiment_id, len(ids), len(ids) - len(todo), record.done, record.success,
+                      record.failures)
 
 
-def _drive(spec: RunSpec, todo: deque, n_workers: int, record, ctx) -> None:
-    """Dispatch ``todo`` over worker processes until every case is recorded."""
-    warm_query = make_query(todo[0], spec)[0]
+def _drive(spec: RunSpec, cases: Sequence[Case], todo: list[int], n_workers: int, record, ctx) -> None:
+    """Dispatch ``cases[i] for i in todo`` over worker processes until every one is recorded."""
+
+    def plannable():
+        for i in todo:
+            case = cases[i]
+            if spec.observation == "depth" and len(case.views) == 0:
+                record(case, [], Outcome(None, "no_view", "no view of this problem shows its goal", 0.0))
+            else:
+                yield case
+
+    queue = plannable()
+    nxt = next(queue, None)
+    if nxt is None:
+        return
+    warm_query = make_query(nxt, spec)[0]
     pool = [_Worker(ctx, spec.planner, spec.planner_args, warm_query) for _ in range(min(n_workers, len(todo)))]
     try:
-        while todo or any(w.state == "busy" for w in pool):
+        while nxt is not None or any(w.state == "busy" for w in pool):
             for w in pool:
-                if w.state == "idle" and todo:
-                    case = todo.popleft()
-                    query, w.views = make_query(case, spec)
-                    w.case = case
+                if w.state == "idle" and nxt is not None:
+                    query, w.views = make_query(nxt, spec)
+                    w.case = nxt
                     w.send(query, "busy", spec.timeout)
+                    nxt = next(queue, None)
             live = [w for w in pool if w.state != "idle"]
             if not live:
                 break

@@ -78,14 +78,25 @@ def shortcut(path: np.ndarray, motion_valid, rng: np.random.Generator, rounds: i
 
 
 def resample_path(path: np.ndarray, progress: np.ndarray) -> np.ndarray:
-    """Points of the polyline ``path (K, 7)`` at arc-length fractions ``progress (n,)`` in [0, 1] -> ``(n, 7)``."""
+    """Points of the polyline ``path (K, 7)`` at arc-length fractions ``progress (n,)`` (non-decreasing,
+    0 to 1) -> ``(n, 7)``. Each inner vertex replaces the nearest free sample, so consecutive samples
+    never cut a corner: the resampled polyline is the path itself (and as valid) while n allows."""
     path = np.asarray(path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != 7 or len(path) == 0:
         raise ValueError(f"expected a path of shape (K>=1, 7), got {path.shape}")
     s = _arc_length(path)
     if s[-1] == 0.0:
         return np.repeat(path[:1], len(progress), axis=0)
-    return np.stack([np.interp(np.asarray(progress) * s[-1], s, path[:, j]) for j in range(7)], axis=1)
+    u = np.asarray(progress, dtype=np.float64) * s[-1]
+    free = np.flatnonzero((u > 0) & (u < s[-1]))
+    for v in s[1:-1]:
+        if len(free) == 0:
+            break
+        k = np.argmin(np.abs(u[free] - v))
+        u[free[k]] = v
+        free = np.delete(free, k)
+    u = np.sort(u)
+    return np.stack([np.interp(u, s, path[:, j]) for j in range(7)], axis=1)
 
 
 def _arc_length(path: np.ndarray) -> np.ndarray:

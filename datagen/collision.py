@@ -161,9 +161,16 @@ def _chain_arrays(robot: Robot, spheres: SphereModel) -> tuple:
     ``joint (F,)``, ``joint_frame (7,)``, ``moved (F,7)``, ``pairs (P,2)``, ``sphere_link (M,)``,
     ``sphere_center (M,3)``, ``sphere_radius (M,)``, per-frame bounding balls of the frame's
     spheres (``link_center (F,3)`` in the frame, ``link_radius (F,)``, -1 for frames without), and
-    the spheres grouped by frame: frame f owns ``sphere_order[frame_start[f]:frame_start[f+1]]``."""
+    the spheres grouped by frame: frame f owns ``sphere_order[frame_start[f]:frame_start[f+1]]``;
+    ``pairs`` are sorted by their frame pair, group g being ``pairs[pair_start[g]:pair_start[g+1]]``."""
     F = len(robot.frames)
     order = np.argsort(spheres.link, kind="stable")
+    pairs = spheres.self_pairs[np.lexsort((spheres.link[spheres.self_pairs[:, 1]],
+                                           spheres.link[spheres.self_pairs[:, 0]]))]
+    frame_pair = spheres.link[pairs] if len(pairs) else np.zeros((0, 2), np.int64)
+    new_group = np.ones(len(pairs), bool)
+    new_group[1:] = np.any(frame_pair[1:] != frame_pair[:-1], axis=1)
+    pair_start = np.append(np.flatnonzero(new_group), len(pairs))
     link_center, link_radius = np.zeros((F, 3)), np.full(F, -1.0)
     for f in np.unique(spheres.link):
         m = spheres.link == f
@@ -174,9 +181,9 @@ def _chain_arrays(robot: Robot, spheres: SphereModel) -> tuple:
     as_c = np.ascontiguousarray
     return (as_c(np.stack([f.origin for f in robot.frames])), np.array([f.parent for f in robot.frames]),
             np.array([f.joint for f in robot.frames]), as_c(robot.joint_frame, dtype=np.int64),
-            as_c(robot.moved_by), as_c(spheres.self_pairs, dtype=np.int64), as_c(spheres.link, dtype=np.int64),
+            as_c(robot.moved_by), as_c(pairs, dtype=np.int64), as_c(spheres.link, dtype=np.int64),
             as_c(spheres.center), as_c(spheres.radius), link_center, link_radius,
-            np.searchsorted(spheres.link[order], np.arange(F + 1)), order)
+            np.searchsorted(spheres.link[order], np.arange(F + 1)), order, pair_start)
 
 
 # ---------------------------------------------------------------------- numba kernels
@@ -235,14 +242,27 @@ def _hinge(p, eta):
 
 
 @numba.njit(cache=True)
-def _near_primitives(T, link_center, link_radius, kind, center, bound, reach, near, n_near, lc):
+def _frame_balls(T, link_center, link_radius, lc):
+    """Base-frame centres ``lc (F, 3)`` of the frames' bounding balls (frames with spheres only)."""
+    for f in range(T.shape[0]):
+        if link_radius[f] >= 0:
+            _apply(T, f, link_center[f], lc, f)
+
+
+@numba.njit(cache=True, inline="always")
+def _ball_gap(lc, link_radius, fa, fb):
+    """Gap between the bounding balls of frames ``fa`` and ``fb`` (a lower bound of any sphere gap)."""
+    dx, dy, dz = lc[fa, 0] - lc[fb, 0], lc[fa, 1] - lc[fb, 1], lc[fa, 2] - lc[fb, 2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[fa] - link_radius[fb]
+
+
+@numba.njit(cache=True)
+def _near_primitives(lc, link_radius, kind, center, bound, reach, near, n_near):
     """Per frame, the primitives whose bounding ball comes within ``reach`` of the frame's ball."""
-    F = T.shape[0]
-    for f in range(F):
+    for f in range(lc.shape[0]):
         n_near[f] = 0
         if link_radius[f] < 0:
             continue
-        _apply(T, f, link_center[f], lc, f)
         for k in range(kind.shape[0]):
             dx, dy, dz = lc[f, 0] - center[k, 0], lc[f, 1] - center[k, 1], lc[f, 2] - center[k, 2]
             if np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[f] - bound[k] < reach:
@@ -253,7 +273,7 @@ def _near_primitives(T, link_center, link_radius, kind, center, bound, reach, ne
 @numba.njit(cache=True)
 def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_frame, moved, pairs,
                sphere_link, sphere_center, sphere_radius, link_center, link_radius, frame_start, sphere_order,
-               kind, center, rot, half, bound, ext_cost, ext_g):
+               pair_start, kind, center, rot, half, bound, ext_cost, ext_g):
     """Cost (N,) and gradient (N, 7) of configurations ``q (N, 7)``. World term analytic over the
     primitives when ``analytic``, else taken from ``ext_cost (N, M)`` / ``ext_g (N, M, 3)``."""
     N, F, M, K = q.shape[0], origin.shape[0], sphere_link.shape[0], kind.shape[0]
@@ -273,13 +293,15 @@ def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_
         for m in range(M):
             _apply(T, sphere_link[m], sphere_center[m], c, m)
         total = 0.0
+        _frame_balls(T, link_center, link_radius, lc)
         if analytic:
-            _near_primitives(T, link_center, link_radius, kind, center, bound, act, near, n_near, lc)
+            _near_primitives(lc, link_radius, kind, center, bound, act, near, n_near)
         for m in range(M):
             f = sphere_link[m]
             x, y, z = c[m, 0], c[m, 1], c[m, 2]
             if analytic:
-                best, bx, by, bz = act + sphere_radius[m], 0.0, 0.0, 0.0
+                cutoff = act + sphere_radius[m]
+                best, bx, by, bz = cutoff, 0.0, 0.0, 0.0
                 for i in range(n_near[f]):
                     k = near[f, i]
                     ex, ey, ez = x - center[k, 0], y - center[k, 1], z - center[k, 2]
@@ -288,10 +310,9 @@ def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_
                     d, gx, gy, gz = primitive_point_sdf(kind[k], center[k], rot[k], half[k], x, y, z)
                     if d < best:
                         best, bx, by, bz = d, gx, gy, gz
-                p = act - (best - sphere_radius[m])
-                if p <= 0.0:
+                if best >= cutoff:  # nothing within the activation distance
                     continue
-                h, s = _hinge(p, act)
+                h, s = _hinge(act - (best - sphere_radius[m]), act)
                 total += h
                 gx, gy, gz = -s * bx, -s * by, -s * bz
             else:
@@ -303,26 +324,30 @@ def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_
             Ml[f, 0] += y * gz - z * gy
             Ml[f, 1] += z * gx - x * gz
             Ml[f, 2] += x * gy - y * gx
-        for i in range(pairs.shape[0]):
-            a, b = pairs[i, 0], pairs[i, 1]
-            vx, vy, vz = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
-            L = np.sqrt(vx * vx + vy * vy + vz * vz)
-            p = self_act - (L - sphere_radius[a] - sphere_radius[b])
-            if p <= 0.0 or L < 1e-12:
-                continue
-            h, s = _hinge(p, self_act)
-            total += self_w * h
-            k = -self_w * s / L  # dcost/dc_a = k v, dcost/dc_b = -k v
-            for side, sign in ((a, 1.0), (b, -1.0)):
-                f = sphere_link[side]
-                gx, gy, gz = sign * k * vx, sign * k * vy, sign * k * vz
-                x, y, z = c[side, 0], c[side, 1], c[side, 2]
-                Fl[f, 0] += gx
-                Fl[f, 1] += gy
-                Fl[f, 2] += gz
-                Ml[f, 0] += y * gz - z * gy
-                Ml[f, 1] += z * gx - x * gz
-                Ml[f, 2] += x * gy - y * gx
+        for g in range(pair_start.shape[0] - 1):
+            if _ball_gap(lc, link_radius, sphere_link[pairs[pair_start[g], 0]],
+                         sphere_link[pairs[pair_start[g], 1]]) >= self_act:
+                continue  # the two frames' balls are apart: so are all their sphere pairs
+            for i in range(pair_start[g], pair_start[g + 1]):
+                a, b = pairs[i, 0], pairs[i, 1]
+                vx, vy, vz = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
+                L = np.sqrt(vx * vx + vy * vy + vz * vz)
+                p = self_act - (L - sphere_radius[a] - sphere_radius[b])
+                if p <= 0.0 or L < 1e-12:
+                    continue
+                h, s = _hinge(p, self_act)
+                total += self_w * h
+                k = -self_w * s / L  # dcost/dc_a = k v, dcost/dc_b = -k v
+                for side, sign in ((a, 1.0), (b, -1.0)):
+                    f = sphere_link[side]
+                    gx, gy, gz = sign * k * vx, sign * k * vy, sign * k * vz
+                    x, y, z = c[side, 0], c[side, 1], c[side, 2]
+                    Fl[f, 0] += gx
+                    Fl[f, 1] += gy
+                    Fl[f, 2] += gz
+                    Ml[f, 0] += y * gz - z * gy
+                    Ml[f, 1] += z * gx - x * gz
+                    Ml[f, 2] += x * gy - y * gx
         cost[n] = total
         # dc/dq_j = z_j x (c - o_j), so dcost/dq_j = z_j . (sum c x g - o_j x sum g) over moved frames
         for j in range(7):
@@ -346,7 +371,8 @@ def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_
 
 @numba.njit(cache=True)
 def _clearance(q, limit, origin, parent, joint, joint_frame, moved, pairs, sphere_link, sphere_center,
-               sphere_radius, link_center, link_radius, frame_start, sphere_order, kind, center, rot, half, bound):
+               sphere_radius, link_center, link_radius, frame_start, sphere_order, pair_start,
+               kind, center, rot, half, bound):
     """Minimum clearance (N,) over world (analytic primitives) and self pairs; a configuration stops
     early once it is known to be below ``limit``."""
     N, F, M, K = q.shape[0], origin.shape[0], sphere_link.shape[0], kind.shape[0]
@@ -358,16 +384,20 @@ def _clearance(q, limit, origin, parent, joint, joint_frame, moved, pairs, spher
         fk_frames(q[n], origin, parent, joint, T)
         for m in range(M):
             _apply(T, sphere_link[m], sphere_center[m], c, m)
+        _frame_balls(T, link_center, link_radius, lc)
         best = np.inf
-        for i in range(pairs.shape[0]):
-            a, b = pairs[i, 0], pairs[i, 1]
-            vx, vy, vz = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
-            best = min(best, np.sqrt(vx * vx + vy * vy + vz * vz) - sphere_radius[a] - sphere_radius[b])
+        for g in range(pair_start.shape[0] - 1):
+            if _ball_gap(lc, link_radius, sphere_link[pairs[pair_start[g], 0]],
+                         sphere_link[pairs[pair_start[g], 1]]) >= best:
+                continue
+            for i in range(pair_start[g], pair_start[g + 1]):
+                a, b = pairs[i, 0], pairs[i, 1]
+                vx, vy, vz = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
+                best = min(best, np.sqrt(vx * vx + vy * vy + vz * vz) - sphere_radius[a] - sphere_radius[b])
         if K > 0 and best >= limit:
             for f in range(F):
                 if frame_start[f] == frame_start[f + 1]:
                     continue
-                _apply(T, f, link_center[f], lc, f)
                 for k in range(K):
                     dx, dy, dz = lc[f, 0] - center[k, 0], lc[f, 1] - center[k, 1], lc[f, 2] - center[k, 2]
                     if np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[f] - bound[k] >= best:

@@ -23,6 +23,8 @@ VERSION = 1
 SPLITS = ("train", "val", "test")
 DEPTH_SCALE = 1000.0  # stored depth unit: millimetres per metre
 GROUPS = ("scenes", "problems", "views")
+# Scene kind codes: our families, then ``external`` for imported scenes of other families.
+SCENE_KINDS = KINDS + ("external",)
 
 
 @dataclass(frozen=True)
@@ -36,7 +38,7 @@ class Spec:
 
 # Rows: scenes/* have S rows, problems/* P rows, views/* V rows.
 ARRAYS: dict[str, Spec] = {
-    "scenes/kind": Spec("int8", (), KINDS),
+    "scenes/kind": Spec("int8", (), SCENE_KINDS),
     "scenes/split": Spec("int8", (), SPLITS),
     "scenes/n_cuboids": Spec("int32", ()),
     "scenes/n_cylinders": Spec("int32", ()),
@@ -67,6 +69,7 @@ ARRAYS: dict[str, Spec] = {
 }
 # Arrays that measure the machine rather than the data: not part of the reproducibility contract.
 MEASURED = ("problems/solve_time",)
+CACHE_BYTES = 64 << 20  # per-array limit for the reader's whole-array cache
 
 
 class DatasetError(ValueError):
@@ -97,13 +100,13 @@ def scenes_to_columns(scenes: list[Scene], n_cuboids: int | None = None,
     """Scenes as zero-padded column arrays keyed by the ``scenes/`` names (without the prefix).
 
     Padding is to ``n_cuboids`` / ``n_cylinders`` (default: the largest scene). ``kind`` is an
-    int8 code into KINDS. Returns e.g. ``cuboid_centers (S, K, 3)``.
+    int8 code into SCENE_KINDS. Returns e.g. ``cuboid_centers (S, K, 3)``.
     """
     K = max([s.n_cuboids for s in scenes], default=0) if n_cuboids is None else n_cuboids
     C = max([s.n_cylinders for s in scenes], default=0) if n_cylinders is None else n_cylinders
     S = len(scenes)
     out = {
-        "kind": np.array([KINDS.index(s.kind) for s in scenes], np.int8),
+        "kind": np.array([SCENE_KINDS.index(s.kind) for s in scenes], np.int8),
         "n_cuboids": np.array([s.n_cuboids for s in scenes], np.int32),
         "n_cylinders": np.array([s.n_cylinders for s in scenes], np.int32),
         "cuboid_centers": np.zeros((S, K, 3), np.float32),
@@ -129,7 +132,7 @@ def scene_from_columns(cols: dict[str, np.ndarray], i: int) -> Scene:
     """Scene ``i`` of column arrays as made by :func:`scenes_to_columns` (padding removed; float64)."""
     k, c = int(cols["n_cuboids"][i]), int(cols["n_cylinders"][i])
     return Scene(
-        kind=KINDS[int(cols["kind"][i])],
+        kind=SCENE_KINDS[int(cols["kind"][i])],
         cuboid_centers=np.asarray(cols["cuboid_centers"][i][:k], np.float64),
         cuboid_dims=np.asarray(cols["cuboid_dims"][i][:k], np.float64),
         cuboid_quats=np.asarray(cols["cuboid_quats"][i][:k], np.float64),
@@ -182,11 +185,12 @@ class DatasetWriter:
     C cylinders, G goal IK, M views per problem, H x W image);
     :meth:`append` takes ``{array name: block}`` with any number of rows. Local stores are built
     under a temporary name and renamed into place by :meth:`close`, so a store at ``path`` is
-    always complete; fsspec URLs are written in place.
+    always complete; fsspec URLs are written in place. ``extra`` declares arrays beyond the schema
+    (e.g. ``problems/label`` of imported sets), laid out and appended like the schema's own.
     """
 
     def __init__(self, path: str, rows: dict[str, int], dims: dict[str, int], attrs: dict,
-                 layout: Layout = Layout(), overwrite: bool = False):
+                 layout: Layout = Layout(), overwrite: bool = False, extra: dict[str, Spec] | None = None):
         import zarr
         from zarr.codecs import BloscCodec
 
@@ -199,12 +203,23 @@ class DatasetWriter:
             shutil.rmtree(self._tmp, ignore_errors=True)
             target = self._tmp
         else:
+            try:
+                zarr.open_group(self.path, mode="r")
+                exists = True
+            except Exception:  # noqa: BLE001 - any failure to open means there is no store to protect
+                exists = False
+            if exists and not overwrite:
+                raise FileExistsError(f"{self.path} exists; pass --overwrite to replace it")
             self._tmp, target = None, self.path
         self.root = zarr.open_group(target, mode="w", zarr_format=3)
         self.root.attrs.update(attrs)
         self._arrays, self._pending, self._written = {}, {}, {}
         self._overwrite = overwrite
-        for name, spec in ARRAYS.items():
+        extra = extra or {}
+        bad = [n for n in extra if n in ARRAYS or n.split("/")[0] not in GROUPS]
+        if bad:
+            raise DatasetError(f"extra arrays {', '.join(bad)}: expected new names under {', '.join(GROUPS)}")
+        for name, spec in {**ARRAYS, **extra}.items():
             group = name.split("/")[0]
             chunk, shard = layout.rows(group)
             tail = tuple(dims[d] if isinstance(d, str) else d for d in spec.tail)
@@ -307,15 +322,25 @@ class Dataset:
         if missing:
             raise DatasetError(f"{self.path}: missing arrays {', '.join(missing)}")
         self.attrs = dict(self.root.attrs)
-        self._scenes = {n.split("/")[1]: self.root[n][...] for n in ARRAYS
-                        if n.startswith("scenes/")}
-        self.problem_scene = self.root["problems/scene"][...]
-        self.problem_views = self.root["problems/views"][...]
-        self.view_scene = self.root["views/scene"][...]
+        self._arrays = {n: self.root[n] for n in ARRAYS}  # opening an array reads its metadata: once
+        self._cache: dict[str, np.ndarray | None] = {}
+        self._scenes = {n.split("/")[1]: self._arrays[n][...] for n in ARRAYS if n.startswith("scenes/")}
+        self.problem_scene = self._arrays["problems/scene"][...]
+        self.problem_views = self._arrays["problems/views"][...]
+        self.view_scene = self._arrays["views/scene"][...]
 
     def __getitem__(self, name: str):
         """The zarr array ``name`` (e.g. ``"problems/trajectory"``)."""
-        return self.root[name]
+        return self._arrays[name]
+
+    def _row(self, name: str, j: int) -> np.ndarray:
+        """Row ``j`` of ``name``. Arrays up to CACHE_BYTES are read whole on first use (an item read
+        decodes a whole inner chunk anyway); larger ones are read per item."""
+        if name not in self._cache:
+            arr = self._arrays[name]
+            self._cache[name] = arr[...] if arr.nbytes <= CACHE_BYTES else None
+        cached = self._cache[name]
+        return cached[j].copy() if cached is not None else self._arrays[name][j]  # callers may write
 
     @property
     def n_scenes(self) -> int:
@@ -342,23 +367,22 @@ class Dataset:
 
     def problem(self, j: int) -> Problem:
         j = self._check(j, self.n_problems, "problem")
-        r = self.root
-        g = int(r["problems/n_goal_ik"][j])
-        return Problem(scene=int(self.problem_scene[j]), start_q=r["problems/start_q"][j],
-                       goal_pose=r["problems/goal_pose"][j], goal_q=r["problems/goal_q"][j],
-                       goal_ik=r["problems/goal_ik"][j][:g], origin=ORIGINS[int(r["problems/origin"][j])])
+        g = int(self._row("problems/n_goal_ik", j))
+        return Problem(scene=int(self.problem_scene[j]), start_q=self._row("problems/start_q", j),
+                       goal_pose=self._row("problems/goal_pose", j), goal_q=self._row("problems/goal_q", j),
+                       goal_ik=self._row("problems/goal_ik", j)[:g],
+                       origin=ORIGINS[int(self._row("problems/origin", j))])
 
     def trajectory(self, j: int) -> Trajectory:
         j = self._check(j, self.n_problems, "problem")
-        r = self.root
-        return Trajectory(q=r["problems/trajectory"][j].astype(np.float64), dt=float(r["problems/dt"][j]),
-                          graph_planner=bool(r["problems/graph_planner"][j]))
+        return Trajectory(q=self._row("problems/trajectory", j).astype(np.float64),
+                          dt=float(self._row("problems/dt", j)),
+                          graph_planner=bool(self._row("problems/graph_planner", j)))
 
     def view(self, v: int) -> View:
         v = self._check(v, self.n_views, "view")
-        r = self.root
-        return View(depth=depth_from_mm(r["views/depth"][v]), K=r["views/K"][v],
-                    T_base_cam=r["views/T_base_cam"][v])
+        return View(depth=depth_from_mm(self._row("views/depth", v)), K=self._row("views/K", v),
+                    T_base_cam=self._row("views/T_base_cam", v))
 
     def views_of(self, j: int) -> list[View]:
         """The kept views whose image shows problem ``j``'s goal (depth float32 metres)."""
@@ -372,7 +396,7 @@ class Dataset:
 
     def problem_kind(self, j: int) -> str:
         s = int(self.problem_scene[self._check(j, self.n_problems, "problem")])
-        return KINDS[int(self._scenes["kind"][s])]
+        return SCENE_KINDS[int(self._scenes["kind"][s])]
 
     def problems_in_split(self, split: str) -> np.ndarray:
         """Indices ``(n,)`` of the problems whose scene is in ``split``."""

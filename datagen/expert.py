@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from datagen.bitstar import plan_bitstar
+from datagen.bitstar import plan_bitstar, resample_path
 from datagen.derivatives import finite_differences
-from datagen.optimizer import OptimizerConfig, OptimizeResult, jitter, linear_seeds, optimize
+from datagen.optimizer import OptimizerConfig, OptimizeResult, jitter, linear_seeds, optimize, seed_profile
 from datagen.robot import Robot, default_robot
 from datagen.timing import DT_BOUNDS, required_dt
 from datagen.types import Problem, Trajectory
@@ -32,7 +32,8 @@ from datagen.types import Problem, Trajectory
 @dataclass(frozen=True)
 class ExpertConfig:
     """``n_seeds`` trajectories per optimizer call: straight lines to up to ``n_goals`` IK solutions
-    (fresh IK when the problem carries fewer), the rest jittered copies (``jitter`` rad).
+    (fresh IK when the problem carries fewer), as many through a pre-goal ``approach`` m back along
+    the hand's axis, the rest jittered copies (``jitter`` rad).
     ``attempts`` optimizer calls with fresh seeds before the graph fallback (0: BIT* seeds only);
     BIT* gets ``graph_time_limit`` s and its path ``graph_jitter``-rad copies. Tolerances in m and
     degrees; ``check_step`` [rad] is the joint step of the dense planning-collision check; every
@@ -48,7 +49,8 @@ class ExpertConfig:
     position_tol: float = 0.005
     rotation_tol_deg: float = 2.86
     check_step: float = 0.01
-    check_every: int = 10  # optimizer iterations between looks for an acceptable seed
+    check_every: int = 5  # optimizer iterations between looks for an acceptable seed
+    approach: float = 0.1  # m: also seed through a pre-goal this far back along the hand's z (0: off)
 
 
 @dataclass(frozen=True)
@@ -103,7 +105,10 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
         if attempt > 0:
             goals = _more_goals(robot, goal_pose, goals, checker, rng, config.n_goals)
         # later attempts start from the goals not used yet (fresh IK lands at the end)
-        seeds = linear_seeds(start, np.roll(goals, -attempt * config.n_goals, axis=0)[: config.n_goals])
+        ends = np.roll(goals, -attempt * config.n_goals, axis=0)[: config.n_goals]
+        seeds = linear_seeds(start, ends)
+        if config.approach > 0:
+            seeds = np.concatenate([seeds, approach_seeds(robot, start, ends, config.approach)])
         seeds = np.concatenate([seeds, jitter(seeds, config.n_seeds - len(seeds), rng, config.jitter)])
         traj, why, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=False)
         iterations += n
@@ -118,6 +123,26 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     traj, gwhy, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=True)
     iterations += n
     return done(traj, "" if traj is not None else f"unsolved: {why}; from BIT* seeds: {gwhy}")
+
+
+def approach_seeds(robot: Robot, start: np.ndarray, goals: np.ndarray, distance: float) -> np.ndarray:
+    """Seeds ``(G, T, 7)`` that go straight (in joint space) to a pre-goal ``distance`` [m] back along
+    each goal's hand z axis, then straight in along it: the way into a pocket or a drawer, which
+    straight lines to the goal cut through. Pre-goals come from a few damped least-squares steps."""
+    T_goal = robot.ee_matrix(goals)
+    target = T_goal[:, :3, 3] - distance * T_goal[:, :3, 2]
+    q = goals.copy()
+    for _ in range(4):
+        T = robot.ee_matrix(q)
+        R_err = T_goal[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2)
+        w = 0.5 * np.stack([R_err[:, 2, 1] - R_err[:, 1, 2], R_err[:, 0, 2] - R_err[:, 2, 0],
+                            R_err[:, 1, 0] - R_err[:, 0, 1]], -1)  # small-angle orientation error
+        err = np.concatenate([target - T[:, :3, 3], w], axis=1)
+        J = robot.ee_jacobian(q)
+        step = np.linalg.solve(J @ np.swapaxes(J, 1, 2) + 1e-4 * np.eye(6), err[..., None])[..., 0]
+        q = q + np.einsum("gji,gj->gi", J, step)
+        q = np.clip(q, robot.limits.lower, robot.limits.upper)
+    return np.stack([resample_path(np.stack([start, pre, goal]), seed_profile()) for pre, goal in zip(q, goals)])
 
 
 def score(q: np.ndarray, dt: np.ndarray, position_error: np.ndarray, rotation_error: np.ndarray,

@@ -65,7 +65,8 @@ class OptimizeResult:
     """Per seed: ``q (B, T, 7)``, ``dt (B,)`` from :func:`datagen.timing.choose_dt`, final
     ``position_error (B,)`` m and ``rotation_error (B,)`` rad of the last waypoint, ``cost (B,)``
     total, ``collision (B,)`` the collision part, ``iterations (B,)`` steps taken; ``finite (B,)``
-    False where a cost or gradient turned non-finite (such seeds are returned as they were before)."""
+    False where the seed's own cost or gradient was non-finite. A step to a non-finite cost is never
+    taken, so ``q`` is always finite."""
 
     q: np.ndarray
     dt: np.ndarray

@@ -56,8 +56,8 @@ def _region_edges(scene: Scene) -> list[np.ndarray]:
 
 
 def draw_problem(scene: Scene, problem: Problem, path, robot: Robot | None = None,
-                 extra: np.ndarray | None = None) -> None:
-    """Write a PNG of ``problem`` in ``scene`` to ``path``.
+                 extra: np.ndarray | None = None) -> str:
+    """Write a PNG of ``problem`` in ``scene`` to ``path``; returns the path.
 
     ``extra (T, 7)``: optional configurations (e.g. a trajectory) drawn as a green end-effector
     path with faint robot ghosts at a few of them.
@@ -116,3 +116,4 @@ def draw_problem(scene: Scene, problem: Problem, path, robot: Robot | None = Non
                  f"(start blue, goal orange, goal frame RGB = xyz)")
     fig.tight_layout()
     fig.savefig(path)
+    return str(path)

@@ -27,7 +27,7 @@ class ConfigError(ValueError):
 class ScenesConfig:
     """``count`` scenes; scene i has kind ``kinds[i % len(kinds)]``; ``batch_size`` scenes per batch."""
 
-    count: int = 32
+    count: int = 60
     kinds: tuple[str, ...] = KINDS
     batch_size: int = 2
 

@@ -12,6 +12,7 @@ import contextlib
 import logging
 import os
 import time
+import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -57,7 +58,7 @@ class Executor:
             # set for this process, so workers the nanny restarts later get it too
             dask.config.set({"distributed.worker.daemon": False})
             cluster = self._stack.enter_context(LocalCluster(
-                n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                 env=THREAD_ENV, silence_logs=logging.ERROR))
             self.client = self._stack.enter_context(Client(cluster))
         return self
@@ -68,7 +69,13 @@ class Executor:
     def map(self, cfg: RunConfig, stage: str, batches: list[int]) -> Iterator[dict]:
         if self.client is None:
             for b in batches:
-                yield run_batch(cfg, stage, b)
+                try:
+                    summary = run_batch(cfg, stage, b)
+                except Exception as e:
+                    log.error("%s batch %d failed:\n%s", stage, b, traceback.format_exc())
+                    raise PipelineError(f"{stage} batch {b} failed: {type(e).__name__}: {e} "
+                                        f"(traceback in {cfg.work_dir}/pipeline.log)") from None
+                yield summary
             return
         from distributed import as_completed
 
@@ -77,7 +84,11 @@ class Executor:
         try:
             for fut in as_completed(futures):
                 if fut.status == "error":
-                    raise PipelineError(f"{stage} batch failed: {fut.exception()!r}")
+                    e = fut.exception()
+                    log.error("%s task %s failed:\n%s", stage, fut.key,
+                              "".join(traceback.format_exception(type(e), e, fut.traceback())))
+                    raise PipelineError(f"{stage} batch failed: {type(e).__name__}: {e} "
+                                        f"(traceback in {cfg.work_dir}/pipeline.log)")
                 yield fut.result()
         finally:
             for f in futures:
@@ -89,11 +100,14 @@ def setup_log(work: str) -> str:
     os.makedirs(work, exist_ok=True)
     path = os.path.join(work, "pipeline.log")
     logger = logging.getLogger("seeder")
-    if not any(isinstance(h, logging.FileHandler) and h.baseFilename == os.path.abspath(path)
-               for h in logger.handlers):
-        handler = logging.FileHandler(path)
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-        logger.addHandler(handler)
+    for h in [h for h in logger.handlers if isinstance(h, logging.FileHandler)]:
+        if h.baseFilename == os.path.abspath(path):
+            return path
+        logger.removeHandler(h)  # one work folder's log at a time
+        h.close()
+    handler = logging.FileHandler(path)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    logger.addHandler(handler)
     logger.setLevel(logging.INFO)
     return path
 
@@ -102,6 +116,10 @@ def run_stage(executor: Executor, cfg: RunConfig, stage: str, progress=None) -> 
     """Bring every batch of ``stage`` up to date; skips the valid ones, reports the recomputed."""
     B = n_batches(cfg)
     rep = StageReport(stage, B)
+    folder = os.path.join(cfg.work_dir, stage)
+    for name in os.listdir(folder) if os.path.isdir(folder) else []:
+        if ".npz.tmp-" in name:  # left by a killed writer; never renamed, so never part of the data
+            os.remove(os.path.join(folder, name))
     todo = []
     for b in range(B):
         status = batch_status(cfg, stage, b)
@@ -189,20 +207,23 @@ def cli_errors():
         raise typer.Exit(1) from None
 
 
-def check_writable(*paths: str) -> None:
-    """Create each folder (or a store's parent) and prove we can write there, else a one-line error."""
-    for path in paths:
-        if "://" in path and not path.startswith("file://"):
+def check_writable(folder: str, store: str | None = None) -> None:
+    """Create ``folder`` and the parent folder of ``store`` and prove we can write there, else a
+    one-line PermissionError."""
+    targets = [folder]
+    if store is not None and ("://" not in store or store.startswith("file://")):
+        targets.append(os.path.dirname(os.path.abspath(store.removeprefix("file://"))))
+    for path in targets:
+        if "://" in path:
             continue  # remote stores report their own errors
-        folder = path if not path.endswith(".zarr") else (os.path.dirname(os.path.abspath(path)))
         try:
-            os.makedirs(folder, exist_ok=True)
-            probe = os.path.join(folder, f".write-test-{os.getpid()}")
+            os.makedirs(path, exist_ok=True)
+            probe = os.path.join(path, f".write-test-{os.getpid()}")
             with open(probe, "w"):
                 pass
             os.remove(probe)
         except OSError as e:
-            raise PermissionError(f"cannot write to {folder}: {e.strerror or e}") from None
+            raise PermissionError(f"cannot write to {path}: {e.strerror or e}") from None
 
 
 def store_bytes(path: str) -> int:

@@ -19,6 +19,7 @@ import hashlib
 import logging
 import multiprocessing
 import os
+import re
 import time
 import traceback
 import zipfile
@@ -40,7 +41,7 @@ from datagen.dataset import (
 )
 from datagen.scene import KINDS, Scene, TargetRegion
 from datagen.types import ORIGINS, T_WAYPOINTS, Problem, Trajectory, View
-from pipelines.config import EXECUTION_KEYS, RunConfig, expert_config, stage_fingerprint, to_dict
+from pipelines.config import EXECUTION_KEYS, RenderConfig, RunConfig, expert_config, stage_fingerprint, to_dict
 
 STAGES = ("scenes", "problems", "solve", "render")
 STAGE_KEYS = {name: i for i, name in enumerate(STAGES)}
@@ -227,11 +228,12 @@ def problems_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
 
 
 def _solve_one(cfg: RunConfig, scene: Scene, problem: Problem, k: int, checker) -> dict:
-    """One problem through the expert; ground truth accepts. ``k``: its rank within its scene."""
+    """One problem through the expert; ground truth accepts. ``k``: its rank within its scene;
+    ``checker()`` gives the scene's ground-truth checker (built on first use)."""
     from datagen.expert import solve
 
     def accept(traj: Trajectory):
-        check = checker.check_trajectory(traj.q, traj.dt)
+        check = checker().check_trajectory(traj.q, traj.dt)
         return check.ok, check.reason
 
     rng = stage_rng(cfg, "solve", problem.scene, k)
@@ -257,12 +259,10 @@ def _solve_problems(cfg: RunConfig, b: int, todo: list[int]):
     scenes = dict(zip(load(cfg, "scenes", b)["index"].tolist(), scenes_from_batch(load(cfg, "scenes", b))))
     problems = problems_from_batch(load(cfg, "problems", b))
     rank = _rank_in_scene([p.scene for p in problems])
-    checkers: dict[int, object] = {}
+    checker = functools.lru_cache(maxsize=1)(lambda s: GroundTruthChecker(scenes[s]))  # problems come by scene
     for j in todo:
         p = problems[j]
-        if p.scene not in checkers:
-            checkers[p.scene] = GroundTruthChecker(scenes[p.scene])
-        yield j, _solve_one(cfg, scenes[p.scene], p, rank[j], checkers[p.scene])
+        yield j, _solve_one(cfg, scenes[p.scene], p, rank[j], functools.partial(checker, p.scene))
 
 
 def _rank_in_scene(scene_of: list[int]) -> list[int]:
@@ -341,36 +341,45 @@ def solve_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
             "iterations": np.array([r.get("iterations", 0) for r in rows], np.int32).reshape(n)}
 
 
-def render_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
-    """12 cameras per scene, keep up to ``max_views`` that show solved goals; per solved problem the
-    kept views (batch-local indices, -1 padded) that show its goal."""
+def render_scene(scene: Scene, goals: np.ndarray, rng: np.random.Generator,
+                 rc: RenderConfig) -> tuple[list[View], np.ndarray]:
+    """The views of one scene that show goals ``(P, 3)``: 12 cameras, keep up to ``rc.max_views``.
+
+    Returns the kept views and ``(P, rc.max_views)`` int32 positions in them of the views showing
+    each goal (-1 padded). Also used by ``seeder-data import`` so imported sets get the same views.
+    """
     from render.cameras import sample_cameras
     from render.visibility import goal_visible, problem_views, select_views
 
+    renderer = _renderer(rc.resolution)
+    cams = sample_cameras(scene, rng, resolution=rc.resolution)
+    views = [View(renderer.render(scene, K, T), K, T) for K, T in cams]
+    visible = np.stack([goal_visible(v, goals, tol=rc.tol) for v in views])  # (12, P)
+    kept = select_views(visible, rng, max_views=rc.max_views)
+    return [views[k] for k in kept], problem_views(visible, kept, width=rc.max_views)
+
+
+def render_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
+    """12 cameras per scene, keep up to ``max_views`` that show solved goals; per solved problem the
+    kept views (batch-local indices, -1 padded) that show its goal."""
     sb, pb, vb = load(cfg, "scenes", b), load(cfg, "problems", b), load(cfg, "solve", b)
     rc = cfg.render
     solved_scene = pb["scene"][vb["solved"]]
     goals = pb["goal_pose"][vb["solved"]][:, :3]
     depth, Ks, Ts, view_scene = [], [], [], []
     views_of = np.full((len(solved_scene), rc.max_views), -1, np.int32)
-    renderer = _renderer(rc.resolution)
     for i, scene in zip(sb["index"].tolist(), scenes_from_batch(sb)):
-        rng = stage_rng(cfg, "render", i)
-        cams = sample_cameras(scene, rng, resolution=rc.resolution)
         mine = np.flatnonzero(solved_scene == i)
         if len(mine) == 0:  # nothing solved here: no problem needs a view of this scene
             continue
-        views = [View(renderer.render(scene, K, T), K, T) for K, T in cams]
-        visible = np.stack([goal_visible(v, goals[mine], tol=rc.tol) for v in views])  # (12, P_i)
-        kept = select_views(visible, rng, max_views=rc.max_views)
-        local = problem_views(visible, kept, width=rc.max_views)
+        kept, local = render_scene(scene, goals[mine], stage_rng(cfg, "render", i), rc)
         views_of[mine] = np.where(local >= 0, local + len(view_scene), -1)
-        for k in kept:
+        for v in kept:
             view_scene.append(i)
-            depth.append(depth_to_mm(views[k].depth))
-            Ks.append(views[k].K)
-            Ts.append(views[k].T_base_cam)
-    backend = renderer.backend
+            depth.append(depth_to_mm(v.depth))
+            Ks.append(v.K)
+            Ts.append(v.T_base_cam)
+    backend = _renderer(rc.resolution).backend
     H = W = rc.resolution
     return {"view_scene": np.array(view_scene, np.int32), "depth": np.array(depth, np.uint16).reshape(-1, H, W),
             "K": np.array(Ks, float).reshape(-1, 3, 3), "T_base_cam": np.array(Ts, float).reshape(-1, 4, 4),
@@ -498,8 +507,10 @@ def pack(cfg: RunConfig, overwrite: bool = False) -> dict:
     return counts
 
 
-def _tally(names: list[str]) -> dict[str, int]:
-    return {k: names.count(k) for k in sorted(set(names))}
+def _tally(reasons: list[str]) -> dict[str, int]:
+    """Count reasons by kind: per-problem details in a trailing "(...)" are dropped."""
+    kinds = [re.sub(r"\s*\(.*\)\s*$", "", r) for r in reasons]
+    return {k: kinds.count(k) for k in sorted(set(kinds))}
 
 
 

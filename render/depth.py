@@ -1,7 +1,7 @@
 """Metric depth images of a scene's primitives with pybullet (DIRECT; EGL where it loads, else TinyRenderer).
 
-One pybullet client per renderer, reused across scenes: a scene is loaded as one compound visual
-body and replaced (``resetSimulation``) only when a different scene comes in. The robot is not drawn.
+One pybullet client per renderer, reused across scenes: a scene is loaded as one visual body per
+primitive and replaced (``resetSimulation``) only when a different scene comes in. The robot is not drawn.
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ import hashlib
 import importlib.util
 import os
 import sys
-import tempfile
 import weakref
 
 import numpy as np
@@ -19,7 +18,6 @@ import numpy as np
 from datagen.scene import Scene
 
 NEAR, FAR = 0.02, 5.0  # clip planes [m]; returns beyond FAR read as 0 (no return)
-CYLINDER_SECTIONS = 64  # tessellation of cylinders (pybullet's own GEOM_CYLINDER is coarser)
 
 
 @contextlib.contextmanager
@@ -70,10 +68,9 @@ def buffer_to_depth(buf: np.ndarray, near: float = NEAR, far: float = FAR) -> np
     return np.where(buf < 1.0, z, 0.0).astype(np.float32)
 
 
-def _disconnect(p, client: int, tmp: tempfile.TemporaryDirectory) -> None:
+def _disconnect(p, client: int) -> None:
     with _quiet_stdout():  # the EGL plugin says goodbye on stdout
         p.disconnect(physicsClientId=client)
-    tmp.cleanup()
 
 
 def _scene_key(scene: Scene) -> str:
@@ -109,7 +106,6 @@ class DepthRenderer:
         self.resolution = resolution
         self.near, self.far = near, far
         self._loaded: str | None = None
-        self._tmp = tempfile.TemporaryDirectory(prefix="seeder-render-")
         with _quiet_stdout():
             self._client = p.connect(p.DIRECT)
             loaded = False
@@ -117,7 +113,7 @@ class DepthRenderer:
                 spec = importlib.util.find_spec("eglRenderer")
                 loaded = spec is not None and p.loadPlugin(
                     spec.origin, "_eglRendererPlugin", physicsClientId=self._client) >= 0
-        self._finalizer = weakref.finalize(self, _disconnect, p, self._client, self._tmp)
+        self._finalizer = weakref.finalize(self, _disconnect, p, self._client)
         if backend == "egl" and not loaded:
             self.close()
             raise RuntimeError("pybullet's EGL renderer plugin did not load; use backend='tiny' or 'auto'")
@@ -137,18 +133,12 @@ class DepthRenderer:
                               baseOrientation=quat.tolist(), physicsClientId=c)
         for center, r, h, quat in zip(scene.cylinder_centers, scene.cylinder_radii, scene.cylinder_heights,
                                       _xyzw(scene.cylinder_quats)):
-            shape = p.createVisualShape(p.GEOM_MESH, fileName=self._cylinder_file(r, h), physicsClientId=c)
+            # pybullet's own tessellation (0.7 mm median error on a cylinder). A finer mesh would have to
+            # come from a file, which pybullet caches by name forever (memory grows with every scene).
+            shape = p.createVisualShape(p.GEOM_CYLINDER, radius=float(r), length=float(h), physicsClientId=c)
             p.createMultiBody(baseVisualShapeIndex=shape, basePosition=center.tolist(),
                               baseOrientation=quat.tolist(), physicsClientId=c)
         self._loaded = key
-
-    def _cylinder_file(self, radius: float, height: float) -> str:
-        # The EGL plugin draws meshes from files only (not vertex lists) and caches them by file name,
-        # ignoring meshScale after the first use: one file per cylinder size.
-        path = os.path.join(self._tmp.name, f"cylinder_{radius:.6f}_{height:.6f}.obj")
-        if not os.path.exists(path):
-            _write_obj(path, *_cylinder_mesh(radius, height))
-        return path
 
     def render(self, scene: Scene, K: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:
         """``depth (H, W)`` float32 metric z-depth [m] of ``scene`` (0 = no return within ``far``)."""
@@ -174,7 +164,7 @@ class DepthRenderer:
         return buffer_to_depth(np.reshape(buf, (n, n)), self.near, self.far)
 
     def close(self) -> None:
-        """Disconnect pybullet and remove the temporary mesh files (also done when collected or at exit)."""
+        """Disconnect pybullet (also done when the renderer is collected, or at exit)."""
         self._finalizer()
 
     def __enter__(self) -> DepthRenderer:
@@ -182,33 +172,3 @@ class DepthRenderer:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _cylinder_mesh(radius: float, height: float,
-                   sections: int = CYLINDER_SECTIONS) -> tuple[np.ndarray, np.ndarray]:
-    """A closed z-aligned cylinder about the origin: ``vertices (2S + 2, 3)``, triangles ``faces (4S, 3)``.
-
-    Vertices sit on a circle of radius r / cos(π/S): the facets touch the true side at their midlines
-    and bulge out by at most r (1/cos(π/S) − 1) — 0.12 % of r at 64 sections, never inside it.
-    """
-    a = 2 * np.pi * np.arange(sections) / sections
-    rr = radius / np.cos(np.pi / sections)
-    ring = np.stack([rr * np.cos(a), rr * np.sin(a)], axis=1)
-    h = 0.5 * height
-    vertices = np.concatenate([np.c_[ring, np.full(sections, -h)], np.c_[ring, np.full(sections, h)],
-                               [[0.0, 0.0, -h], [0.0, 0.0, h]]])
-    i = np.arange(sections)
-    j = (i + 1) % sections
-    bottom, top = 2 * sections, 2 * sections + 1
-    side = np.stack([i, j, sections + j, i, sections + j, sections + i], axis=1).reshape(-1, 3)
-    caps = np.concatenate([np.stack([np.full(sections, bottom), j, i], axis=1),
-                           np.stack([np.full(sections, top), sections + i, sections + j], axis=1)])
-    return vertices, np.concatenate([side, caps])
-
-
-def _write_obj(path: str, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Wavefront OBJ of ``vertices (V, 3)`` and 0-based triangles ``faces (F, 3)``."""
-    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in vertices]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    with open(path, "w") as f:
-        f.write("\n".join(lines) + "\n")

@@ -1,7 +1,7 @@
 """Expert quality on the default mix: share solved per scene family, share that needed BIT*, reasons.
 
     .venv/bin/python scripts/expert_quality.py --scenes 13 --seed 0     # ≥ 200 problems (the issue's figure)
-    .venv/bin/python scripts/expert_quality.py --scenes 1               # a quick look (~15 problems)
+    .venv/bin/python scripts/expert_quality.py --scenes 4 --per-scene 5 # a quick look (20 problems)
 
 Scenes come round-robin from the four families (``make_scene(kind, seed, i)``), problems from
 ``make_problems``; every trajectory is accepted by the ground-truth checker and re-checked here.
@@ -26,7 +26,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", type=int, default=13, help="scenes in total, round-robin over the families")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-problems", type=int, default=0, help="stop after this many problems (0: all)")
+    ap.add_argument("--per-scene", type=int, default=0, help="solve at most this many problems per scene (0: all)")
     args = ap.parse_args()
     ss = np.random.SeedSequence(args.seed)
     per = defaultdict(lambda: [0, 0, 0])  # kind -> solved, graph, total
@@ -43,9 +43,7 @@ def main() -> None:
             check = gt.check_trajectory(traj.q, dt=traj.dt)
             return check.ok, check.reason
 
-        for prob in problems:
-            if args.max_problems and n >= args.max_problems:
-                break
+        for prob in problems[: args.per_scene or None]:
             t0 = time.perf_counter()
             res = solve(prob, scene, solve_rng, ExpertConfig(), accept=accept)
             times.append(time.perf_counter() - t0)

@@ -16,8 +16,12 @@ Deterministic (fixed seed) and re-runnable: ``.venv/bin/python scripts/fit_spher
 3. Self-collision pairs. Candidate sphere pairs are those between the link pairs the ground truth
    checks (``datagen/data/self_collision.json``). Inflated spheres touch where the meshes do not, so
    over ``SELF_SAMPLES`` random configurations (plus the nominal poses) a pair is dropped when (a) it
-   intersects at ``NEUTRAL_Q`` or ``RETRACT_Q``, or (b) greedily, most false alarms first, when every
-   sampled mesh collision of its link pair it detects is still detected by another kept pair.
+   comes closer than ``NOMINAL_CLEARANCE`` at ``NEUTRAL_Q`` or ``RETRACT_Q`` (so they are valid with
+   room for the optimizer's activation distance), or (b) greedily, most false alarms first, when every
+   sampled mesh collision of its link pair it detects is still detected by ``DETECTORS`` kept pairs.
+   Inflated spheres of links 5 and 7 overlap in a third of all configurations while their
+   meshes touch in 6 %, so without (b) a third of the arm's poses would be reported in collision;
+   (b) makes self-collision conservative on samples rather than by construction.
 """
 
 from __future__ import annotations
@@ -36,13 +40,17 @@ MAX_EDGE = 0.008  # m, longest edge of the covering triangles
 INTERIOR = 0.01  # m, spacing of the interior grid
 MARGIN = 0.0005  # m added to every radius
 LLOYD_ROUNDS = 25
-SELF_SAMPLES = 60000
+SELF_SAMPLES = 100000
+# A dropped pair must leave every sampled mesh collision it saw with this many detectors: one was
+# not enough on held-out samples (29 misses in 50 000), three gave none.
+DETECTORS = 3
 COUNTS = {
     "panda_link0": 3, "panda_link1": 5, "panda_link2": 5, "panda_link3": 5, "panda_link4": 5,
-    "panda_link5": 9, "panda_link6": 6, "panda_link7": 4, "panda_hand": 10,
+    "panda_link5": 12, "panda_link6": 6, "panda_link7": 8, "panda_hand": 12,
     "panda_leftfinger": 2, "panda_rightfinger": 2,
 }
 NOMINAL = (NEUTRAL_Q, RETRACT_Q)
+NOMINAL_CLEARANCE = 0.01  # m: sphere pairs closer than this at a nominal pose are dropped
 
 
 def covering_elements(hull, rng: np.random.Generator) -> np.ndarray:
@@ -149,16 +157,17 @@ def prune_self_pairs(robot, model: SphereModel, link_pairs: list[list[str]], rng
         ia = np.flatnonzero(model.link == geom.links[a])
         ib = np.flatnonzero(model.link == geom.links[b])
         pa, pb = np.repeat(ia, len(ib)), np.tile(ib, len(ia))
-        X = np.linalg.norm(c[:, pa] - c[:, pb], axis=-1) < model.radius[pa] + model.radius[pb]  # (N, S)
-        alive = ~X[: len(NOMINAL)].any(0)
+        gap = np.linalg.norm(c[:, pa] - c[:, pb], axis=-1) - model.radius[pa] - model.radius[pb]  # (N, S)
+        X = gap < 0
+        alive = ~np.any(gap[: len(NOMINAL)] < NOMINAL_CLEARANCE, axis=0)
         dropped_nominal += int((~alive).sum())
-        hits = X[mesh_hit[:, li]]  # sampled mesh collisions of this link pair
-        detect = (hits & alive).sum(1)
+        hits = X[mesh_hit[:, li]] & alive  # sampled mesh collisions of this link pair
+        detect = hits.sum(1)
         if np.any(detect == 0):
             raise RuntimeError(f"{link_pairs[li]}: a mesh collision is only seen by pairs touching at a nominal pose")
         false = (X & ~mesh_hit[:, li : li + 1]).sum(0)
         for s in np.argsort(-false, kind="stable"):
-            if alive[s] and false[s] > 0 and np.all(detect[hits[:, s]] >= 2):
+            if alive[s] and false[s] > 0 and np.all(detect[hits[:, s]] > DETECTORS):
                 alive[s] = False
                 detect -= hits[:, s]
                 dropped_greedy += 1

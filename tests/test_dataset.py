@@ -97,7 +97,8 @@ def test_round_trip_every_array(dataset):
         assert arr.shards[1:] == tuple(max(1, d) for d in arr.shape[1:]), name
         assert arr.shards[0] % arr.chunks[0] == 0, name
     assert root["views/depth"].shards[0] == 4 and root["problems/trajectory"].shards[0] == 8
-    assert list(root["scenes/kind"].attrs["labels"]) == ["cubby", "merged_cubby", "tabletop", "dresser"]
+    assert list(root["scenes/kind"].attrs["labels"]) == ["cubby", "merged_cubby", "tabletop", "dresser",
+                                                         "external"]
     assert list(root["scenes/split"].attrs["labels"]) == list(SPLITS)
 
 
@@ -184,3 +185,27 @@ def test_normalization_statistics():
     n = normalization(q)
     np.testing.assert_allclose(n["joint_mean"], q.reshape(-1, 7).mean(0))
     np.testing.assert_allclose(n["joint_std"], q.reshape(-1, 7).std(0))
+
+
+def test_fsspec_url_store():
+    cols, _ = make_columns(np.random.default_rng(3))
+    url = "memory://seeder-test/d.zarr"
+    write(url, cols)
+    ds = open_dataset(url)
+    assert validate_structure(ds) == [] and ds.n_problems == 18
+    with pytest.raises(FileExistsError, match="exists; pass --overwrite"):
+        write(url, cols)
+
+
+def test_reader_gives_the_same_rows_with_and_without_its_cache(dataset, monkeypatch):
+    path, _, _ = dataset
+    cached = open_dataset(str(path))
+    monkeypatch.setattr("datagen.dataset.CACHE_BYTES", 0)  # every read an item read
+    direct = open_dataset(str(path))
+    for j in (0, 7, 17):
+        a, b = cached.problem(j), direct.problem(j)
+        assert np.array_equal(a.goal_ik, b.goal_ik) and np.array_equal(a.start_q, b.start_q)
+        assert np.array_equal(cached.trajectory(j).q, direct.trajectory(j).q)
+        assert [v.depth.tobytes() for v in cached.views_of(j)] == [v.depth.tobytes() for v in direct.views_of(j)]
+    cached.problem(0).start_q[:] = 99  # a caller's write does not reach the cache
+    assert cached.problem(0).start_q[0] != 99

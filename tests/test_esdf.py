@@ -162,7 +162,7 @@ def test_plugs_into_the_planning_checker(shelf_views):
     exact = PlanningChecker(SHELF, robot)
     observed = PlanningChecker(ESDF.from_views(shelf_views[::2], voxel=VOXEL), robot)
     self_only = PlanningChecker(Scene.from_primitives("empty"), robot)
-    q = np.random.default_rng(4).uniform(robot.limits.lower, robot.limits.upper, (1500, 7))
+    q = np.random.default_rng(4).uniform(robot.limits.lower, robot.limits.upper, (6000, 7))
     d_exact, d_obs = exact.config_distance(q), observed.config_distance(q)
     # Configurations whose clearance is set by the shelf (not self-collision), near it but not deep
     # inside it (observed solids are thin shells, so deeper penetration reads shallower).

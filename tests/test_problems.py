@@ -197,7 +197,7 @@ def test_picture_is_written(generated, tmp_path):
 
     scene, probs, _ = generated["cubby"]
     path = tmp_path / "p.png"
-    draw_problem(scene, probs[0], path, extra=np.linspace(probs[0].start_q, probs[0].goal_q, 32))
+    assert draw_problem(scene, probs[0], path, extra=np.linspace(probs[0].start_q, probs[0].goal_q, 32)) == str(path)
     img = np.asarray(Image.open(path).convert("RGB"))
     assert img.shape[0] > 500 and img.shape[1] > 1000
     orange = np.all(np.abs(img.astype(int) - [255, 127, 14]) < 60, axis=-1)

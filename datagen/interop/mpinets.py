@@ -86,7 +86,9 @@ def read_mpinets(path: str, solutions: str = "global_solutions", robot: Robot | 
     scenes = [_row_scene(kind_of_label(scene_type[i]), a, i) for i in firsts]
     problems = [Problem(scene=int(owner[i]), start_q=traj[i, 0], goal_pose=goal_hand[i], goal_q=traj[i, -1],
                         goal_ik=traj[i, -1][None], origin="base") for i in range(n)]
-    labels = [f"{scene_type[i]}_{problem_type[i]}" if problem_type else scene_type[i] for i in range(n)]
+    # an empty problem type: the scene type is the whole set name (how sets not from MπNet are written)
+    labels = [f"{scene_type[i]}_{problem_type[i]}" if problem_type and problem_type[i] else scene_type[i]
+              for i in range(n)]
     return ImportedSet(scenes, problems, labels, traj)
 
 
@@ -127,13 +129,18 @@ def write_mpinets(path: str, data: ImportedSet, solutions: str = "global_solutio
         q = data.trajectories[i] if data.trajectories is not None else np.stack([p.start_q, p.goal_q])
         sol[i] = resample(np.asarray(q, np.float64), MPINETS_STEPS)
     goal_rg = hand_to_right_gripper(np.stack([p.goal_pose for p in data.problems]))
+    # scene_type is our family and problem_type the rest of the label; a label of no family of ours
+    # (an external set) goes whole into scene_type, so reading the file back gives the same label
     kinds = [data.scenes[p.scene].kind for p in data.problems]
-    types = [lab[len(k) + 1:] if lab.startswith(k + "_") else lab for lab, k in zip(data.labels, kinds)]
+    ours = [lab.startswith(k + "_") and k != "external" for lab, k in zip(data.labels, kinds)]
+    scene_types = [k if o else lab for lab, k, o in zip(data.labels, kinds, ours)]
+    types = [lab[len(k) + 1:] if o else "" for lab, k, o in zip(data.labels, kinds, ours)]
     with h5py.File(path, "w") as f:
         for key, v in arr.items():
             f.create_dataset(key, data=v.astype(np.float32))
         f.create_dataset(solutions, data=sol.astype(np.float32))
         f.create_dataset("goal_pose_right_gripper", data=goal_rg)
-        f.create_dataset("scene_type", data=np.array([k.encode() for k in kinds], dtype="S16"))
-        f.create_dataset("problem_type", data=np.array([t.encode() for t in types], dtype="S32"))
+        # fixed-length byte strings sized to the longest name (numpy sizes them), never truncated
+        f.create_dataset("scene_type", data=np.array([k.encode() for k in scene_types], "S"))
+        f.create_dataset("problem_type", data=np.array([t.encode() for t in types], "S"))
         f.create_dataset("scene_index", data=np.array([p.scene for p in data.problems], np.int32))

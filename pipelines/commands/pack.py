@@ -22,7 +22,7 @@ def register(app: typer.Typer) -> None:
 
         with cli_errors():
             cfg = work_config(work, out=out)
-            check_writable(cfg.out)
+            check_writable(work, cfg.out)
             counts = pack_batches(cfg, overwrite=overwrite)
             save_config(cfg, f"{work}/config.yaml")
             typer.echo(f"{counts['scenes']} scenes, {counts['problems']} problems, {counts['views']} views "

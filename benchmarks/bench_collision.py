@@ -1,0 +1,109 @@
+"""Planning-collision figures: the fused numba cost + gradient against a torch-autograd version of
+the same cost (its baseline; that path may serve CUDA later), and configuration checks per second."""
+
+import numpy as np
+
+from benchmarks import bench, median_time
+from datagen.collision import PlanningChecker
+from datagen.robot import default_robot
+from datagen.scene import Cuboid, Cylinder, Scene
+from datagen.sdf import BOX
+
+
+def bench_scene(rng: np.random.Generator) -> Scene:
+    """15 primitives (10 boxes, 5 cylinders) around the arm's workspace."""
+    def pos():
+        return rng.uniform([0.2, -0.6, 0.0], [0.8, 0.6, 0.8])
+
+    cubs = [Cuboid(pos(), rng.uniform(0.05, 0.3, 3), rng.normal(size=4)) for _ in range(10)]
+    cyls = [Cylinder(pos(), rng.uniform(0.03, 0.1), rng.uniform(0.05, 0.3), rng.normal(size=4)) for _ in range(5)]
+    return Scene.from_primitives("bench", cubs, cyls)
+
+
+class TorchCost:
+    """The planning checker's trajectory cost in torch, gradient by autograd.
+
+    Same definition as :meth:`PlanningChecker.trajectory_cost` (waypoints + midpoints, union SDF of
+    boxes and cylinders, quadratic-then-linear hinge, self pairs) without a broad phase.
+    """
+
+    def __init__(self, checker: PlanningChecker, device: str = "cpu"):
+        import torch
+
+        self.torch = torch
+        t = lambda a, dt=torch.float64: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
+        robot, s, p = checker.robot, checker.spheres, checker.primitives
+        self.origin = t(np.stack([f.origin for f in robot.frames]))
+        self.parent = [f.parent for f in robot.frames]
+        self.joint = [f.joint for f in robot.frames]
+        self.link, self.center, self.radius = t(s.link, torch.long), t(s.center), t(s.radius)
+        self.pairs = t(s.self_pairs, torch.long)
+        self.box = t(p.kind == BOX, torch.bool)
+        self.pc, self.rot, self.half = t(p.center), t(p.rot), t(p.half)
+
+    def __call__(self, Q: np.ndarray, activation=0.02, self_activation=0.005, self_weight=1.0):
+        torch = self.torch
+        Qt = torch.tensor(Q, dtype=torch.float64, requires_grad=True)
+        q = torch.cat([Qt, 0.5 * (Qt[:, 1:] + Qt[:, :-1])], 1).reshape(-1, 7)
+        c, s = torch.cos(q), torch.sin(q)
+        frames = []
+        for i, o in enumerate(self.origin):
+            local = o.expand(len(q), 4, 4)
+            j = self.joint[i]
+            if j >= 0:
+                col0 = o[:, 0] * c[:, j, None] + o[:, 1] * s[:, j, None]
+                col1 = -o[:, 0] * s[:, j, None] + o[:, 1] * c[:, j, None]
+                local = torch.stack([col0, col1, o[:, 2].expand_as(col0), o[:, 3].expand_as(col0)], -1)
+            frames.append(local if self.parent[i] < 0 else frames[self.parent[i]] @ local)
+        T = torch.stack(frames, 1)[:, self.link]  # (N, M, 4, 4)
+        x = (T[..., :3, :3] @ self.center[:, :, None])[..., 0] + T[..., :3, 3]  # (N, M, 3)
+        loc = torch.einsum("kji,nmkj->nmki", self.rot, x[:, :, None, :] - self.pc)  # (N, M, K, 3)
+        qa = loc.abs() - self.half
+        box = qa.clamp(min=0).norm(dim=-1) + qa.max(-1).values.clamp(max=0)
+        rho = loc[..., :2].norm(dim=-1)
+        a, b = rho - self.half[:, 0], loc[..., 2].abs() - self.half[:, 1]
+        cyl = torch.stack([a.clamp(min=0), b.clamp(min=0)], -1).norm(dim=-1) + torch.maximum(a, b).clamp(max=0)
+        d = torch.where(self.box, box, cyl).min(-1).values - self.radius
+        va, vb = x[:, self.pairs[:, 0]], x[:, self.pairs[:, 1]]
+        ds = (va - vb).norm(dim=-1) - self.radius[self.pairs[:, 0]] - self.radius[self.pairs[:, 1]]
+        cost = _hinge(torch, activation - d, activation).sum(-1) + \
+            self_weight * _hinge(torch, self_activation - ds, self_activation).sum(-1)
+        per = cost.reshape(len(Q), -1).sum(1)
+        per.sum().backward()
+        return per.detach().numpy(), Qt.grad.numpy()
+
+
+def _hinge(torch, p, eta):
+    p = p.clamp(min=0)
+    return torch.where(p < eta, p * p / (2 * eta), p - 0.5 * eta)
+
+
+@bench("sphere_cost_grad_12x32")
+def sphere_cost_grad_12x32():
+    import torch
+
+    torch.set_num_threads(1)
+    robot = default_robot()
+    rng = np.random.default_rng(0)
+    checker = PlanningChecker(bench_scene(rng))
+    Q = rng.uniform(robot.limits.lower, robot.limits.upper, (12, 32, 7))
+    ref = TorchCost(checker)
+    cost, grad = checker.trajectory_cost(Q)
+    cost_t, grad_t = ref(Q)
+    if not (np.allclose(cost, cost_t, rtol=1e-6, atol=1e-9) and np.allclose(grad, grad_t, rtol=1e-5, atol=1e-6)):
+        raise AssertionError("numba and torch costs disagree")
+    med, _ = median_time(lambda: checker.trajectory_cost(Q), n=50)
+    base, _ = median_time(lambda: ref(Q), n=10)
+    return {"median_s": med, "n": 50, "baseline": "torch_autograd_cpu", "baseline_s": base, "ratio": base / med,
+            "configs": 12 * 63, "primitives": 15, "spheres": len(checker.spheres.radius)}
+
+
+@bench("config_valid_1000")
+def config_valid_1000():
+    robot = default_robot()
+    rng = np.random.default_rng(1)
+    checker = PlanningChecker(bench_scene(rng))
+    q = rng.uniform(robot.limits.lower, robot.limits.upper, (1000, 7))
+    med, _ = median_time(lambda: checker.config_valid(q), n=30)
+    return {"median_s": med, "n": 30, "configs": 1000, "configs_per_s": 1000 / med,
+            "valid_fraction": float(checker.config_valid(q).mean())}

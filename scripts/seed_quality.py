@@ -1,0 +1,72 @@
+"""Seed quality: how close are the seeder's samples to the expert trajectories, against straight-line seeds?
+
+For each problem of a split (its first view), draws ``--n`` samples and measures the distance to the
+expert trajectory: mean over waypoints of the joint-space L2 norm [rad]. Reports the mean over samples
+and the best of the samples, beside the straight line from the start to the problem's IK goal (the
+expert's own first seed), for all problems and for those that needed the graph planner.
+
+Run: .venv/bin/python scripts/seed_quality.py --dataset data/dataset.zarr --checkpoint models/diffusion.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+
+def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Mean over waypoints of ``|a - b|_2``: ``a (..., T, 7)``, ``b (T, 7)`` -> ``(...)`` [rad]."""
+    return np.linalg.norm(a - b, axis=-1).mean(-1)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--checkpoint", default="models/diffusion.pt")
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--n", type=int, default=12, help="samples per problem")
+    ap.add_argument("--steps", type=int, default=5, help="DDIM steps")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    from benchmark.diffusion.checkpoint import CheckpointError
+    from benchmark.diffusion.seeder import Seeder
+    from datagen.dataset import DatasetError, open_dataset
+
+    try:
+        ds = open_dataset(args.dataset)
+        seeder = Seeder.load(args.checkpoint)
+        problems = ds.problems_in_split(args.split)
+    except (FileNotFoundError, DatasetError, CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    rows = []
+    for j in problems:
+        views = ds.views_of(int(j))
+        if not views:
+            continue
+        p, traj = ds.problem(int(j)), ds.trajectory(int(j))
+        s = seeder.sample(views[0], p.start_q, p.goal_pose, n=args.n, steps=args.steps,
+                          rng=np.random.default_rng([args.seed, int(j)]))
+        line = np.linspace(p.start_q, p.goal_q, len(traj.q))
+        d = distance(s, traj.q)
+        rows.append((traj.graph_planner, d.mean(), d.min(), distance(line, traj.q)))
+    if not rows:
+        print(f"error: no problems with views in split {args.split!r}", file=sys.stderr)
+        return 1
+    a = np.array(rows, dtype=float)
+    out = {}
+    for name, sel in (("all", np.ones(len(a), bool)), ("graph_planner", a[:, 0] > 0)):
+        if sel.any():
+            out[name] = {"problems": int(sel.sum()), "diffusion_mean_rad": float(a[sel, 1].mean()),
+                         "diffusion_best_rad": float(a[sel, 2].mean()), "straight_line_rad": float(a[sel, 3].mean()),
+                         "diffusion_mean_closer_share": float(np.mean(a[sel, 1] < a[sel, 3]))}
+    print(json.dumps({"split": args.split, "samples": args.n, "steps": args.steps, **out}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
