@@ -113,7 +113,10 @@ def _worker_main(conn, planner: str, args: dict) -> None:
         return
     conn.send(("ready",))
     while True:
-        query = conn.recv()
+        try:
+            query = conn.recv()
+        except EOFError:  # the runner is gone
+            return
         if query is None:
             return
         query = replace(query, robot=robot)
@@ -152,7 +155,8 @@ class _Worker:
     def spawn(self) -> None:
         parent, child = self.ctx.Pipe()
         self.conn = parent
-        self.proc = self.ctx.Process(target=_worker_main, args=(child, self.planner, self.args), daemon=True)
+        # not a daemon: planners may start processes of their own (BIT* runs in a child); stop() ends it
+        self.proc = self.ctx.Process(target=_worker_main, args=(child, self.planner, self.args))
         self.proc.start()
         child.close()
         self.state, self.case, self.views = "starting", None, None

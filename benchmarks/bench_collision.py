@@ -1,6 +1,8 @@
 """Planning-collision figures: the fused numba cost + gradient against a torch-autograd version of
 the same cost (its baseline; that path may serve CUDA later), and configuration checks per second."""
 
+import time
+
 import numpy as np
 
 from benchmarks import bench, median_time
@@ -57,7 +59,7 @@ class TorchCost:
             frames.append(local if self.parent[i] < 0 else frames[self.parent[i]] @ local)
         T = torch.stack(frames, 1)[:, self.link]  # (N, M, 4, 4)
         x = (T[..., :3, :3] @ self.center[:, :, None])[..., 0] + T[..., :3, 3]  # (N, M, 3)
-        loc = torch.einsum("kji,nmkj->nmki", self.rot, x[:, :, None, :] - self.pc)  # (N, M, K, 3)
+        loc = ((x[:, :, None, :] - self.pc)[..., None, :] @ self.rot)[..., 0, :]  # R^T (x - c): (N, M, K, 3)
         qa = loc.abs() - self.half
         box = qa.clamp(min=0).norm(dim=-1) + qa.max(-1).values.clamp(max=0)
         rho = loc[..., :2].norm(dim=-1)
@@ -94,8 +96,17 @@ def sphere_cost_grad_12x32():
         raise AssertionError("numba and torch costs disagree")
     med, _ = median_time(lambda: checker.trajectory_cost(Q), n=50)
     base, _ = median_time(lambda: ref(Q), n=10)
-    return {"median_s": med, "n": 50, "baseline": "torch_autograd_cpu", "baseline_s": base, "ratio": base / med,
-            "configs": 12 * 63, "primitives": 15, "spheres": len(checker.spheres.radius)}
+    return {"median_s": med, "n": 50, "baseline": "torch_autograd_cpu_f64", "baseline_s": base, "ratio": base / med,
+            "cpu_s": cpu_time(lambda: checker.trajectory_cost(Q), 50), "configs": 12 * 63, "primitives": 15,
+            "spheres": len(checker.spheres.radius)}
+
+
+def cpu_time(fn, n: int) -> float:
+    """Mean process CPU time [s] of ``fn()``: on a shared machine wall time also counts waiting."""
+    t0 = time.process_time()
+    for _ in range(n):
+        fn()
+    return (time.process_time() - t0) / n
 
 
 @bench("config_valid_1000")
@@ -105,5 +116,6 @@ def config_valid_1000():
     checker = PlanningChecker(bench_scene(rng))
     q = rng.uniform(robot.limits.lower, robot.limits.upper, (1000, 7))
     med, _ = median_time(lambda: checker.config_valid(q), n=30)
-    return {"median_s": med, "n": 30, "configs": 1000, "configs_per_s": 1000 / med,
+    return {"median_s": med, "n": 30, "cpu_s": cpu_time(lambda: checker.config_valid(q), 30), "configs": 1000,
+            "configs_per_s": 1000 / med,
             "valid_fraction": float(checker.config_valid(q).mean())}

@@ -81,6 +81,9 @@ class RobotGeometry:
         self.obb_axes = np.array(axes)
         self.obb_half = np.array(halves)
         self.lever = _lever_arms(robot, self.links, [np.asarray(h.vertices) for h in hulls])
+        # Links no joint moves (panda_link0) are bolted to the mount: the scene may touch them (MπNet's
+        # tabletop plate does) and no plan can change that, so they are not tested against the world.
+        self.world_slots = np.flatnonzero(robot.moved_by[self.links].any(axis=1))
 
     def link_boxes(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World OBBs of the links: ``frames (N, F, 4, 4)`` -> centers ``(N, L, 3)``, axes ``(N, L, 3, 3)``."""
@@ -325,7 +328,8 @@ class GroundTruthChecker:
         geom = self.geometry
         objs = [place(o, frame[link]) for o, link in zip(self.link_objects, geom.links)]
         req = fcl.DistanceRequest(enable_signed_distance=True)
-        pairs = [(o, b) for o in objs for b in self.obstacles] + [(objs[a], objs[b]) for a, b in self.pairs]
+        pairs = [(objs[s], b) for s in geom.world_slots for b in self.obstacles]
+        pairs += [(objs[a], objs[b]) for a, b in self.pairs]
         return float(min(fcl.distance(a, b, req, fcl.DistanceResult()) for a, b in pairs))
 
     # ------------------------------------------------------------------ trajectories
@@ -478,6 +482,8 @@ class GroundTruthChecker:
         reach = np.linalg.norm(half, axis=-1)[:, :, None] + np.linalg.norm(self.box_half, axis=1)
         d = np.linalg.norm(lc[:, :, None, :] - self.box_center, axis=-1)
         n, l, k = np.nonzero(d <= reach)
+        moving = np.isin(l, self.geometry.world_slots)
+        n, l, k = n[moving], l[moving], k[moving]
         keep = obb_overlap(lc[n, l], la[n, l], half[n, l], self.box_center[k], self.box_axes[k], self.box_half[k])
         return n[keep], l[keep], k[keep]
 
@@ -490,7 +496,7 @@ class GroundTruthChecker:
         bodies, depth = [], 0.0
         objs = [place(o, frame[link]) for o, link in zip(self.link_objects, geom.links)]
         tests = [(objs[s], self.obstacles[k], geom.names[s], self.obstacle_names[k])
-                 for s in range(len(objs)) for k in range(len(self.obstacles))]
+                 for s in geom.world_slots for k in range(len(self.obstacles))]
         tests += [(objs[a], objs[b], geom.names[a], geom.names[b]) for a, b in self.pairs]
         for oa, ob, na, nb in tests:
             if fcl.collide(oa, ob, req, fcl.CollisionResult()):

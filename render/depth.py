@@ -1,7 +1,7 @@
 """Metric depth images of a scene's primitives with pybullet (DIRECT; EGL where it loads, else TinyRenderer).
 
-One pybullet client per renderer, reused across scenes: a scene is loaded as one visual body per
-primitive and replaced (``resetSimulation``) only when a different scene comes in. The robot is not drawn.
+A pybullet client is reused across scenes: a scene is loaded as one visual body per primitive and
+replaced (``resetSimulation``) only when a different scene comes in. The robot is not drawn.
 """
 
 from __future__ import annotations
@@ -68,11 +68,6 @@ def buffer_to_depth(buf: np.ndarray, near: float = NEAR, far: float = FAR) -> np
     return np.where(buf < 1.0, z, 0.0).astype(np.float32)
 
 
-def _disconnect(p, client: int) -> None:
-    with _quiet_stdout():  # the EGL plugin says goodbye on stdout
-        p.disconnect(physicsClientId=client)
-
-
 def _scene_key(scene: Scene) -> str:
     h = hashlib.blake2b(digest_size=16)
     for a in (scene.cuboid_centers, scene.cuboid_dims, scene.cuboid_quats, scene.cylinder_centers,
@@ -86,11 +81,75 @@ def _xyzw(quats: np.ndarray) -> np.ndarray:
     return np.asarray(quats, float)[:, [1, 2, 3, 0]]
 
 
+class _Client:
+    """A pybullet DIRECT client and the scene loaded into it (``loaded``: its key, or None)."""
+
+    def __init__(self, egl: bool):
+        import pybullet as p
+
+        self.p = p
+        with _quiet_stdout():  # pybullet and its EGL plugin print banners on C-level stdout
+            self.id = p.connect(p.DIRECT)
+            spec = importlib.util.find_spec("eglRenderer") if egl else None
+            self.egl = spec is not None and p.loadPlugin(spec.origin, "_eglRendererPlugin",
+                                                         physicsClientId=self.id) >= 0
+        self.loaded: str | None = None
+        self._finalizer = weakref.finalize(self, _disconnect, p, self.id)
+
+    def load(self, scene: Scene) -> None:
+        """Make ``scene`` the client's world (no-op if it already is)."""
+        key = _scene_key(scene)
+        if key == self.loaded:
+            return
+        p, c = self.p, self.id
+        p.resetSimulation(physicsClientId=c)
+        for center, dims, quat in zip(scene.cuboid_centers, scene.cuboid_dims, _xyzw(scene.cuboid_quats)):
+            shape = p.createVisualShape(p.GEOM_BOX, halfExtents=(0.5 * np.asarray(dims)).tolist(),
+                                        physicsClientId=c)
+            p.createMultiBody(baseVisualShapeIndex=shape, basePosition=center.tolist(),
+                              baseOrientation=quat.tolist(), physicsClientId=c)
+        for center, r, h, quat in zip(scene.cylinder_centers, scene.cylinder_radii, scene.cylinder_heights,
+                                      _xyzw(scene.cylinder_quats)):
+            # pybullet's own tessellation (0.7 mm median error on a cylinder). A finer mesh would have to
+            # come from a file, which pybullet caches by name forever (memory grows with every scene).
+            shape = p.createVisualShape(p.GEOM_CYLINDER, radius=float(r), length=float(h), physicsClientId=c)
+            p.createMultiBody(baseVisualShapeIndex=shape, basePosition=center.tolist(),
+                              baseOrientation=quat.tolist(), physicsClientId=c)
+        self.loaded = key
+
+    def close(self) -> None:
+        self._finalizer()
+
+
+def _disconnect(p, client: int) -> None:
+    with _quiet_stdout():  # the EGL plugin says goodbye on stdout
+        p.disconnect(physicsClientId=client)
+
+
+# pybullet's EGL plugin draws one world per process, whichever client asks (a second client's scene
+# shows up in the first one's images), so all EGL renderers of a process share one client. It stays
+# up until exit: starting it costs ~1 s.
+_SHARED_EGL: list[_Client] = []
+
+
+def _egl_client() -> _Client | None:
+    """The process's EGL client, started on first use; None where the plugin does not load."""
+    if not _SHARED_EGL:
+        client = _Client(egl=True)
+        if not client.egl:
+            client.close()
+            return None
+        _SHARED_EGL.append(client)
+    return _SHARED_EGL[0]
+
+
 class DepthRenderer:
     """Renders ``depth (H, W)`` of a :class:`Scene` seen by an OpenCV camera ``(K, T_base_cam)``.
 
     ``backend`` is ``'egl'`` (headless OpenGL plugin) or ``'tiny'`` (pybullet's CPU TinyRenderer, ~2 mm
     bias on slanted surfaces); ask for one with ``backend=`` or let ``'auto'`` take EGL when it loads.
+    EGL renderers of one process share one pybullet client (see ``_SHARED_EGL``); TinyRenderer ones
+    each have their own.
     """
 
     def __init__(self, resolution: int = 256, near: float = NEAR, far: float = FAR, backend: str = "auto"):
@@ -105,44 +164,21 @@ class DepthRenderer:
         self._p = p
         self.resolution = resolution
         self.near, self.far = near, far
-        self._loaded: str | None = None
-        with _quiet_stdout():
-            self._client = p.connect(p.DIRECT)
-            loaded = False
-            if backend != "tiny":
-                spec = importlib.util.find_spec("eglRenderer")
-                loaded = spec is not None and p.loadPlugin(
-                    spec.origin, "_eglRendererPlugin", physicsClientId=self._client) >= 0
-        self._finalizer = weakref.finalize(self, _disconnect, p, self._client)
-        if backend == "egl" and not loaded:
-            self.close()
+        self._client = _egl_client() if backend != "tiny" else None
+        if backend == "egl" and self._client is None:
             raise RuntimeError("pybullet's EGL renderer plugin did not load; use backend='tiny' or 'auto'")
-        self.backend = "egl" if loaded else "tiny"
-        self._renderer = p.ER_BULLET_HARDWARE_OPENGL if loaded else p.ER_TINY_RENDERER
-
-    def _load(self, scene: Scene) -> None:
-        key = _scene_key(scene)
-        if key == self._loaded:
-            return
-        p, c = self._p, self._client
-        p.resetSimulation(physicsClientId=c)
-        for center, dims, quat in zip(scene.cuboid_centers, scene.cuboid_dims, _xyzw(scene.cuboid_quats)):
-            shape = p.createVisualShape(p.GEOM_BOX, halfExtents=(0.5 * np.asarray(dims)).tolist(),
-                                        physicsClientId=c)
-            p.createMultiBody(baseVisualShapeIndex=shape, basePosition=center.tolist(),
-                              baseOrientation=quat.tolist(), physicsClientId=c)
-        for center, r, h, quat in zip(scene.cylinder_centers, scene.cylinder_radii, scene.cylinder_heights,
-                                      _xyzw(scene.cylinder_quats)):
-            # pybullet's own tessellation (0.7 mm median error on a cylinder). A finer mesh would have to
-            # come from a file, which pybullet caches by name forever (memory grows with every scene).
-            shape = p.createVisualShape(p.GEOM_CYLINDER, radius=float(r), length=float(h), physicsClientId=c)
-            p.createMultiBody(baseVisualShapeIndex=shape, basePosition=center.tolist(),
-                              baseOrientation=quat.tolist(), physicsClientId=c)
-        self._loaded = key
+        if self._client is None:
+            self._client = _Client(egl=False)
+            self._owns_client = True
+        else:
+            self._owns_client = False
+        self.backend = "egl" if self._client.egl else "tiny"
+        self._renderer = p.ER_BULLET_HARDWARE_OPENGL if self._client.egl else p.ER_TINY_RENDERER
+        self._open = True
 
     def render(self, scene: Scene, K: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:
         """``depth (H, W)`` float32 metric z-depth [m] of ``scene`` (0 = no return within ``far``)."""
-        if not self._finalizer.alive:
+        if not self._open:
             raise RuntimeError("DepthRenderer.render: the renderer is closed")
         K = np.asarray(K, float)
         T_base_cam = np.asarray(T_base_cam, float)
@@ -154,18 +190,20 @@ class DepthRenderer:
         if not (0 <= K[0, 2] < n and 0 <= K[1, 2] < n):
             raise ValueError(f"K's principal point ({K[0, 2]}, {K[1, 2]}) is outside this renderer's {n}×{n} "
                              f"image: intrinsics made for another resolution?")
-        self._load(scene)
+        self._client.load(scene)
         view = view_matrix(T_base_cam).T.reshape(-1).tolist()  # pybullet wants column-major
         proj = projection_matrix(K, n, n, self.near, self.far).T.reshape(-1).tolist()
         with _quiet_stdout():  # the EGL plugin prints its GL vendor on the first image
             _, _, _, buf, _ = self._p.getCameraImage(
                 n, n, view, proj, renderer=self._renderer, shadow=0,
-                flags=self._p.ER_NO_SEGMENTATION_MASK, physicsClientId=self._client)
+                flags=self._p.ER_NO_SEGMENTATION_MASK, physicsClientId=self._client.id)
         return buffer_to_depth(np.reshape(buf, (n, n)), self.near, self.far)
 
     def close(self) -> None:
-        """Disconnect pybullet (also done when the renderer is collected, or at exit)."""
-        self._finalizer()
+        """Stop rendering; disconnects a TinyRenderer client (the shared EGL one stays up until exit)."""
+        self._open = False
+        if self._owns_client:
+            self._client.close()
 
     def __enter__(self) -> DepthRenderer:
         return self

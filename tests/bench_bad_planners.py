@@ -5,6 +5,7 @@ does that for some problems and fails in one particular way on each of the other
 """
 
 import ctypes
+import multiprocessing
 import os
 import time
 
@@ -52,11 +53,15 @@ class Misbehave(Straight):
             return q, self.dt
         if what == "too_fast":
             return q, 1e-3
+        if what == "child_process":  # as BIT* does: a planner may start processes of its own
+            child = multiprocessing.get_context("fork").Process(target=time.sleep, args=(0.0,))
+            child.start()
+            child.join()
         return q, self.dt
 
 
 BEHAVIOUR = {1: "raises", 2: "hangs", 3: "aborts", 4: "segfaults", 5: "nan", 6: "wrong_shape", 7: "bad_dt",
-             8: "none", 9: "out_of_limits", 10: "too_fast"}
+             8: "none", 9: "out_of_limits", 10: "too_fast", 11: "child_process"}
 
 
 def straight(**args):

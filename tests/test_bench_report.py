@@ -98,6 +98,11 @@ def test_report_tables_plots_and_merged_database(tmp_path):
     conn = sqlite3.connect(os.path.join(out, DB_NAME))
     assert conn.execute("SELECT count(*) FROM experiments").fetchone()[0] == 2
     assert conn.execute("SELECT count(*) FROM runs").fetchone()[0] == 8
+    # Planner Arena reads runs' attributes from the 4th column on, and experiment parameters after 12
+    runs_cols = [r[1] for r in conn.execute("PRAGMA table_info(runs)")]
+    assert runs_cols[:3] == ["id", "experimentid", "plannerid"] and "trajectory" in runs_cols
+    assert len(conn.execute("PRAGMA table_info(experiments)").fetchall()) == 12
+    assert conn.execute("SELECT description FROM enums WHERE name = 'status' AND value = 0").fetchone() == ("success",)
     assert os.path.join(out, DB_NAME) in paths
 
 

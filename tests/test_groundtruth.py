@@ -71,7 +71,9 @@ class Pybullet:
         for j, v in zip(self.arm, q):
             pb.resetJointState(self.robot, j, v, physicsClientId=self.cid)
         for b in self.bodies:
-            if any(c[8] < -PB_MARGIN_WORLD for c in pb.getClosestPoints(self.robot, b, 0.0, physicsClientId=self.cid)):
+            # c[3] = robot link index; -1 is the fixed base, not tested against the world (bolted to the mount)
+            if any(c[8] < -PB_MARGIN_WORLD and c[3] != -1
+                   for c in pb.getClosestPoints(self.robot, b, 0.0, physicsClientId=self.cid)):
                 return False
         for a, b in pairs:
             pts = pb.getClosestPoints(self.robot, self.robot, 0.0, self.link[a], self.link[b], physicsClientId=self.cid)
@@ -123,12 +125,24 @@ def test_broad_phase_misses_nothing_that_brute_force_fcl_sees():
     links = geom.objects()
     for n in range(len(q)):
         objs = [place(o, frames[n, link]) for o, link in zip(links, geom.links)]
-        tests = [(o, b) for o in objs for b in gt.obstacles] + [(objs[a], objs[b]) for a, b in gt.pairs]
+        tests = [(objs[s], b) for s in geom.world_slots for b in gt.obstacles]
+        tests += [(objs[a], objs[b]) for a, b in gt.pairs]
         brute[n] = not any(fcl.collide(a, b, req, fcl.CollisionResult()) for a, b in tests)
     np.testing.assert_array_equal(gt.config_collision_free(q), brute)
     # and the signed distance agrees in sign with the verdict
     d = np.array([gt.signed_distance(qi) for qi in q[:60]])
     np.testing.assert_array_equal(d > 0, brute[:60])
+
+
+def test_the_fixed_base_may_touch_the_mount_but_moving_links_may_not():
+    # MπNet's tabletop plate: top face at z = 0 under the base (link0's mesh reaches 3e-5 m below it)
+    plate = Cuboid(np.array([0.0, 0.0, -0.01]), np.array([0.3, 0.3, 0.02]))
+    assert GroundTruthChecker(Scene.from_primitives("plate", [plate])).config_collision_free(NEUTRAL_Q[None])[0]
+    # a block through the base column at link1's height is still a collision
+    block = Cuboid(np.array([0.0, 0.0, 0.3]), np.array([0.3, 0.3, 0.05]))
+    gt = GroundTruthChecker(Scene.from_primitives("block", [block]))
+    assert not gt.config_collision_free(NEUTRAL_Q[None])[0]
+    assert all(a != "panda_link0" for a, _ in gt.contacts(NEUTRAL_Q)[0])
 
 
 def test_hand_built_cases():

@@ -246,6 +246,8 @@ def test_malformed_and_missing_inputs(tmp_path):
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(doc))
     _fails(["import", "robometrics", str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "o.zarr")],
            "unknown obstacle type(s) sphere")
+    (tmp_path / "empty.yaml").write_text(yaml.safe_dump({"cubby_none": []}))
+    _fails(["import", "robometrics", str(tmp_path / "empty.yaml"), "--out", str(tmp_path / "o.zarr")], "no problems")
     _fails(["import", "robometrics", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "o.zarr")], "no file at")
     _fails(["export", "robometrics", str(tmp_path / "none.zarr"), "--out", str(tmp_path / "x.yaml")], "no dataset at")
     assert not (tmp_path / "o.zarr").exists()

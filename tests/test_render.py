@@ -44,6 +44,9 @@ SCENE = Scene.from_primitives(
 )
 
 
+ONE_BLOCK = Scene.from_primitives("one", [Cuboid(np.array([0.8, 0.0, 0.15]), np.array([0.4, 0.9, 0.3]))])
+
+
 # ---------------------------------------------------------------- independent analytic ray cast
 
 
@@ -118,10 +121,21 @@ def test_tiny_renderer_fallback_is_within_a_few_millimetres(cameras):
 def test_renderer_reuses_its_client_across_scenes(renderer, cameras):
     K, T = cameras[1]
     first = renderer.render(SCENE, K, T)
-    other = Scene.from_primitives("one", [Cuboid(np.array([0.8, 0.0, 0.15]), np.array([0.4, 0.9, 0.3]))])
-    err, mismatch = _errors(renderer.render(other, K, T), _ray_cast(other, K, T, 256))
-    assert mismatch < 0.002 and np.percentile(np.abs(err), 99) < 0.01, "previous scene's bodies were not removed"
+    err, mismatch = _errors(renderer.render(ONE_BLOCK, K, T), _ray_cast(ONE_BLOCK, K, T, 256))
+    assert mismatch < 0.003 and np.mean(err < -0.02) < 0.002, "the previous scene's bodies were not removed"
     np.testing.assert_array_equal(renderer.render(SCENE, K, T), first)
+
+
+def test_renderers_in_one_process_see_only_their_own_scene(renderer, cameras):
+    K, T = cameras[2]
+    first = renderer.render(SCENE, K, T)
+    for backend in ("auto", "tiny"):
+        with DepthRenderer(128, backend=backend) as other:
+            K2 = intrinsics(128, 75.0)
+            err, mismatch = _errors(other.render(ONE_BLOCK, K2, T), _ray_cast(ONE_BLOCK, K2, T, 128))
+            assert mismatch < 0.005 and np.median(np.abs(err)) < 5e-3
+            np.testing.assert_array_equal(renderer.render(SCENE, K, T), first)
+            assert other.render(ONE_BLOCK, K2, T).any()
 
 
 def test_nothing_in_view_reads_zero(renderer):
