@@ -55,6 +55,7 @@ def run(
     seed: int = typer.Option(0, help="root seed (view choice, per-problem planner seeds)"),
     translation_mm: float = typer.Option(5.0, help="success threshold δt [mm]"),
     orientation_deg: float = typer.Option(2.86, help="success threshold δr [deg]"),
+    overwrite: bool = typer.Option(False, help="drop this configuration's earlier results instead of resuming"),
 ) -> None:
     """Plan and score every problem of a split; rerunning the same command resumes.
 
@@ -79,7 +80,7 @@ def run(
     with Progress(transient=True) as bar:
         task = bar.add_task(spec.name, total=n)
         try:
-            s = run_benchmark(spec, cases, out, workers=workers, limit=limit,
+            s = run_benchmark(spec, cases, out, workers=workers, limit=limit, overwrite=overwrite,
                               on_result=lambda row: bar.advance(task))
         except RunError as e:
             _fail(str(e))

@@ -177,15 +177,15 @@ def plot_plan_time(cols: list[Column], path: str) -> None:
 
     keys = [("time", "mean"), ("time_median", "median"), ("time_p75", "p75"), ("time_p98", "p98")]
     sums = [summary(c.runs) for c in cols]
-    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(cols) + 3), 4))
-    width = 0.8 / len(cols)
-    for i, (c, s) in enumerate(zip(cols, sums)):
-        vals = [s[k] for k, _ in keys]
-        ax.bar(np.arange(len(keys)) + (i - (len(cols) - 1) / 2) * width, vals, width, label=c.label)
-    ax.set_xticks(np.arange(len(keys)), [n for _, n in keys])
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(cols) + 2), 4.5))
+    width = 0.8 / len(keys)
+    x = np.arange(len(cols))
+    for k, (key, name) in enumerate(keys):
+        ax.bar(x + (k - (len(keys) - 1) / 2) * width, [s[key] for s in sums], width, label=name)
+    ax.set_xticks(x, [c.label for c in cols], rotation=30, ha="right", fontsize=8)
     ax.set_yscale("log")
     ax.set_ylabel("plan time [s] (successful problems)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, ncols=len(keys), loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -200,18 +200,20 @@ def plot_success_vs_budget(cols: list[Column], path: str) -> None:
     lo = max(1e-4, np.nanmin(times) / 2) if len(times) else 1e-3
     hi = max(lo * 10, np.nanmax(times) * 1.5) if len(times) else 1.0
     budgets = np.geomspace(lo, hi, 200)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for c in cols:
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    styles = ["-", "--", ":", "-."]
+    for i, c in enumerate(cols):
         ok = c.runs["success"].astype(bool)
         t = np.sort(c.runs["time"][ok])
         n = max(1, len(c.runs["problem"]))
-        ax.plot(budgets, 100.0 * np.searchsorted(t, budgets, side="right") / n, label=c.label)
+        ax.plot(budgets, 100.0 * np.searchsorted(t, budgets, side="right") / n, styles[i // 10 % 4],
+                label=c.label)
     ax.set_xscale("log")
     ax.set_xlabel("plan-time budget [s]")
     ax.set_ylabel("success within budget [% of problems]")
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -133,6 +133,12 @@ class ResultsDB:
         self.conn.commit()
         return cur.lastrowid
 
+    def drop_runs(self, experiment_id: int) -> None:
+        """Forget every run of an experiment (``run --overwrite``)."""
+        self.conn.execute("DELETE FROM runs WHERE experimentid = ?", (experiment_id,))
+        self.conn.execute("UPDATE experiments SET runcount = 0, totaltime = 0 WHERE id = ?", (experiment_id,))
+        self.conn.commit()
+
     def done(self, experiment_id: int) -> set[int]:
         """Problems already recorded in this experiment."""
         return {r[0] for r in self.conn.execute("SELECT problem FROM runs WHERE experimentid = ?",

@@ -236,11 +236,13 @@ class Recorder:
 
 
 def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit: int | None = None,
-        on_result: Callable[[dict], None] | None = None, start_method: str = "forkserver") -> RunSummary:
+        on_result: Callable[[dict], None] | None = None, overwrite: bool = False,
+        start_method: str = "forkserver") -> RunSummary:
     """Plan and score ``cases[:limit]`` with ``workers`` processes; append rows to ``out``'s database.
 
-    Problems already recorded for the same spec are skipped, so rerunning resumes. Cases are loaded
-    one at a time, as they are dispatched.
+    Problems already recorded for the same spec are skipped, so rerunning resumes — unless
+    ``overwrite``, which first drops the spec's earlier rows. Cases are loaded one at a time, as
+    they are dispatched.
     """
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
@@ -248,6 +250,8 @@ def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit:
     t_start = time.perf_counter()
     with ResultsDB(out) as db:
         record = Recorder(db, spec, on_result)
+        if overwrite:
+            db.drop_runs(record.experiment_id)
         done = db.done(record.experiment_id)
         todo = [i for i, j in enumerate(ids) if int(j) not in done]
         if todo:

@@ -51,13 +51,13 @@ def _cases(n: int) -> tuple[list[Case], dict]:
 def bench_overhead():
     """Per-problem cost of the harness (IPC, timing, SQLite) + ground-truth scoring, from the difference of
     a short and a long run with a planner that costs nothing (start-up and warm-up cancel out)."""
-    small, large = 5, 45
+    small, large = 5, 65
     cases, goals = _cases(large)
     spec = RunSpec("benchmarks.bench_harness:replay", {"goals": goals}, observation="mesh", timeout=30.0)
     walls = {}
     for n in (small, large):
         ts = []
-        for _ in range(3):
+        for _ in range(5):
             with tempfile.TemporaryDirectory() as out:
                 t0 = time.perf_counter()
                 run(spec, cases, out, limit=n)

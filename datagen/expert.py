@@ -1,5 +1,6 @@
-"""The expert solver of the dataset: the optimizer from straight-line seeds, and when those fail,
-BIT* paths as seeds (the trajectory is then labelled ``graph_planner``).
+"""The expert solver of the dataset: the optimizer from straight-line seeds (to the goal's IK
+solutions, directly and through a pre-goal behind the hand), and when those fail, BIT* paths as
+seeds (the trajectory is then labelled ``graph_planner``).
 
 A trajectory is returned only if it is finite, within joint limits, reaches the goal within 5 mm and
 2.86°, meets the velocity/acceleration/jerk limits at its dt, is collision-free under the planning
@@ -78,9 +79,9 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     from datagen.collision import PlanningChecker
 
     t0 = time.perf_counter()
+    start, goal_pose = _check_problem(problem)
     robot = robot or default_robot()
     checker = PlanningChecker(world, robot=robot)
-    start, goal_pose = _check_problem(problem)
     iterations = 0
 
     def done(traj: Trajectory | None, reason: str) -> SolveResult:
@@ -109,7 +110,7 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
         seeds = linear_seeds(start, ends)
         if config.approach > 0:
             seeds = np.concatenate([seeds, approach_seeds(robot, start, ends, config.approach)])
-        seeds = np.concatenate([seeds, jitter(seeds, config.n_seeds - len(seeds), rng, config.jitter)])
+        seeds = np.concatenate([seeds, jitter(seeds, max(0, config.n_seeds - len(seeds)), rng, config.jitter)])
         traj, why, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=False)
         iterations += n
         if traj is not None:
@@ -119,7 +120,7 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     path = plan_bitstar(start, goals, checker, config.graph_time_limit, rng=rng, robot=robot)
     if path is None:
         return done(None, f"unsolved: {why}; BIT* found no path in {config.graph_time_limit:g} s")
-    seeds = np.concatenate([path[None], jitter(path[None], config.n_seeds - 1, rng, config.graph_jitter)])
+    seeds = np.concatenate([path[None], jitter(path[None], max(0, config.n_seeds - 1), rng, config.graph_jitter)])
     traj, gwhy, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=True)
     iterations += n
     return done(traj, "" if traj is not None else f"unsolved: {why}; from BIT* seeds: {gwhy}")

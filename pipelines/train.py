@@ -32,8 +32,8 @@ def batches(loader: ShardLoader, size: int) -> Iterator[dict]:
     """Endless batches of ``size`` samples, epoch after epoch (the loader reshuffles each epoch)."""
     if len(loader) == 0:
         raise ValueError(f"dataset {loader.ds.path} has no samples in split {loader.split!r}")
+    buf = []  # carried across epochs: a split smaller than a batch still fills batches
     while True:
-        buf = []
         for s in loader:
             buf.append(s)
             if len(buf) == size:

@@ -129,18 +129,18 @@ def _disconnect(p, client: int) -> None:
 # pybullet's EGL plugin draws one world per process, whichever client asks (a second client's scene
 # shows up in the first one's images), so all EGL renderers of a process share one client. It stays
 # up until exit: starting it costs ~1 s.
-_SHARED_EGL: list[_Client] = []
+_SHARED_EGL: dict[str, _Client | None] = {}
 
 
 def _egl_client() -> _Client | None:
-    """The process's EGL client, started on first use; None where the plugin does not load."""
-    if not _SHARED_EGL:
+    """The process's EGL client, started on first use; None where the plugin does not load (tried once)."""
+    if "client" not in _SHARED_EGL:
         client = _Client(egl=True)
         if not client.egl:
             client.close()
-            return None
-        _SHARED_EGL.append(client)
-    return _SHARED_EGL[0]
+            client = None
+        _SHARED_EGL["client"] = client
+    return _SHARED_EGL["client"]
 
 
 class DepthRenderer:
@@ -164,14 +164,13 @@ class DepthRenderer:
         self._p = p
         self.resolution = resolution
         self.near, self.far = near, far
-        self._client = _egl_client() if backend != "tiny" else None
-        if backend == "egl" and self._client is None:
-            raise RuntimeError("pybullet's EGL renderer plugin did not load; use backend='tiny' or 'auto'")
-        if self._client is None:
-            self._client = _Client(egl=False)
-            self._owns_client = True
-        else:
-            self._owns_client = False
+        client = _egl_client() if backend != "tiny" else None
+        if client is None:
+            if backend == "egl":
+                raise RuntimeError("pybullet's EGL renderer plugin did not load; use backend='tiny' or 'auto'")
+            client = _Client(egl=False)
+        self._client = client
+        self._owns_client = not client.egl
         self.backend = "egl" if self._client.egl else "tiny"
         self._renderer = p.ER_BULLET_HARDWARE_OPENGL if self._client.egl else p.ER_TINY_RENDERER
         self._open = True

@@ -69,21 +69,24 @@ def covering_elements(hull, rng: np.random.Generator) -> np.ndarray:
     return np.concatenate([V[F], np.repeat(inside[:, None], 3, axis=1)])
 
 
-def enclosing_center(P: np.ndarray, rounds: int = 200) -> np.ndarray:
-    """Approximate centre of the minimum enclosing ball of points ``P (n, 3)`` (Badoiu–Clarkson
-    on the convex hull's vertices). The radius is taken afterwards as the true farthest distance,
-    so an inexact centre costs a little size, never coverage."""
+def snug_center(P: np.ndarray, planes: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Centre ``(3,)`` of the ball around points ``P (n, 3)`` that bulges least out of the convex
+    solid with face ``planes (f, 4)`` (unit normal, offset): it minimises the convex bound
+    ``max |p - c| + sdf(c)`` of that bulge (Nelder–Mead from ``start``). The radius is taken
+    afterwards as the true farthest distance, so an inexact centre costs size, never coverage."""
+    from scipy.optimize import minimize
     from scipy.spatial import ConvexHull, QhullError
 
     try:
         P = P[ConvexHull(P).vertices]
     except (QhullError, ValueError):  # flat or tiny sets: use them all
         pass
-    c = P.mean(0)
-    for k in range(1, rounds + 1):
-        far = P[np.argmax(((P - c) ** 2).sum(1))]
-        c = c + (far - c) / (k + 1)
-    return c
+
+    def bulge(c):
+        return np.sqrt(((P - c) ** 2).sum(1)).max() + (planes[:, :3] @ c - planes[:, 3]).max()
+
+    res = minimize(bulge, start, method="Nelder-Mead", options={"xatol": 1e-5, "fatol": 1e-6, "maxiter": 600})
+    return res.x if res.fun < bulge(start) else start
 
 
 def reach(elements: np.ndarray, centers: np.ndarray) -> np.ndarray:
@@ -91,22 +94,33 @@ def reach(elements: np.ndarray, centers: np.ndarray) -> np.ndarray:
     return np.sqrt(((elements[:, :, None, :] - centers[None, None]) ** 2).sum(-1)).max(1)
 
 
-def fit_link(elements: np.ndarray, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """``k`` spheres containing every element ``(E, 3, 3)``: centres ``(k, 3)``, radii ``(k,)``."""
+def hull_planes(hull) -> np.ndarray:
+    """Face planes ``(f, 4)`` of a convex trimesh: outward unit normal and offset (n . x = offset)."""
+    n = np.asarray(hull.face_normals)
+    return np.concatenate([n, np.einsum("fk,fk->f", n, hull.triangles[:, 0])[:, None]], 1)
+
+
+def fit_link(elements: np.ndarray, k: int, rng: np.random.Generator, planes: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """``k`` spheres containing every element ``(E, 3, 3)`` of the convex solid with face ``planes``
+    and bulging little out of it: centres ``(k, 3)``, radii ``(k,)``."""
     from scipy.cluster.vq import kmeans2
+
+    def sdf(C):
+        return (C @ planes[:, :3].T - planes[:, 3]).max(1)
 
     solid = elements[np.all(elements[:, 0] == elements[:, 2], axis=1), 0]
     C, _ = kmeans2(solid if len(solid) >= k else elements[:, 0], k, seed=rng, minit="++")
-    for _ in range(LLOYD_ROUNDS):
-        a = np.argmin(reach(elements, C), 1)
+    for _ in range(LLOYD_ROUNDS):  # each element goes to the sphere that bulges least to hold it
+        a = np.argmin(reach(elements, C) + sdf(C), 1)
         for i in range(k):
             if np.any(a == i):
-                C[i] = enclosing_center(elements[a == i].reshape(-1, 3))
+                C[i] = snug_center(elements[a == i].reshape(-1, 3), planes, C[i])
     d = reach(elements, C)
-    a = np.argmin(d, 1)
+    a = np.argmin(d + sdf(C), 1)
     R = np.array([d[a == i, i].max() if np.any(a == i) else 0.0 for i in range(k)])
-    for _ in range(3):  # shrink: biggest first, give away what others already contain
-        for i in np.argsort(-R):
+    for _ in range(3):  # shrink: worst bulge first, give away what others already contain
+        for i in np.argsort(-(R + sdf(C))):
             mine = a == i
             covered = d <= R[None, :]
             covered[:, i] = False
@@ -116,7 +130,7 @@ def fit_link(elements: np.ndarray, k: int, rng: np.random.Generator) -> tuple[np
             if not own.any():
                 R[i] = 0.0
                 continue
-            C[i] = enclosing_center(elements[own].reshape(-1, 3))
+            C[i] = snug_center(elements[own].reshape(-1, 3), planes, C[i])
             d[:, i] = reach(elements, C[i][None])[:, 0]
             R[i] = d[own, i].max()
     keep = R > 0
@@ -130,11 +144,14 @@ def fit_spheres(robot, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray
     links, centers, radii = [], [], []
     for idx, mesh in robot.collision_meshes.items():
         name = robot.names[idx]
-        C, R = fit_link(covering_elements(mesh.convex_hull, rng), COUNTS[name], rng)
+        hull = mesh.convex_hull
+        C, R = fit_link(covering_elements(hull, rng), COUNTS[name], rng, hull_planes(hull))
         links += [idx] * len(C)
         centers.append(C)
         radii.append(R + MARGIN)
-        print(f"{name:18s} {len(C):2d} spheres, radii {R.min():.3f}-{R.max():.3f} m")
+        bulge = R + (C @ hull_planes(hull)[:, :3].T - hull_planes(hull)[:, 3]).max(1) + MARGIN
+        print(f"{name:18s} {len(C):2d} spheres, radii {R.min():.3f}-{R.max():.3f} m, "
+              f"bulge out of the hull <= {bulge.max():.3f} m")
     return np.array(links), np.concatenate(centers), np.concatenate(radii)
 
 

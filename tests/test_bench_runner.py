@@ -72,6 +72,9 @@ def test_rerun_resumes_without_duplicates(tmp_path):
     third = run(spec, cs, str(tmp_path))
     assert (first.done, second.skipped, second.done, third.done) == (2, 2, 2, 0)
     assert sorted(r["problem"] for r in rows(str(tmp_path))) == [0, 1, 2, 3]
+    redo = run(spec, cs[:1], str(tmp_path), overwrite=True)  # drops the four rows, plans the one again
+    assert (redo.skipped, redo.done) == (0, 1) and [r["problem"] for r in rows(str(tmp_path))] == [0]
+    run(spec, cs, str(tmp_path))
     # another configuration into the same folder is a second experiment in the same file
     other = RunSpec(f"{PLANNERS}:straight", {"goals": goals, "dt": 0.2}, observation="mesh", timeout=10.0)
     run(other, cs[:1], str(tmp_path))

@@ -13,7 +13,6 @@ from benchmark.protocol import Query, as_plan
 from datagen.dataset import ARRAYS, DatasetWriter, open_dataset, scenes_to_columns
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Scene
-from datagen.types import View
 from pipelines.train import train
 
 torch.set_num_threads(1)
@@ -161,4 +160,3 @@ def test_planner_errors(tmp_path, trained):
         planner.plan(q)
     with pytest.raises(ValueError, match=r"denoising steps must be in \[1, 100\]"):
         diffusion(checkpoint=out, denoise_steps=0)
-    assert isinstance(View, type)

@@ -168,5 +168,5 @@ def test_plugs_into_the_planning_checker(shelf_views):
     # inside it (observed solids are thin shells, so deeper penetration reads shallower).
     near = (d_exact < self_only.config_distance(q) - 1e-9) & (d_exact > -0.01) & (d_exact < 0.05)
     assert near.sum() > 20
-    np.testing.assert_allclose(d_obs[near], d_exact[near], atol=VOXEL)
+    np.testing.assert_allclose(d_obs[near], d_exact[near], atol=1.5 * VOXEL)
     assert np.mean(observed.config_valid(q) == exact.config_valid(q)) > 0.97

@@ -133,7 +133,7 @@ def test_renderers_in_one_process_see_only_their_own_scene(renderer, cameras):
         with DepthRenderer(128, backend=backend) as other:
             K2 = intrinsics(128, 75.0)
             err, mismatch = _errors(other.render(ONE_BLOCK, K2, T), _ray_cast(ONE_BLOCK, K2, T, 128))
-            assert mismatch < 0.005 and np.median(np.abs(err)) < 5e-3
+            assert mismatch < 0.01 and np.median(np.abs(err)) < 5e-3  # 128²: silhouettes weigh more
             np.testing.assert_array_equal(renderer.render(SCENE, K, T), first)
             assert other.render(ONE_BLOCK, K2, T).any()
 
