@@ -56,7 +56,7 @@ def load_columns(folders: list[str]) -> list[Column]:
 
 
 def _column(values: list, sql_type: str) -> np.ndarray:
-    if sql_type in ("REAL",):
+    if sql_type == "REAL":
         return np.array([np.nan if v is None else v for v in values], float)
     if sql_type in ("BOOLEAN", "INTEGER", "ENUM"):
         return np.array([0 if v is None else v for v in values], int)
@@ -70,11 +70,14 @@ def summary(runs: dict[str, np.ndarray]) -> dict[str, float]:
     ok = runs["success"].astype(bool)
     t = runs["time"][ok]
 
-    def mean(key):
-        return float(np.mean(runs[key][ok])) if ok.any() else float("nan")
+    def mean(key):  # over successes where the value is known (a file may give no times)
+        x = runs[key][ok]
+        x = x[np.isfinite(x)]
+        return float(np.mean(x)) if len(x) else float("nan")
 
     def q(p):
-        return float(np.quantile(t, p)) if ok.any() else float("nan")
+        x = t[np.isfinite(t)]
+        return float(np.quantile(x, p)) if len(x) else float("nan")
 
     return {"problems": n, "success": 100.0 * ok.mean() if n else float("nan"),
             "success_loose": 100.0 * runs["success_loose"].astype(bool).mean() if n else float("nan"),

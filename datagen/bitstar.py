@@ -25,12 +25,13 @@ GRACE_S = 1.0
 def plan_bitstar(start_q: np.ndarray, goal_qs: np.ndarray, checker, time_limit: float = 5.0, *,
                  rng: np.random.Generator, resolution: float = 0.02, shortcuts: int = 30,
                  n: int = T_WAYPOINTS, robot: Robot | None = None) -> np.ndarray | None:
-    """A collision-free joint path from ``start_q (7,)`` to any of ``goal_qs (G, 7)`` -> ``(n, 7)`` or None.
+    """A joint path from ``start_q (7,)`` to any of ``goal_qs (G, 7)`` -> ``(n, 7)`` or None.
 
-    ``checker`` is a ``PlanningChecker`` (its ``config_valid`` is the state validity, its
-    ``motion_valid`` checks shortcuts); ``resolution`` [rad] is the joint-space step at which BIT*
-    checks its edges. The first solution is kept, shortcut ``shortcuts`` times (random pairs drawn
-    from ``rng``) and resampled by arc length along :func:`datagen.optimizer.seed_profile`.
+    ``checker`` is a ``PlanningChecker``: its ``config_valid`` is the state validity, its
+    ``motion_valid`` checks every edge and shortcut at ``resolution`` [rad] steps (collision-free to
+    that resolution: a seed, not a certificate). The first solution is kept, shortcut ``shortcuts``
+    times (random pairs drawn from ``rng``) and resampled by arc length along
+    :func:`datagen.optimizer.seed_profile`.
     None when the start or every goal is invalid, or BIT* finds nothing in ``time_limit`` seconds.
     """
     robot = robot or default_robot()

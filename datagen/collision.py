@@ -119,12 +119,8 @@ class PlanningChecker:
             p = self.primitives
             return _cost_grad(q, True, activation, self_activation, self_weight, *self._chain,
                               p.kind, p.center, p.rot, p.half, p.bound, *self._empty_ext)
-        c = self.sphere_centers(q)
-        d, n = self._world_sdf(c)
-        d = d - self.spheres.radius
-        p_ = np.maximum(activation - d, 0.0)
-        cost = np.where(p_ < activation, p_ * p_ / (2 * activation), p_ - 0.5 * activation)
-        slope = np.minimum(p_ / activation, 1.0)
+        d, n = self._world_sdf(self.sphere_centers(q))
+        cost, slope = _hinge_terms(activation - (d - self.spheres.radius), activation)
         ext_g = -slope[..., None] * n  # dcost/dcentre
         p = _NO_PRIMITIVES
         return _cost_grad(q, False, activation, self_activation, self_weight, *self._chain,
@@ -149,6 +145,8 @@ class PlanningChecker:
         d, g = np.asarray(d, dtype=np.float64), np.asarray(g, dtype=np.float64)
         if d.shape != (N * M,) or g.shape != (N * M, 3):
             raise ValueError(f"world.sdf must return d ({N * M},) and grad ({N * M}, 3); got {d.shape}, {g.shape}")
+        if np.isnan(d).any() or not np.all(np.isfinite(g)):
+            raise ValueError("world.sdf returned NaN distances or non-finite gradients")
         return d.reshape(N, M), g.reshape(N, M, 3)
 
 
@@ -239,6 +237,17 @@ def _hinge(p, eta):
     if p < eta:
         return p * p / (2.0 * eta), p / eta
     return p - 0.5 * eta, 1.0
+
+
+@numba.njit(cache=True)
+def _hinge_terms(p, eta):
+    """:func:`_hinge` over an array of violations ``p`` (any sign) -> cost, slope (same shape)."""
+    cost, slope = np.zeros(p.shape), np.zeros(p.shape)
+    flat_p, flat_c, flat_s = p.ravel(), cost.ravel(), slope.ravel()
+    for i in range(flat_p.shape[0]):
+        if flat_p[i] > 0.0:
+            flat_c[i], flat_s[i] = _hinge(flat_p[i], eta)
+    return cost, slope
 
 
 @numba.njit(cache=True)

@@ -8,11 +8,12 @@ Deterministic (fixed seed) and re-runnable: ``.venv/bin/python scripts/fit_spher
    ``MAX_EDGE``, a grid of interior points (spacing ``INTERIOR``) stands for the inside, and every
    such element is assigned to one sphere that contains all of its corners. The surface is thus
    covered exactly (not only at samples), and ``MARGIN`` is added to each radius for rounding.
-2. Fit. Per link, ``COUNTS`` spheres: k-means of interior points gives the start; then Lloyd-style
-   rounds assign each element to the sphere whose centre is nearest to its farthest corner and move
-   every centre to the (approximate) minimum enclosing ball of its elements; finally a shrink pass
-   hands elements that another sphere already contains over to it, so big spheres get smaller.
-   Fingers are fixed open, but keep their own spheres on their own frames.
+2. Fit. Per link, ``COUNTS`` spheres. False positives come from how far a sphere bulges out of the
+   solid, bounded by ``r + sdf_hull(c)``. k-means of interior points gives the start; Lloyd-style
+   rounds assign each element to the sphere that would bulge least to hold it and move every centre
+   to minimise its bulge (a convex function; Nelder–Mead); finally a shrink pass hands elements that
+   another sphere already contains over to it. Fingers are fixed open, but keep their own spheres on
+   their own frames.
 3. Self-collision pairs. Candidate sphere pairs are those between the link pairs the ground truth
    checks (``datagen/data/self_collision.json``). Inflated spheres touch where the meshes do not, so
    over ``SELF_SAMPLES`` random configurations (plus the nominal poses) a pair is dropped when (a) it

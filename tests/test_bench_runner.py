@@ -42,7 +42,7 @@ def rows(folder: str) -> list[dict]:
 def test_every_bad_output_becomes_its_failure_and_the_run_goes_on(tmp_path):
     cs, goals = cases(12)
     spec = RunSpec(f"{PLANNERS}:misbehave", {"goals": goals}, observation="mesh", timeout=1.5)
-    summary = run(spec, cs, str(tmp_path))
+    summary = run(spec, cs, str(tmp_path), workers=2)  # crashes and restarts while another worker plans
     got = {r["problem"]: r for r in rows(str(tmp_path))}
     expected = {0: "", 1: "exception", 2: "timeout", 3: "crash", 4: "crash", 5: "nan", 6: "wrong_shape",
                 7: "bad_dt", 8: "no_solution", 9: "joint_limits", 10: "velocity", 11: ""}

@@ -220,6 +220,13 @@ def test_bad_input_messages(checker):
     with pytest.raises(ValueError, match="world.sdf must return"):
         PlanningChecker(Wrong()).config_distance(np.zeros((2, 7)))
 
+    class Blind:
+        def sdf(self, points):
+            return np.full(len(points), np.nan), np.zeros((len(points), 3))
+
+    with pytest.raises(ValueError, match="NaN"):
+        PlanningChecker(Blind()).trajectory_cost(np.zeros((1, 2, 7)))
+
 
 # ---------------------------------------------------------------------- conservativeness
 def test_spheres_are_conservative_against_the_mesh_ground_truth():
@@ -242,4 +249,4 @@ def test_spheres_are_conservative_against_the_mesh_ground_truth():
         colliding += int((~truth).sum())
     assert colliding > 5000  # the scenes do collide
     assert missed == 0
-    assert false / free < 0.3  # measured 21 % here (14 % of it self-collision), see docs/collision.md
+    assert false / free < 0.25  # measured 16.6 % here (8.5 points of it self-collision), see docs/collision.md

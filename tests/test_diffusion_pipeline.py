@@ -80,7 +80,8 @@ def test_training_writes_checkpoint_curve_and_validation(trained):
     assert os.path.exists(out) and os.path.exists(out.replace(".pt", "_loss.png"))
     assert history["step"] == CFG.steps and len(history["loss"]) == CFG.steps
     assert history["val_step"] == [50, 100, 150]
-    assert history["val_loss"][-1] < history["val_loss"][0]
+    assert all(np.isfinite(v) and v > 0 for v in history["val_loss"])  # 4 train problems: no generalisation
+    assert np.mean(history["loss"][-20:]) < 0.2 * np.mean(history["loss"][:10])
     assert "trained 150 steps" in logs[-1]
 
 

@@ -235,3 +235,24 @@ def test_killed_one_worker_run_resumes_to_the_two_worker_dataset_and_corrupt_bat
     assert "recomputed solve batch 1: unreadable" in stdout
     assert_same_dataset(reference, out)
     assert "solve batch 1: unreadable" in (work / "pipeline.log").read_text()
+
+
+def test_info_stats_and_show(reference, tmp_path):
+    import json
+
+    res = runner.invoke(app, ["info", reference, "--json"])
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.stdout)
+    ds = zarr.open_group(reference, mode="r")
+    assert info["problems"] == ds["problems/scene"].shape[0] == ds.attrs["counts"]["problems"]
+    assert sum(sum(row.values()) for row in info["problems_per_kind_split"].values()) == info["problems"]
+    assert info["bytes_per_problem"] > 0
+    work = reference.replace(".zarr", ".work")
+    res = runner.invoke(app, ["stats", work, "--json"])
+    assert res.exit_code == 0, res.output
+    table = json.loads(res.stdout)
+    assert table["all"]["scenes"] == 2 and set(table) == {"cubby", "tabletop", "all"}
+    res = runner.invoke(app, ["show", work, "--problem", "0", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    pngs = sorted(os.listdir(tmp_path))
+    assert pngs[0] == "problem_0_scene.png" and all(open(tmp_path / p, "rb").read(4) == b"\x89PNG" for p in pngs)

@@ -66,13 +66,15 @@ def test_fit_link_covers_and_is_deterministic():
     for _ in range(2):
         rng = np.random.default_rng(3)
         elements = fit.covering_elements(hull, rng)
-        runs.append(fit.fit_link(elements, 4, rng))
+        runs.append(fit.fit_link(elements, 4, rng, fit.hull_planes(hull)))
     (C, R), (C2, R2) = runs
     np.testing.assert_array_equal(C, C2)
     np.testing.assert_array_equal(R, R2)
     pts, _ = trimesh.sample.sample_surface(hull, 5000, seed=0)
     assert (np.linalg.norm(pts[:, None] - C[None], axis=-1) - R).min(1).max() <= 1e-12
     assert R.max() < 0.07  # four spheres along the box, not one around it
+    bulge = R + (C @ fit.hull_planes(hull)[:, :3].T - fit.hull_planes(hull)[:, 3]).max(1)
+    assert bulge.max() < 0.03
 
 
 def test_bad_models_and_missing_file(tmp_path):

@@ -17,8 +17,8 @@ from datagen.types import T_WAYPOINTS, Problem
 class _Classical:
     """Shared shape: perception (timed as the ``perception`` phase), then :meth:`_solve` on the world."""
 
-    def __init__(self, voxel: float = 0.015):
-        self.voxel = float(voxel)
+    def __init__(self, voxel: float | None = None):
+        self.voxel = voxel
 
     def plan(self, query: Query) -> Plan | None:
         world, t_perception = planning_world(query, self.voxel)
@@ -80,7 +80,7 @@ class _Expert(_Classical):
     problem carries no IK: the solver solves IK for the goal pose itself. ``overrides`` are
     ``ExpertConfig`` fields (``time_limit`` is its ``graph_time_limit``); the rest are the dataset's defaults."""
 
-    def __init__(self, use_graph: bool, voxel: float = 0.015, **overrides):
+    def __init__(self, use_graph: bool, voxel: float | None = None, **overrides):
         super().__init__(voxel=voxel)
         from datagen.expert import ExpertConfig
 
