@@ -8,7 +8,7 @@ import numpy as np
 from benchmark.cases import Case
 from benchmark.runner import RunSpec, run
 from benchmark.scoring import score_plan
-from benchmarks import bench, median_time
+from benchmarks import bench
 from datagen.groundtruth import GroundTruthChecker
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Scene
@@ -66,8 +66,13 @@ def bench_overhead():
     per_problem = (walls[large] - walls[small]) / (large - small)
     robot = default_robot()
     checker = GroundTruthChecker(cases[0].scene, robot)
-    q = np.linspace(NEUTRAL_Q, goals[0], 32)
-    goal = cases[0].problem.goal_pose
-    scoring, _ = median_time(lambda: score_plan(checker, robot, q, 0.08, goal), n=20)
+    lines = [(np.linspace(NEUTRAL_Q, goals[c.index], 32), c.problem.goal_pose) for c in cases]
+    score_plan(checker, robot, lines[0][0], 0.08, lines[0][1])  # warm-up
+    each = []
+    for q, goal in lines:  # the same plans the runs scored
+        t0 = time.perf_counter()
+        score_plan(checker, robot, q, 0.08, goal)
+        each.append(time.perf_counter() - t0)
+    scoring = float(np.median(each))
     return {"median_s": per_problem, "n": large - small, "scoring_s": scoring,
             "harness_s": per_problem - scoring, "target_s": 0.020, "ratio": per_problem / 0.020}

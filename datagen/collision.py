@@ -45,6 +45,8 @@ class PlanningChecker:
             raise TypeError(f"expected a Scene or an object with .sdf(points), got {type(world).__name__}")
         self._chain = _chain_arrays(self.robot, self.spheres)
         self._empty_ext = (np.zeros((0, 0)), np.zeros((0, 0, 3)))
+        # spheres on the fixed base touch the mount (MπNet's tabletop plate): world checks skip them
+        self._moving = self.robot.moved_by[self.spheres.link].any(axis=1)
 
     # ------------------------------------------------------------------ configurations
     def sphere_centers(self, q: np.ndarray) -> np.ndarray:
@@ -136,7 +138,7 @@ class PlanningChecker:
         p = _NO_PRIMITIVES
         own = _clearance(q, limit, *self._chain, p.kind, p.center, p.rot, p.half, p.bound)
         d, _ = self._world_sdf(self.sphere_centers(q))
-        return np.minimum(own, (d - self.spheres.radius).min(1))
+        return np.minimum(own, (d - self.spheres.radius)[:, self._moving].min(1, initial=np.inf))
 
     def _world_sdf(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Call the world's ``.sdf`` on ``centers (N, M, 3)`` -> ``d (N, M)``, ``grad (N, M, 3)``."""
@@ -185,6 +187,15 @@ def _chain_arrays(robot: Robot, spheres: SphereModel) -> tuple:
 
 
 # ---------------------------------------------------------------------- numba kernels
+@numba.njit(cache=True)
+def _fixed(moved, f):
+    """Frame ``f`` moves with no joint (the base, bolted to its mount): not tested against the world."""
+    for j in range(moved.shape[1]):
+        if moved[f, j]:
+            return False
+    return True
+
+
 @numba.njit(cache=True)
 def fk_frames(q, origin, parent, joint, T):
     """Forward kinematics of one configuration ``q (7,)`` into ``T (F, 3, 4)`` (rotation | translation)."""
@@ -307,6 +318,8 @@ def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_
             _near_primitives(lc, link_radius, kind, center, bound, act, near, n_near)
         for m in range(M):
             f = sphere_link[m]
+            if _fixed(moved, f):
+                continue
             x, y, z = c[m, 0], c[m, 1], c[m, 2]
             if analytic:
                 cutoff = act + sphere_radius[m]
@@ -405,7 +418,7 @@ def _clearance(q, limit, origin, parent, joint, joint_frame, moved, pairs, spher
                 best = min(best, np.sqrt(vx * vx + vy * vy + vz * vz) - sphere_radius[a] - sphere_radius[b])
         if K > 0 and best >= limit:
             for f in range(F):
-                if frame_start[f] == frame_start[f + 1]:
+                if frame_start[f] == frame_start[f + 1] or _fixed(moved, f):
                     continue
                 for k in range(K):
                     dx, dy, dz = lc[f, 0] - center[k, 0], lc[f, 1] - center[k, 1], lc[f, 2] - center[k, 2]

@@ -95,12 +95,13 @@ def scene_split(seed: int, index: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------- scene <-> columns
-def scenes_to_columns(scenes: list[Scene], n_cuboids: int | None = None,
-                      n_cylinders: int | None = None) -> dict[str, np.ndarray]:
+def scenes_to_columns(scenes: list[Scene], n_cuboids: int | None = None, n_cylinders: int | None = None,
+                      dtype=np.float32) -> dict[str, np.ndarray]:
     """Scenes as zero-padded column arrays keyed by the ``scenes/`` names (without the prefix).
 
     Padding is to ``n_cuboids`` / ``n_cylinders`` (default: the largest scene). ``kind`` is an
-    int8 code into SCENE_KINDS. Returns e.g. ``cuboid_centers (S, K, 3)``.
+    int8 code into SCENE_KINDS; geometry is ``dtype`` (the store's float32 by default). Returns e.g.
+    ``cuboid_centers (S, K, 3)``.
     """
     K = max([s.n_cuboids for s in scenes], default=0) if n_cuboids is None else n_cuboids
     C = max([s.n_cylinders for s in scenes], default=0) if n_cylinders is None else n_cylinders
@@ -109,13 +110,13 @@ def scenes_to_columns(scenes: list[Scene], n_cuboids: int | None = None,
         "kind": np.array([SCENE_KINDS.index(s.kind) for s in scenes], np.int8),
         "n_cuboids": np.array([s.n_cuboids for s in scenes], np.int32),
         "n_cylinders": np.array([s.n_cylinders for s in scenes], np.int32),
-        "cuboid_centers": np.zeros((S, K, 3), np.float32),
-        "cuboid_dims": np.zeros((S, K, 3), np.float32),
-        "cuboid_quats": np.zeros((S, K, 4), np.float32),
-        "cylinder_centers": np.zeros((S, C, 3), np.float32),
-        "cylinder_radii": np.zeros((S, C), np.float32),
-        "cylinder_heights": np.zeros((S, C), np.float32),
-        "cylinder_quats": np.zeros((S, C, 4), np.float32),
+        "cuboid_centers": np.zeros((S, K, 3), dtype),
+        "cuboid_dims": np.zeros((S, K, 3), dtype),
+        "cuboid_quats": np.zeros((S, K, 4), dtype),
+        "cylinder_centers": np.zeros((S, C, 3), dtype),
+        "cylinder_radii": np.zeros((S, C), dtype),
+        "cylinder_heights": np.zeros((S, C), dtype),
+        "cylinder_quats": np.zeros((S, C, 4), dtype),
     }
     for i, s in enumerate(scenes):
         if s.n_cuboids > K or s.n_cylinders > C:

@@ -93,8 +93,10 @@ def draw_problem(scene: Scene, problem: Problem, path, robot: Robot | None = Non
             ax.add_collection3d(Poly3DCollection(tris, facecolor=EXTRA_COLOUR, edgecolor="none", alpha=0.08))
         for tris, colour in ((start_tris, START_COLOUR), (goal_tris, GOAL_COLOUR)):
             ax.add_collection3d(Poly3DCollection(tris, facecolor=colour, edgecolor="none", alpha=0.55))
-        ax.add_collection3d(Line3DCollection(_region_edges(scene), colors="k", linestyles="dashed",
-                                             linewidths=0.5, alpha=0.5))
+        edges = _region_edges(scene)
+        if edges:  # scenes read back from a dataset carry no target regions
+            ax.add_collection3d(Line3DCollection(edges, colors="k", linestyles="dashed",
+                                                 linewidths=0.5, alpha=0.5))
         for axis, colour in zip(range(3), ("r", "g", "b")):
             tip = T_goal[:3, 3] + AXIS_LENGTH * T_goal[:3, axis]
             ax.plot(*np.stack([T_goal[:3, 3], tip]).T, color=colour, linewidth=2.5)

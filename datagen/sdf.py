@@ -58,7 +58,10 @@ class Primitives:
             raise ValueError("scene primitive sizes must be non-negative")
         kind = np.array([BOX] * scene.n_cuboids + [CYLINDER] * scene.n_cylinders, dtype=np.int64)
         bound = np.linalg.norm(half, axis=1)  # (r, h/2, 0) for cylinders: also the corner distance
-        rot = quat_to_matrix(quats).reshape(-1, 3, 3)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rot = quat_to_matrix(quats).reshape(-1, 3, 3)
+        if not np.all(np.isfinite(rot)):
+            raise ValueError("scene primitive quaternions must be non-zero")
         return Primitives(kind, np.ascontiguousarray(center), np.ascontiguousarray(rot),
                           np.ascontiguousarray(half), np.ascontiguousarray(bound))
 

@@ -244,9 +244,12 @@ def stage_fingerprint(cfg: RunConfig, stage: str) -> str:
     return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def work_config(work: str, **changes) -> RunConfig:
-    """The config saved in work folder ``work`` (defaults if none yet) with ``changes`` applied."""
+def work_config(work: str, new: bool = False, **changes) -> RunConfig:
+    """The config saved in work folder ``work`` with ``changes`` applied; with ``new``, defaults
+    where the folder has none yet (the first stage), else a missing config is an error."""
     path = os.path.join(work, "config.yaml")
+    if not new and not os.path.exists(path):
+        raise ConfigError(f"{work} is not a work folder (no config.yaml): start with seeder-data scenes or run")
     cfg = load_config(path) if os.path.exists(path) else RunConfig()
     return override(cfg, work=work, **changes)
 

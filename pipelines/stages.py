@@ -27,6 +27,7 @@ import zipfile
 import numpy as np
 
 from datagen.dataset import (
+    SCENE_KINDS,
     SCHEMA,
     VERSION,
     DatasetWriter,
@@ -39,7 +40,7 @@ from datagen.dataset import (
     scene_split,
     scenes_to_columns,
 )
-from datagen.scene import KINDS, Scene, TargetRegion
+from datagen.scene import Scene, TargetRegion
 from datagen.types import ORIGINS, T_WAYPOINTS, Problem, Trajectory, View
 from pipelines.config import EXECUTION_KEYS, RenderConfig, RunConfig, expert_config, stage_fingerprint, to_dict
 
@@ -146,7 +147,7 @@ def load(cfg: RunConfig, stage: str, b: int) -> dict[str, np.ndarray]:
 # ------------------------------------------------------------------------- scene batch encoding
 def scenes_to_batch(scenes: list[Scene]) -> dict[str, np.ndarray]:
     """Scenes with their target regions as padded arrays (targets stay in the work folder)."""
-    out = scenes_to_columns(scenes)
+    out = scenes_to_columns(scenes, dtype=np.float64)  # exact geometry for the later stages
     R = max([len(s.targets) for s in scenes], default=0)
     S = len(scenes)
     out.update(n_targets=np.array([len(s.targets) for s in scenes], np.int32),
@@ -158,15 +159,6 @@ def scenes_to_batch(scenes: list[Scene]) -> dict[str, np.ndarray]:
             out["target_center"][i, r], out["target_dims"][i, r] = t.center, t.dims
             out["target_quat"][i, r], out["target_frame_quat"][i, r] = t.quat, t.frame_quat
             out["target_approach"][i, r] = t.approach
-    # float32 columns would round the geometry make_problems sees; keep the scene exact here
-    for name in ("cuboid_centers", "cuboid_dims", "cuboid_quats", "cylinder_centers", "cylinder_radii",
-                 "cylinder_heights", "cylinder_quats"):
-        pad = out[name].shape[1]
-        out[name] = np.zeros(out[name].shape, np.float64)
-        for i, s in enumerate(scenes):
-            n = s.n_cuboids if name.startswith("cuboid") else s.n_cylinders
-            if pad:
-                out[name][i, :n] = getattr(s, name)
     return out
 
 
@@ -464,7 +456,7 @@ def pack(cfg: RunConfig, overwrite: bool = False) -> dict:
     cols["scenes/split"] = splits
     counts = {"scenes": len(scenes), "problems": n_problems, "views": n_views,
               "unsolved": _tally(unsolved), "dropped": dict(sorted(dropped.items())),
-              "scenes_per_kind": {k: int(np.sum(cols["scenes/kind"] == i)) for i, k in enumerate(KINDS)}}
+              "scenes_per_kind": {k: int(np.sum(cols["scenes/kind"] == i)) for i, k in enumerate(SCENE_KINDS)}}
     attrs = {"schema": SCHEMA, "version": VERSION, "robot": robot_attrs(),
              "config": {k: v for k, v in to_dict(cfg).items() if k not in EXECUTION_KEYS},
              "seed": cfg.seed, "package_version": importlib.metadata.version("seeder"),

@@ -98,6 +98,8 @@ def test_sdf_empty_scene_and_bad_points():
         primitive_sdf(Scene.from_primitives("t", [BOX]), np.full((1, 3), np.nan))
     with pytest.raises(TypeError, match="Scene"):
         primitive_sdf("not a scene", np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="quaternions must be non-zero"):
+        PlanningChecker(Scene.from_primitives("t", [Cuboid(np.zeros(3), np.ones(3), np.zeros(4))]))
 
 
 # ---------------------------------------------------------------------- checker
@@ -250,3 +252,15 @@ def test_spheres_are_conservative_against_the_mesh_ground_truth():
     assert colliding > 5000  # the scenes do collide
     assert missed == 0
     assert false / free < 0.25  # measured 16.6 % here (8.5 points of it self-collision), see docs/collision.md
+
+
+def test_fixed_base_may_rest_on_its_mount_in_both_paths():
+    # MπNet's tabletop plate has its top at z = 0, under the base; link0's spheres reach ~8 cm below it
+    plate = Scene.from_primitives("plate", [Cuboid(np.array([0.0, 0.0, -0.01]), np.array([0.4, 0.4, 0.02]))])
+    block = Scene.from_primitives("block", [Cuboid(np.array([0.0, 0.0, 0.3]), np.array([0.3, 0.3, 0.05]))])
+    for world in (plate, SceneSDF(plate)):
+        checker = PlanningChecker(world)
+        assert checker.config_valid(NEUTRAL_Q[None])[0]
+        assert checker.config_cost(NEUTRAL_Q[None])[0][0] == 0.0
+    for world in (block, SceneSDF(block)):  # a moving link in the same place is still a collision
+        assert not PlanningChecker(world).config_valid(NEUTRAL_Q[None])[0]

@@ -130,12 +130,14 @@ def test_planners_return_valid_trajectories(trained, mode):
     store, out, _, _ = trained
     ds = open_dataset(store)
     robot = default_robot()
-    j = 1  # a training problem: the tiny model has seen it, so its samples are near a solution
+    # a training problem: the tiny model has seen it, so its samples are near a solution; 200 iterations
+    # (one of the paper's settings) because the tiny model's samples need more refinement than 50 give
+    j = 1
     p = ds.problem(j)
     q = Query(problem=j, start_q=p.start_q, goal_pose=p.goal_pose, robot=robot, views=tuple(ds.views_of(j)),
               scene=ds.scene(p.scene) if mode == "mesh" else None, seed=3)
-    for planner in (diffusion(checkpoint=out, iters=50, device="cpu"), diffusion_only(checkpoint=out,
-                                                                                      device="cpu")):
+    seeded = diffusion(checkpoint=out, iters=200, device="cpu")
+    for planner in (seeded, diffusion_only(checkpoint=out, device="cpu")):
         plan = as_plan(planner.plan(q))
         assert plan is not None, f"{type(planner).__name__} found no trajectory for an easy problem"
         assert plan.waypoints.shape == (32, 7) and plan.dt > 0
@@ -143,9 +145,9 @@ def test_planners_return_valid_trajectories(trained, mode):
         np.testing.assert_allclose(plan.waypoints[0], p.start_q, atol=1e-9)
         assert "encode_sample" in plan.phase_times
     # the optimized plan reaches the goal (the optimizer's 5 mm acceptance)
-    err = np.linalg.norm(robot.ee_pose(diffusion(checkpoint=out, device="cpu").plan(q).waypoints[-1])[:3]
-                         - p.goal_pose[:3])
-    assert err < 0.005
+    plan = seeded.plan(q)
+    assert np.linalg.norm(robot.ee_pose(plan.waypoints[-1])[:3] - p.goal_pose[:3]) < 0.005
+    assert {"perception", "encode_sample", "optimize"} <= set(plan.phase_times)
 
 
 def test_planner_errors(tmp_path, trained):

@@ -121,6 +121,7 @@ def test_cli_bad_input_is_one_line_and_nonzero(tmp_path):
         (["scenes", "--count", "2", "--kinds", "cubby,attic", "--out", str(tmp_path / "w")],
          "error: unknown scene kind(s) attic"),
         (["validate", str(tmp_path / "missing.zarr")], "error: no dataset at"),
+        (["solve", "--work", str(tmp_path / "w")], "is not a work folder (no config.yaml)"),
         (["info", str(tmp_path)], "error:"),
     ]
     (tmp_path / "file").write_text("")
@@ -133,6 +134,7 @@ def test_cli_bad_input_is_one_line_and_nonzero(tmp_path):
         lines = res.stderr.strip().splitlines()
         assert len(lines) == 1 and message in lines[0], (args, res.stderr)
     assert os.listdir(tmp_path / "exists.zarr") == []  # never touched without --overwrite
+    assert not any((tmp_path / n).exists() for n in ("w", "d.zarr", "d.work"))  # bad input writes nothing
 
 
 def _yaml(tmp_path, text):

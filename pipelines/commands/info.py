@@ -9,8 +9,7 @@ def dataset_info(ds) -> dict:
     """Counts per family and split, graph-planner share, bytes per problem (pure over the store)."""
     import numpy as np
 
-    from datagen.dataset import SPLITS
-    from datagen.scene import KINDS
+    from datagen.dataset import SCENE_KINDS, SPLITS
     from pipelines.execution import store_bytes
 
     cols = ds.scene_columns()
@@ -19,9 +18,9 @@ def dataset_info(ds) -> dict:
     graph = ds["problems/graph_planner"][...]
     size = store_bytes(ds.path)
     table = {kind: {split: int(np.sum((pk == k) & (ps == s))) for s, split in enumerate(SPLITS)}
-             for k, kind in enumerate(KINDS)}
+             for k, kind in enumerate(SCENE_KINDS)}
     scenes = {kind: {split: int(np.sum((cols["kind"] == k) & (cols["split"] == s))) for s, split in
-                     enumerate(SPLITS)} for k, kind in enumerate(KINDS)}
+                     enumerate(SPLITS)} for k, kind in enumerate(SCENE_KINDS)}
     return {"scenes": ds.n_scenes, "problems": ds.n_problems, "views": ds.n_views,
             "problems_per_kind_split": table, "scenes_per_kind_split": scenes,
             "graph_planner_share": float(graph.mean()) if len(graph) else 0.0,

@@ -24,8 +24,8 @@ def register(app: typer.Typer) -> None:
         with cli_errors():
             from pipelines.config import work_config
 
-            check_writable(out)
-            cfg = work_config(out, **{"scenes.count": count, "scenes.kinds": kinds, "seed": seed,
+            cfg = work_config(out, new=True, **{"scenes.count": count, "scenes.kinds": kinds, "seed": seed,
                                       "workers": workers, "scheduler": scheduler})
+            check_writable(out)  # after the config is known good: bad input writes nothing
             run_stages(cfg, ("scenes",))
             typer.echo(f"{cfg.scenes.count} scenes in {out}/scenes")
