@@ -277,15 +277,20 @@ def _ball_gap(lc, link_radius, fa, fb):
 
 
 @numba.njit(cache=True)
-def _near_primitives(lc, link_radius, kind, center, bound, reach, near, n_near):
-    """Per frame, the primitives whose bounding ball comes within ``reach`` of the frame's ball."""
+def _near_primitives(lc, link_radius, kind, center, rot, half, bound, reach, near, n_near):
+    """Per frame, the primitives that come within ``reach`` of the frame's bounding ball. The SDF is
+    1-Lipschitz, so ``sdf(ball centre) - ball radius`` bounds every sphere's clearance from below —
+    far tighter than bounding balls for the long thin boards of cubbies and dressers."""
     for f in range(lc.shape[0]):
         n_near[f] = 0
         if link_radius[f] < 0:
             continue
         for k in range(kind.shape[0]):
             dx, dy, dz = lc[f, 0] - center[k, 0], lc[f, 1] - center[k, 1], lc[f, 2] - center[k, 2]
-            if np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[f] - bound[k] < reach:
+            if np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[f] - bound[k] >= reach:
+                continue
+            d, _, _, _ = primitive_point_sdf(kind[k], center[k], rot[k], half[k], lc[f, 0], lc[f, 1], lc[f, 2])
+            if d - link_radius[f] < reach:
                 near[f, n_near[f]] = k
                 n_near[f] += 1
 
@@ -315,7 +320,7 @@ def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_
         total = 0.0
         _frame_balls(T, link_center, link_radius, lc)
         if analytic:
-            _near_primitives(lc, link_radius, kind, center, bound, act, near, n_near)
+            _near_primitives(lc, link_radius, kind, center, rot, half, bound, act, near, n_near)
         for m in range(M):
             f = sphere_link[m]
             if _fixed(moved, f):
@@ -423,6 +428,9 @@ def _clearance(q, limit, origin, parent, joint, joint_frame, moved, pairs, spher
                 for k in range(K):
                     dx, dy, dz = lc[f, 0] - center[k, 0], lc[f, 1] - center[k, 1], lc[f, 2] - center[k, 2]
                     if np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[f] - bound[k] >= best:
+                        continue
+                    dl, _, _, _ = primitive_point_sdf(kind[k], center[k], rot[k], half[k], lc[f, 0], lc[f, 1], lc[f, 2])
+                    if dl - link_radius[f] >= best:  # 1-Lipschitz: no sphere of the frame is closer
                         continue
                     for i in range(frame_start[f], frame_start[f + 1]):
                         m = sphere_order[i]

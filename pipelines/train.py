@@ -74,12 +74,12 @@ def plot_history(history: dict, path: str) -> None:
     if len(loss):
         w = max(1, len(loss) // 50)
         smooth = np.convolve(loss, np.ones(w) / w, mode="valid")
-        ax.plot(np.arange(len(smooth)) + w, smooth, label="train (EMA-free model)")
+        ax.plot(np.arange(len(smooth)) + w, smooth, label="train (online model)")
     if history["val_step"]:
         ax.plot(history["val_step"], history["val_loss"], "o-", label="val (EMA model)")
     ax.set_yscale("log")
     ax.set_xlabel("step")
-    ax.set_ylabel("FK loss [m²]")
+    ax.set_ylabel("loss (FK m² + joint term)")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
