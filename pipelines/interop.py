@@ -46,7 +46,6 @@ class ImportSummary:
     per_label: dict[str, int]
     start_collides: int
     goal_collides: int
-    base_only: int
     views: int
     no_view: int
     trajectory_source: str
@@ -56,7 +55,7 @@ class ImportSummary:
         return [f"{self.problems} problems on {self.scenes} scenes -> {self.out}",
                 "per label: " + ", ".join(f"{k} {v}" for k, v in self.per_label.items()),
                 f"flagged (kept): start collides {self.start_collides}, goal collides {self.goal_collides} "
-                f"(ground truth); of them, problems whose only contact is the fixed base link: {self.base_only}",
+                "(ground truth; the fixed base resting on a mount is not a collision)",
                 f"views kept: {self.views} ({self.render_backend}); problems with no view showing the goal: "
                 f"{self.no_view}",
                 f"problems/trajectory: {self.trajectory_source}"]
@@ -109,28 +108,21 @@ def fill_goal_ik(data: ImportedSet, seed: int, robot=None) -> ImportedSet:
 
 
 # ---------------------------------------------------------------------------------- the parts
-def end_collisions(data: ImportedSet, robot=None) -> tuple[np.ndarray, np.ndarray]:
-    """Ground truth at each problem's start and ``goal_q``: ``(collides (P, 2), base_only (P, 2))`` bool,
-    columns (start, goal). ``base_only``: the robot's fixed base link is the only body in contact — a
-    primitive the robot stands on (MπNet's tabletop mounting plate), which no motion can avoid."""
+def end_collisions(data: ImportedSet, robot=None) -> np.ndarray:
+    """Ground truth at each problem's start and ``goal_q``: ``(P, 2)`` bool, columns (start, goal)."""
     from datagen.groundtruth import GroundTruthChecker
     from datagen.robot import default_robot
 
     robot = robot or default_robot()
-    base = robot.names[0]
     P = len(data.problems)
-    collides, base_only = np.zeros((P, 2), bool), np.zeros((P, 2), bool)
+    collides = np.zeros((P, 2), bool)
     scene_of = np.array([p.scene for p in data.problems])
     for s in np.unique(scene_of):
         mine = np.flatnonzero(scene_of == s)
         q = np.stack([[data.problems[j].start_q, data.problems[j].goal_q] for j in mine])  # (n, 2, 7)
         checker = GroundTruthChecker(data.scenes[s], robot)
-        hit = ~checker.config_collision_free(q.reshape(-1, 7)).reshape(-1, 2)
-        collides[mine] = hit
-        for k, e in zip(*np.nonzero(hit)):
-            bodies, _ = checker.contacts(q[k, e])
-            base_only[mine[k], e] = all(base in pair for pair in bodies)
-    return collides, base_only
+        collides[mine] = ~checker.config_collision_free(q.reshape(-1, 7)).reshape(-1, 2)
+    return collides
 
 
 def seed_trajectories(data: ImportedSet, robot=None) -> tuple[np.ndarray, np.ndarray]:
@@ -201,7 +193,7 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
     data, rows = by_scene(fill_goal_ik(read_set(fmt, path, solutions), seed))
     source = f"file {solutions} resampled to {T_WAYPOINTS}" if data.trajectories is not None else \
         f"straight line start -> goal_q, {T_WAYPOINTS} waypoints"
-    collides, base_only = end_collisions(data)
+    collides = end_collisions(data)
     traj, dt = seed_trajectories(data)
     S, P = len(data.scenes), len(data.problems)
     views = render_views(data, render, seed, progress)
@@ -214,7 +206,7 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
         goal_ik[j, : len(p.goal_ik)] = p.goal_ik
     summary = ImportSummary(out=out, problems=P, scenes=S, per_label=per_label,
                             start_collides=int(collides[:, 0].sum()), goal_collides=int(collides[:, 1].sum()),
-                            base_only=int(base_only.any(axis=1).sum()), views=len(views["views/scene"]),
+                            views=len(views["views/scene"]),
                             no_view=int(np.sum(views["problems/views"].max(axis=1) < 0)),
                             trajectory_source=source, render_backend=backend)
     cols = {f"scenes/{k}": v for k, v in scenes_to_columns(data.scenes).items()}
@@ -226,7 +218,6 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
              "seed": seed, "package_version": importlib.metadata.version("seeder"),
              "counts": {"scenes": S, "problems": P, "views": summary.views, "per_label": per_label,
                         "start_collides": summary.start_collides, "goal_collides": summary.goal_collides,
-                        "base_only_collides": summary.base_only,
                         "no_view": summary.no_view},
              "render_backend": backend,
              "normalization": normalization(traj if split == "train" else np.zeros((0, T_WAYPOINTS, 7))),

@@ -181,7 +181,7 @@ def test_mpinets_export_import_round_trip(store, tmp_path):
 
 def _flag_doc(robot) -> dict:
     """Two sets: a box around the goal hand (goal collides), and MπNet's mounting plate under the base
-    (start and goal collide, only with the fixed base link), with no goal_ik (IK fills it)."""
+    (the fixed base resting on its mount: not a collision), with no goal_ik (IK fills it)."""
     goal_q = NEUTRAL_Q + np.array([0.4, 0.3, 0.0, 0.2, 0.0, 0.0, 0.0])
     hand = robot.ee_pose(goal_q)
     box = {"dims": [0.05, 0.05, 0.05], "pose": [*hand[:3].tolist(), 1.0, 0, 0, 0]}
@@ -201,10 +201,10 @@ def test_import_flags_collisions_and_renders_views(tmp_path):
     src = tmp_path / "flags.yaml"
     src.write_text(yaml.safe_dump(_flag_doc(robot)))
     text = _ok(["import", "robometrics", str(src), "--out", str(tmp_path / "f.zarr")])
-    assert "start collides 1, goal collides 2" in text and "only contact is the fixed base link: 1" in text
+    assert "start collides 0, goal collides 1" in text
     ds = open_dataset(str(tmp_path / "f.zarr"))
-    np.testing.assert_array_equal(ds.root["problems/start_collides"][...], [False, True])
-    np.testing.assert_array_equal(ds.root["problems/goal_collides"][...], [True, True])
+    np.testing.assert_array_equal(ds.root["problems/start_collides"][...], [False, False])
+    np.testing.assert_array_equal(ds.root["problems/goal_collides"][...], [True, False])
     assert list(ds.root["problems/label"].attrs["labels"]) == ["cubby_box", "tabletop_plate"]
     assert [ds.scene(i).kind for i in range(2)] == ["cubby", "tabletop"]
     # the goal the file left without IK got one that reaches the pose
@@ -217,18 +217,17 @@ def test_import_flags_collisions_and_renders_views(tmp_path):
     for j in range(ds.n_problems):
         for v in ds.views_of(j):
             assert goal_visible(v, ds.problem(j).goal_pose[None, :3])[0]
-    assert ds.attrs["counts"]["goal_collides"] == 2 and ds.attrs["config"]["import"]["format"] == "robometrics"
+    assert ds.attrs["counts"]["goal_collides"] == 1 and ds.attrs["config"]["import"]["format"] == "robometrics"
 
 
-def test_fixture_rows_of_a_tabletop_scene_are_flagged(tmp_path):
-    # MπNet's own tabletop scenes carry the plate the robot stands on: flagged, kept, base-only
+def test_fixture_rows_of_a_tabletop_scene_are_not_flagged_for_the_mount(tmp_path):
+    # MπNet's own tabletop scenes carry the plate the robot stands on; only the fixed base touches it
     with h5py.File(FIXTURES / "mpinets_sample.hdf5") as f, h5py.File(tmp_path / "two.hdf5", "w") as g:
         rows = [i for i, t in enumerate(f["scene_type"][()]) if t == b"tabletop"][:2]
         for key in f:
             g.create_dataset(key, data=f[key][()][rows])
     text = _ok(["import", "mpinets", str(tmp_path / "two.hdf5"), "--out", str(tmp_path / "two.zarr")])
-    assert "2 problems on 1 scenes" in text and "start collides 2, goal collides 2" in text
-    assert "only contact is the fixed base link: 2" in text
+    assert "2 problems on 1 scenes" in text and "start collides 0, goal collides 0" in text
 
 
 def test_malformed_and_missing_inputs(tmp_path):
