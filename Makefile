@@ -1,7 +1,7 @@
 # seeder — every target that needs the environment builds it first.
 PY      := .venv/bin/python
 VENV    := .venv/.installed
-SCENES  ?= 24
+SCENES  ?= 160
 WORKERS ?= 2
 SEED    ?= 0
 OUT     ?= data/dataset.zarr
@@ -29,7 +29,8 @@ perf: $(VENV)
 	$(PY) -m benchmarks
 
 dataset: $(VENV)
-	.venv/bin/seeder-data run --scenes $(SCENES) --workers $(WORKERS) --seed $(SEED) --out $(OUT)
+	.venv/bin/seeder-data run --scenes $(SCENES) --workers $(WORKERS) --seed $(SEED) --out $(OUT) \
+		$(if $(OVERWRITE),--overwrite)
 
 clean:
 	rm -rf .venv .pytest_cache

@@ -3,7 +3,8 @@
 For each problem of a split (its first view), draws ``--n`` samples and measures the distance to the
 expert trajectory: mean over waypoints of the joint-space L2 norm [rad]. Reports the mean over samples
 and the best of the samples, beside the straight line from the start to the problem's IK goal (the
-expert's own first seed), for all problems and for those that needed the graph planner.
+expert's own first seed) and, as an oracle, the straight line to the expert's own last waypoint, for all
+problems and for those that needed the graph planner.
 
 Run: .venv/bin/python scripts/seed_quality.py --dataset data/dataset.zarr --checkpoint models/diffusion.pt
 """
@@ -52,8 +53,9 @@ def main() -> int:
         s = seeder.sample(views[0], p.start_q, p.goal_pose, n=args.n, steps=args.steps,
                           rng=np.random.default_rng([args.seed, int(j)]))
         line = np.linspace(p.start_q, p.goal_q, len(traj.q))
+        oracle = np.linspace(p.start_q, traj.q[-1], len(traj.q))
         d = distance(s, traj.q)
-        rows.append((traj.graph_planner, d.mean(), d.min(), distance(line, traj.q)))
+        rows.append((traj.graph_planner, d.mean(), d.min(), distance(line, traj.q), distance(oracle, traj.q)))
     if not rows:
         print(f"error: no problems with views in split {args.split!r}", file=sys.stderr)
         return 1
@@ -63,6 +65,7 @@ def main() -> int:
         if sel.any():
             out[name] = {"problems": int(sel.sum()), "diffusion_mean_rad": float(a[sel, 1].mean()),
                          "diffusion_best_rad": float(a[sel, 2].mean()), "straight_line_rad": float(a[sel, 3].mean()),
+                         "straight_line_to_expert_end_rad": float(a[sel, 4].mean()),
                          "diffusion_mean_closer_share": float(np.mean(a[sel, 1] < a[sel, 3]))}
     print(json.dumps({"split": args.split, "samples": args.n, "steps": args.steps, **out}, indent=1))
     return 0
