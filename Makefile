@@ -5,6 +5,13 @@ SCENES  ?= 160
 WORKERS ?= 2
 SEED    ?= 0
 OUT     ?= data/dataset.zarr
+RESULTS ?= results
+REPORT  ?= reports
+MODEL   ?= models/diffusion.pt
+STEPS   ?=
+BENCH   := .venv/bin/seeder-bench
+# the paper's comparison: the floor, cuRobo-1 / -10, BIT*, the expert, and the diffusion seeder when trained
+BENCH_RUNS ?= linear optimizer "optimizer --planner-arg attempts=10" bitstar expert
 # torch: the CPU build where there is no CUDA driver (see shared FACTS: an unpinned torch pulls CUDA).
 TORCH   := $(shell command -v nvidia-smi >/dev/null 2>&1 && echo "torch>=2.2" || echo "torch==2.13.0")
 
@@ -31,6 +38,23 @@ perf: $(VENV)
 dataset: $(VENV)
 	.venv/bin/seeder-data run --scenes $(SCENES) --workers $(WORKERS) --seed $(SEED) --out $(OUT) \
 		$(if $(OVERWRITE),--overwrite)
+
+train: $(VENV)
+	.venv/bin/seeder-data train --dataset $(OUT) --out $(MODEL) $(if $(STEPS),--steps $(STEPS))
+
+bench: $(VENV)
+	for obs in depth mesh; do \
+	  for p in $(BENCH_RUNS); do \
+	    $(BENCH) run --planner $$p --dataset $(OUT) --observation $$obs --out $(RESULTS)/$$obs || exit 1; \
+	  done; \
+	  if [ -f $(MODEL) ]; then for it in 25 50 200; do \
+	    $(BENCH) run --planner diffusion --planner-arg checkpoint=$(MODEL) --planner-arg iters=$$it \
+	      --dataset $(OUT) --observation $$obs --out $(RESULTS)/$$obs || exit 1; \
+	  done; fi; \
+	done
+
+report: $(VENV)
+	$(BENCH) report $(RESULTS)/depth $(RESULTS)/mesh --out $(REPORT) --overwrite
 
 clean:
 	rm -rf .venv .pytest_cache

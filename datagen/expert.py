@@ -161,17 +161,17 @@ def _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, 
     found: list[tuple[Trajectory | None, str]] = []
 
     def until(res: OptimizeResult) -> bool:
-        found.append(_pick(res, checker, robot, config, accept, graph))
+        found.append(pick(res, checker, robot, config, accept, graph))
         return found[-1][0] is not None
 
     res = optimize(seeds, start, goal_pose, checker, config.optimizer, robot=robot, until=until,
                    check_every=config.check_every)
     if not found or found[-1][0] is None:
-        found.append(_pick(res, checker, robot, config, accept, graph))
+        found.append(pick(res, checker, robot, config, accept, graph))
     return *found[-1], int(res.iterations.max())
 
 
-def _pick(res: OptimizeResult, checker, robot: Robot, config: ExpertConfig, accept: Accept | None,
+def pick(res: OptimizeResult, checker, robot: Robot, config: ExpertConfig, accept: Accept | None,
           graph: bool) -> tuple[Trajectory | None, str]:
     """The best seed that passes every check, or None and why none did."""
     rot_tol = np.radians(config.rotation_tol_deg)

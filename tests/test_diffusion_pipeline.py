@@ -150,6 +150,26 @@ def test_planners_return_valid_trajectories(trained, mode):
     assert {"perception", "encode_sample", "optimize"} <= set(plan.phase_times)
 
 
+def test_goal_inpainting_pins_both_ends_and_plans(trained):
+    from benchmark.diffusion.seeder import Seeder
+    from benchmark.planners.diffusion import diffusion
+
+    store, out, _, _ = trained
+    ds = open_dataset(store)
+    robot = default_robot()
+    p = ds.problem(2)
+    view = ds.views_of(2)[0]
+    goals = p.goal_q + np.array([[0.0], [0.05], [-0.05]])  # any three ends: the test is the pinning
+    q = Seeder.load(out, device="cpu").sample(view, p.start_q, p.goal_pose, n=7, goal_q=goals)
+    np.testing.assert_allclose(q[:, 0], np.broadcast_to(p.start_q, (7, 7)), atol=1e-12)
+    np.testing.assert_allclose(q[:, -1], goals[np.arange(7) % 3], atol=1e-12)
+    query = Query(problem=2, start_q=p.start_q, goal_pose=p.goal_pose, robot=robot, views=(view,),
+                  scene=ds.scene(p.scene), seed=1)
+    plan = as_plan(diffusion(checkpoint=out, goal_ik=True, device="cpu").plan(query))
+    assert plan is not None and "ik" in plan.phase_times
+    assert np.linalg.norm(robot.ee_pose(plan.waypoints[-1])[:3] - p.goal_pose[:3]) < 0.005
+
+
 def test_planner_errors(tmp_path, trained):
     from benchmark.planners.diffusion import diffusion
 

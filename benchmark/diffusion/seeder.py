@@ -44,11 +44,14 @@ class Seeder:
 
     @torch.no_grad()
     def sample(self, view: View, start_q: np.ndarray, goal_pose: np.ndarray, n: int = 12, steps: int = 5,
-               rng: np.random.Generator | None = None, eta: float = 0.0) -> np.ndarray:
+               rng: np.random.Generator | None = None, eta: float = 0.0,
+               goal_q: np.ndarray | None = None) -> np.ndarray:
         """``n`` trajectories ``(n, 32, 7)`` [rad] for one problem, from one encoding pass.
 
         Each DDIM step's clean estimate is clipped to the joint limits and its first waypoint pinned to
-        ``start_q (7,)``; ``goal_pose (7,)`` is xyz + wxyz of ``panda_hand``.
+        ``start_q (7,)``; ``goal_pose (7,)`` is xyz + wxyz of ``panda_hand``. With ``goal_q (G, 7)`` the
+        last waypoint is pinned too (inpainting), sample i to ``goal_q[i % G]``: the model then only
+        shapes the path between two known ends.
         """
         start_q = np.asarray(start_q, dtype=np.float64)
         goal_pose = np.asarray(goal_pose, dtype=np.float64)
@@ -61,10 +64,19 @@ class Seeder:
                               start_q[None], goal_pose[None], self.device)
         cond = self.net.encode(**inputs).expand(n, -1)
         start = torch.from_numpy(self.norm.q(start_q)).to(self.device)
+        ends = None
+        if goal_q is not None:
+            goal_q = np.asarray(goal_q, dtype=np.float64).reshape(-1, 7)
+            if len(goal_q) == 0:
+                raise ValueError("goal_q must hold at least one configuration (G, 7)")
+            goal_q = goal_q[np.arange(n) % len(goal_q)]
+            ends = torch.from_numpy(self.norm.q(goal_q)).to(self.device, torch.float32)
 
         def project(x0):
             x0 = x0.clamp(-1.0, 1.0)
             x0[:, 0] = start
+            if ends is not None:
+                x0[:, -1] = ends
             return x0
 
         gen = torch.Generator().manual_seed(int(rng.integers(2**63)))
@@ -77,4 +89,6 @@ class Seeder:
                                  project_x0=project)
         q = np.clip(self.norm.q_inv(x.cpu().double().numpy()), self.robot.limits.lower, self.robot.limits.upper)
         q[:, 0] = start_q  # exactly (the normalised copy went through float32)
+        if goal_q is not None:
+            q[:, -1] = goal_q
         return q

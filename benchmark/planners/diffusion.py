@@ -2,8 +2,10 @@
 ``diffusion-only`` (the samples alone, as the paper's "without the optimizer" table).
 
 The seeder is conditioned on the query's first view (it was trained on one view per sample). The
-optimizer plans on the observation's ESDF (depth mode) or the true primitives (mesh mode); the
-planner solves no IK: the seeds' last waypoints and the optimizer's goal cost find the goal.
+optimizer plans on the observation's ESDF (depth mode) or the true primitives (mesh mode). By default
+the planner solves no IK, as the paper's: the seeds' last waypoints and the optimizer's goal cost find
+the goal. ``goal_ik=True`` is a variant: the planner solves the goal's IK itself (as ``optimizer``
+does) and the samples are inpainted between the start and those solutions.
 """
 
 from __future__ import annotations
@@ -31,32 +33,41 @@ class _Diffusion:
         self.seeder = Seeder.load(checkpoint, device=device, threads=int(threads))
         self.seeder.schedule.timesteps(self.denoise_steps)  # fail now, not on the first query
 
-    def _samples(self, query: Query) -> tuple[np.ndarray, float]:
+    def _samples(self, query: Query, goal_q: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         if not query.views:
             raise ValueError("the diffusion seeder needs a depth view: the query has none")
         t0 = time.perf_counter()
         q = self.seeder.sample(query.views[0], query.start_q, query.goal_pose, n=self.n_trajs,
-                               steps=self.denoise_steps, rng=np.random.default_rng(query.seed))
+                               steps=self.denoise_steps, rng=np.random.default_rng(query.seed), goal_q=goal_q)
         return q, time.perf_counter() - t0
 
 
 class _Seeded(_Diffusion):
-    def __init__(self, iters: int = 50, voxel: float = 0.015, **kw):
+    def __init__(self, iters: int = 50, voxel: float = 0.015, goal_ik: bool = False, **kw):
         super().__init__(**kw)
-        self.iters, self.voxel = int(iters), float(voxel)
+        self.iters, self.voxel, self.goal_ik = int(iters), float(voxel), bool(goal_ik)
 
     def plan(self, query: Query) -> Plan | None:
-        from datagen.expert import ExpertConfig, _pick
+        from benchmark.planners.classical import goal_solutions
+        from datagen.expert import ExpertConfig, pick
         from datagen.optimizer import OptimizerConfig, optimize
 
         checker, t_perception = planning_checker(query, self.voxel)
-        seeds, t_sample = self._samples(query)
+        phases = {"perception": t_perception}
+        goal_q = None
+        if self.goal_ik:
+            t0 = time.perf_counter()
+            goal_q = goal_solutions(query, checker, np.random.default_rng(query.seed))
+            phases["ik"] = time.perf_counter() - t0
+            if len(goal_q) == 0:
+                return None
+        seeds, t_sample = self._samples(query, goal_q)
         t0 = time.perf_counter()
         config = ExpertConfig(optimizer=OptimizerConfig(iterations=self.iters))
         res = optimize(seeds, query.start_q, query.goal_pose, checker, config.optimizer, robot=query.robot)
         # the expert's selection: pose tolerance, limits, dense planning-collision check, then its score
-        traj, _ = _pick(res, checker, query.robot, config, accept=None, graph=False)
-        phases = {"perception": t_perception, "encode_sample": t_sample, "optimize": time.perf_counter() - t0}
+        traj, _ = pick(res, checker, query.robot, config, accept=None, graph=False)
+        phases.update(encode_sample=t_sample, optimize=time.perf_counter() - t0)
         return None if traj is None else Plan(traj.q, traj.dt, phases)
 
 
@@ -71,9 +82,11 @@ class _SamplesOnly(_Diffusion):
 
 
 def diffusion(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, iters: int = 50,
-              **args):
-    """DiffusionSeeder: ``n_trajs`` DDIM samples (``denoise_steps``) refined by ``iters`` optimizer iterations."""
-    return _Seeded(checkpoint=checkpoint, n_trajs=n_trajs, denoise_steps=denoise_steps, iters=iters, **args)
+              goal_ik: bool = False, **args):
+    """DiffusionSeeder: ``n_trajs`` DDIM samples (``denoise_steps``) refined by ``iters`` optimizer iterations
+    (``goal_ik=True``: samples inpainted between the start and the planner's own goal IK)."""
+    return _Seeded(checkpoint=checkpoint, n_trajs=n_trajs, denoise_steps=denoise_steps, iters=iters,
+                   goal_ik=goal_ik, **args)
 
 
 def diffusion_only(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, **args):
