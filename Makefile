@@ -12,6 +12,10 @@ STEPS   ?=
 BENCH   := .venv/bin/seeder-bench
 # the paper's comparison: the floor, cuRobo-1 / -10, BIT*, the expert, and the diffusion seeder when trained
 BENCH_RUNS ?= linear optimizer "optimizer --planner-arg attempts=10" bitstar expert
+# diffusion configurations (planner args), run when $(MODEL) exists: the paper's IK-free seeder at three
+# iteration budgets, the goal-IK inpainting variant, and the samples alone
+DIFFUSION_RUNS ?= "diffusion iters=25" "diffusion iters=50" "diffusion iters=200" \
+	"diffusion iters=50 goal_ik=True" "diffusion-only"
 # torch: the CPU build where there is no CUDA driver (see shared FACTS: an unpinned torch pulls CUDA).
 TORCH   := $(shell command -v nvidia-smi >/dev/null 2>&1 && echo "torch>=2.2" || echo "torch==2.13.0")
 
@@ -47,9 +51,10 @@ bench: $(VENV)
 	  for p in $(BENCH_RUNS); do \
 	    $(BENCH) run --planner $$p --dataset $(OUT) --observation $$obs --out $(RESULTS)/$$obs || exit 1; \
 	  done; \
-	  if [ -f $(MODEL) ]; then for it in 25 50 200; do \
-	    $(BENCH) run --planner diffusion --planner-arg checkpoint=$(MODEL) --planner-arg iters=$$it \
-	      --dataset $(OUT) --observation $$obs --out $(RESULTS)/$$obs || exit 1; \
+	  if [ -f $(MODEL) ]; then for run in $(DIFFUSION_RUNS); do \
+	    set -- $$run; name=$$1; shift; args="--planner-arg checkpoint=$(MODEL)"; \
+	    for kv in "$$@"; do args="$$args --planner-arg $$kv"; done; \
+	    $(BENCH) run --planner $$name $$args --dataset $(OUT) --observation $$obs --out $(RESULTS)/$$obs || exit 1; \
 	  done; fi; \
 	done
 
