@@ -188,6 +188,17 @@ def _chain_arrays(robot: Robot, spheres: SphereModel) -> tuple:
 
 # ---------------------------------------------------------------------- numba kernels
 @numba.njit(cache=True)
+def _accumulate(Fl, Ml, f, x, y, z, gx, gy, gz):
+    """Add a gradient ``g`` at point ``(x, y, z)`` of frame ``f`` to its force and moment sums."""
+    Fl[f, 0] += gx
+    Fl[f, 1] += gy
+    Fl[f, 2] += gz
+    Ml[f, 0] += y * gz - z * gy
+    Ml[f, 1] += z * gx - x * gz
+    Ml[f, 2] += x * gy - y * gx
+
+
+@numba.njit(cache=True)
 def _fixed(moved, f):
     """Frame ``f`` moves with no joint (the base, bolted to its mount): not tested against the world."""
     for j in range(moved.shape[1]):
@@ -345,12 +356,7 @@ def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_
             else:
                 total += ext_cost[n, m]
                 gx, gy, gz = ext_g[n, m, 0], ext_g[n, m, 1], ext_g[n, m, 2]
-            Fl[f, 0] += gx
-            Fl[f, 1] += gy
-            Fl[f, 2] += gz
-            Ml[f, 0] += y * gz - z * gy
-            Ml[f, 1] += z * gx - x * gz
-            Ml[f, 2] += x * gy - y * gx
+            _accumulate(Fl, Ml, f, x, y, z, gx, gy, gz)
         for g in range(pair_start.shape[0] - 1):
             if _ball_gap(lc, link_radius, sphere_link[pairs[pair_start[g], 0]],
                          sphere_link[pairs[pair_start[g], 1]]) >= self_act:
@@ -368,13 +374,7 @@ def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_
                 for side, sign in ((a, 1.0), (b, -1.0)):
                     f = sphere_link[side]
                     gx, gy, gz = sign * k * vx, sign * k * vy, sign * k * vz
-                    x, y, z = c[side, 0], c[side, 1], c[side, 2]
-                    Fl[f, 0] += gx
-                    Fl[f, 1] += gy
-                    Fl[f, 2] += gz
-                    Ml[f, 0] += y * gz - z * gy
-                    Ml[f, 1] += z * gx - x * gz
-                    Ml[f, 2] += x * gy - y * gx
+                    _accumulate(Fl, Ml, f, c[side, 0], c[side, 1], c[side, 2], gx, gy, gz)
         cost[n] = total
         # dc/dq_j = z_j x (c - o_j), so dcost/dq_j = z_j . (sum c x g - o_j x sum g) over moved frames
         for j in range(7):
