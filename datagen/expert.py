@@ -111,7 +111,7 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
         if config.approach > 0:
             seeds = np.concatenate([seeds, approach_seeds(robot, start, ends, config.approach)])
         seeds = np.concatenate([seeds, jitter(seeds, max(0, config.n_seeds - len(seeds)), rng, config.jitter)])
-        traj, why, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=False)
+        traj, why, n = optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=False)
         iterations += n
         if traj is not None:
             return done(traj, "")
@@ -121,7 +121,7 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     if path is None:
         return done(None, f"unsolved: {why}; BIT* found no path in {config.graph_time_limit:g} s")
     seeds = np.concatenate([path[None], jitter(path[None], max(0, config.n_seeds - 1), rng, config.graph_jitter)])
-    traj, gwhy, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=True)
+    traj, gwhy, n = optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=True)
     iterations += n
     return done(traj, "" if traj is not None else f"unsolved: {why}; from BIT* seeds: {gwhy}")
 
@@ -155,7 +155,7 @@ def score(q: np.ndarray, dt: np.ndarray, position_error: np.ndarray, rotation_er
                                                     + rotation_error / rotation_tol) / 10.0
 
 
-def _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph):
+def optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph):
     """Optimise, looking for an acceptable seed every ``config.check_every`` iterations ->
     ``(trajectory | None, why not, iterations)``."""
     found: list[tuple[Trajectory | None, str]] = []

@@ -165,9 +165,10 @@ def test_goal_inpainting_pins_both_ends_and_plans(trained):
     np.testing.assert_allclose(q[:, -1], goals[np.arange(7) % 3], atol=1e-12)
     query = Query(problem=2, start_q=p.start_q, goal_pose=p.goal_pose, robot=robot, views=(view,),
                   scene=ds.scene(p.scene), seed=1)
-    plan = as_plan(diffusion(checkpoint=out, goal_ik=True, device="cpu").plan(query))
-    assert plan is not None and "ik" in plan.phase_times
-    assert np.linalg.norm(robot.ee_pose(plan.waypoints[-1])[:3] - p.goal_pose[:3]) < 0.005
+    for early_stop in (False, True):
+        plan = as_plan(diffusion(checkpoint=out, goal_ik=True, early_stop=early_stop, device="cpu").plan(query))
+        assert plan is not None and "ik" in plan.phase_times
+        assert np.linalg.norm(robot.ee_pose(plan.waypoints[-1])[:3] - p.goal_pose[:3]) < 0.005
 
 
 def test_planner_errors(tmp_path, trained):

@@ -43,13 +43,15 @@ class _Diffusion:
 
 
 class _Seeded(_Diffusion):
-    def __init__(self, iters: int = 50, voxel: float = 0.015, goal_ik: bool = False, **kw):
+    def __init__(self, iters: int = 50, voxel: float = 0.015, goal_ik: bool = False, early_stop: bool = False,
+                 **kw):
         super().__init__(**kw)
-        self.iters, self.voxel, self.goal_ik = int(iters), float(voxel), bool(goal_ik)
+        self.iters, self.voxel = int(iters), float(voxel)
+        self.goal_ik, self.early_stop = bool(goal_ik), bool(early_stop)
 
     def plan(self, query: Query) -> Plan | None:
         from benchmark.planners.classical import goal_solutions
-        from datagen.expert import ExpertConfig, pick
+        from datagen.expert import ExpertConfig, optimize_and_pick, pick
         from datagen.optimizer import OptimizerConfig, optimize
 
         checker, t_perception = planning_checker(query, self.voxel)
@@ -64,9 +66,14 @@ class _Seeded(_Diffusion):
         seeds, t_sample = self._samples(query, goal_q)
         t0 = time.perf_counter()
         config = ExpertConfig(optimizer=OptimizerConfig(iterations=self.iters))
-        res = optimize(seeds, query.start_q, query.goal_pose, checker, config.optimizer, robot=query.robot)
-        # the expert's selection: pose tolerance, limits, dense planning-collision check, then its score
-        traj, _ = pick(res, checker, query.robot, config, accept=None, graph=False)
+        # the expert's selection: pose tolerance, limits, dense planning-collision check, then its score;
+        # with early_stop, looked for every few iterations as the expert does (iters is then a budget)
+        if self.early_stop:
+            traj, _, _ = optimize_and_pick(seeds, query.start_q, query.goal_pose, checker, query.robot, config,
+                                           accept=None, graph=False)
+        else:
+            res = optimize(seeds, query.start_q, query.goal_pose, checker, config.optimizer, robot=query.robot)
+            traj, _ = pick(res, checker, query.robot, config, accept=None, graph=False)
         phases.update(encode_sample=t_sample, optimize=time.perf_counter() - t0)
         return None if traj is None else Plan(traj.q, traj.dt, phases)
 
@@ -82,11 +89,12 @@ class _SamplesOnly(_Diffusion):
 
 
 def diffusion(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, iters: int = 50,
-              goal_ik: bool = False, **args):
+              goal_ik: bool = False, early_stop: bool = False, **args):
     """DiffusionSeeder: ``n_trajs`` DDIM samples (``denoise_steps``) refined by ``iters`` optimizer iterations
-    (``goal_ik=True``: samples inpainted between the start and the planner's own goal IK)."""
+    (``goal_ik=True``: samples inpainted between the start and the planner's own goal IK; ``early_stop=True``:
+    stop at the first acceptable seed, as the expert does, so ``iters`` is a budget)."""
     return _Seeded(checkpoint=checkpoint, n_trajs=n_trajs, denoise_steps=denoise_steps, iters=iters,
-                   goal_ik=goal_ik, **args)
+                   goal_ik=goal_ik, early_stop=early_stop, **args)
 
 
 def diffusion_only(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, **args):
