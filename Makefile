@@ -15,7 +15,7 @@ BENCH_RUNS ?= linear optimizer "optimizer --planner-arg attempts=10" bitstar exp
 # diffusion configurations (planner args), run when $(MODEL) exists: the paper's IK-free seeder at three
 # iteration budgets, the goal-IK inpainting variant, and the samples alone
 DIFFUSION_RUNS ?= "diffusion iters=25" "diffusion iters=50" "diffusion iters=200" \
-	"diffusion iters=50 goal_ik=True" "diffusion-only"
+	"diffusion iters=50 goal_ik=True" "diffusion iters=50 goal_ik=True early_stop=True" "diffusion-only"
 # torch: the CPU build where there is no CUDA driver (see shared FACTS: an unpinned torch pulls CUDA).
 TORCH   := $(shell command -v nvidia-smi >/dev/null 2>&1 && echo "torch>=2.2" || echo "torch==2.13.0")
 
