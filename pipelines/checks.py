@@ -4,7 +4,8 @@ The structural checks (:func:`datagen.dataset.validate_structure`) need no geome
 sampled trajectory is re-checked by the exact checker (FCL meshes vs primitives, self-collision,
 joint/velocity/acceleration/jerk limits), and every sampled view is re-rendered from its stored
 camera: the stored depth must match the re-render and each problem listing the view must see its
-goal in it.
+goal in it. Imported stores (root attribute ``trajectory_source``) carry placeholder trajectories,
+not expert solutions — straight lines that may well collide — so only their views are re-checked.
 """
 
 from __future__ import annotations
@@ -33,13 +34,13 @@ def validate(ds: Dataset, rng: np.random.Generator, sample: int | None = 64, tol
     chosen = np.arange(P) if sample is None or sample >= P else np.sort(rng.choice(P, sample, replace=False))
     checkers: dict[int, GroundTruthChecker] = {}
     views_seen: dict[int, list[int]] = {}
+    expert = "trajectory_source" not in ds.attrs
     for j in chosen.tolist():
         s = int(ds.problem_scene[j])
-        if s not in checkers:
+        if expert and s not in checkers:
             checkers[s] = GroundTruthChecker(ds.scene(s))
-        traj = ds.trajectory(j)
-        check = checkers[s].check_trajectory(traj.q, traj.dt)
-        if not check.ok:
+        check = checkers[s].check_trajectory(ds.trajectory(j).q, ds.trajectory(j).dt) if expert else None
+        if check is not None and not check.ok:
             errors.append(f"problem {j}: trajectory fails ground truth ({check.reason} at waypoint "
                           f"{check.waypoint:.2f})")
         for v in ds.problem_views[j]:

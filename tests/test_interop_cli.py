@@ -228,6 +228,8 @@ def test_fixture_rows_of_a_tabletop_scene_are_not_flagged_for_the_mount(tmp_path
             g.create_dataset(key, data=f[key][()][rows])
     text = _ok(["import", "mpinets", str(tmp_path / "two.hdf5"), "--out", str(tmp_path / "two.zarr")])
     assert "2 problems on 1 scenes" in text and "start collides 0, goal collides 0" in text
+    # the file's straight-line rows are placeholders, not expert solutions: validate checks the views only
+    assert "imported placeholder trajectories not checked" in _ok(["validate", str(tmp_path / "two.zarr")])
 
 
 def test_malformed_and_missing_inputs(tmp_path):

@@ -34,5 +34,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"invalid: {len(errors)} problem(s) in {path}", err=True)
             raise typer.Exit(1)
         what = "all" if full else f"a sample of {min(sample, ds.n_problems)}"
+        how = "re-rendering; imported placeholder trajectories not checked" if "trajectory_source" in ds.attrs \
+            else "ground truth and re-rendering"
         typer.echo(f"valid: {ds.n_scenes} scenes, {ds.n_problems} problems, {ds.n_views} views "
-                   f"({what} re-checked by ground truth and re-rendering)")
+                   f"({what} re-checked by {how})")
