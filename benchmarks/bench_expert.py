@@ -35,13 +35,7 @@ def problems(n_scenes: int = N_SCENES):
 def ground_truth(scene):
     from datagen.groundtruth import GroundTruthChecker
 
-    gt = GroundTruthChecker(scene)
-
-    def accept(traj):
-        check = gt.check_trajectory(traj.q, dt=traj.dt)
-        return check.ok, check.reason
-
-    return accept
+    return GroundTruthChecker(scene).accepts
 
 
 @bench("optimizer_iteration_12x32")

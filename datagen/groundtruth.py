@@ -333,6 +333,12 @@ class GroundTruthChecker:
         return float(min(fcl.distance(a, b, req, fcl.DistanceResult()) for a, b in pairs))
 
     # ------------------------------------------------------------------ trajectories
+    def accepts(self, trajectory) -> tuple[bool, str]:
+        """The expert's acceptance test of a :class:`~datagen.types.Trajectory` at its own dt:
+        ``(passes, reason)``, as :func:`datagen.expert.solve` takes it."""
+        check = self.check_trajectory(trajectory.q, trajectory.dt)
+        return check.ok, check.reason
+
     def check_trajectory(self, q: np.ndarray, dt: float | None = None, max_step: float = 0.005) -> TrajectoryCheck:
         """Check waypoints ``q (T, 7)``: joint limits, velocity/acceleration/jerk (when ``dt`` [s] is
         given) and collisions, densely between waypoints so no robot point moves more than

@@ -41,7 +41,7 @@ from datagen.dataset import (
     scenes_to_columns,
 )
 from datagen.scene import Scene, TargetRegion
-from datagen.types import ORIGINS, T_WAYPOINTS, Problem, Trajectory, View
+from datagen.types import ORIGINS, T_WAYPOINTS, Problem, View
 from pipelines.config import EXECUTION_KEYS, RenderConfig, RunConfig, expert_config, stage_fingerprint, to_dict
 
 STAGES = ("scenes", "problems", "solve", "render")
@@ -224,14 +224,10 @@ def _solve_one(cfg: RunConfig, scene: Scene, problem: Problem, k: int, checker) 
     ``checker()`` gives the scene's ground-truth checker (built on first use)."""
     from datagen.expert import solve
 
-    def accept(traj: Trajectory):
-        check = checker().check_trajectory(traj.q, traj.dt)
-        return check.ok, check.reason
-
     rng = stage_rng(cfg, "solve", problem.scene, k)
     t0 = time.perf_counter()
     try:
-        res = solve(problem, scene, rng, config=expert_config(cfg), accept=accept,
+        res = solve(problem, scene, rng, config=expert_config(cfg), accept=lambda traj: checker().accepts(traj),
                     use_graph=cfg.solve.use_graph)
     except Exception as e:  # a bug in one problem is recorded and counted, the batch goes on
         log.error("solve of scene %d problem %d raised:\n%s", problem.scene, k, traceback.format_exc())

@@ -38,14 +38,9 @@ def main() -> None:
         prob_rng, solve_rng = (np.random.default_rng(s) for s in child.spawn(2))
         problems, _ = make_problems(scene, i, prob_rng)
         gt = GroundTruthChecker(scene)
-
-        def accept(traj, gt=gt):
-            check = gt.check_trajectory(traj.q, dt=traj.dt)
-            return check.ok, check.reason
-
         for prob in problems[: args.per_scene or None]:
             t0 = time.perf_counter()
-            res = solve(prob, scene, solve_rng, ExpertConfig(), accept=accept)
+            res = solve(prob, scene, solve_rng, ExpertConfig(), accept=gt.accepts)
             times.append(time.perf_counter() - t0)
             row = per[kind]
             row[2] += 1

@@ -10,7 +10,6 @@ from datagen.scene import Cuboid, Cylinder, Scene
 from datagen.sdf import WorldSDF, primitive_sdf
 from datagen.types import View
 from render.cameras import backproject, intrinsics, look_at, sample_cameras
-from render.depth import DepthRenderer
 from render.esdf import ESDF, _squared_edt
 
 VOXEL = 0.015
@@ -26,13 +25,6 @@ SHELF = Scene.from_primitives(
 )
 WALL = Scene.from_primitives("wall", [Cuboid(np.array([1.0, 0.0, 0.5]), np.array([0.04, 1.0, 1.0]))])
 WALL_CAMERA = (intrinsics(256, 60), look_at(np.array([0.2, 0.0, 0.5]), np.array([1.0, 0.0, 0.5])))
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    r = DepthRenderer(256)
-    yield r
-    r.close()
 
 
 @pytest.fixture(scope="module")

@@ -26,13 +26,7 @@ def _problem(start=START, goal=GOAL, pose=None):
 
 
 def _accept(scene):
-    gt = GroundTruthChecker(scene)
-
-    def accept(traj):
-        check = gt.check_trajectory(traj.q, dt=traj.dt)
-        return check.ok, check.reason
-
-    return accept
+    return GroundTruthChecker(scene).accepts
 
 
 def _independently_valid(scene, traj, pose):

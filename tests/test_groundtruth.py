@@ -13,6 +13,7 @@ from datagen import groundtruth
 from datagen.groundtruth import GroundTruthChecker, place, robot_geometry, self_collision_pairs
 from datagen.robot import NEUTRAL_Q, Robot, default_robot
 from datagen.scene import Cuboid, Cylinder, Scene
+from datagen.types import Trajectory
 
 ROBOT = default_robot()
 LIM = ROBOT.limits
@@ -188,6 +189,16 @@ def test_dense_check_finds_a_thin_board_between_free_waypoints():
     # a coarser step still finds it when the board is thick enough for that step
     assert not gt.check_trajectory(traj, max_step=0.008).ok
     assert gt.check_trajectory(traj[:2]).ok
+
+
+def test_accepts_is_the_trajectory_check_at_its_own_timing():
+    q_mid = NEUTRAL_Q.copy()
+    gt = GroundTruthChecker(board_scene(q_mid))
+    through = np.linspace(q_mid - [0.6, 0, 0, 0, 0, 0, 0], q_mid + [0.6, 0, 0, 0, 0, 0, 0], 32)
+    assert gt.accepts(Trajectory(through, 0.1)) == (False, "collision")
+    away = np.linspace(q_mid - [0.9, 0, 0, 0, 0, 0, 0], q_mid - [0.6, 0, 0, 0, 0, 0, 0], 32)
+    assert gt.accepts(Trajectory(away, 0.1)) == (True, "")
+    assert gt.accepts(Trajectory(away, 1e-4)) == (False, "velocity")  # limits at the trajectory's dt
 
 
 def test_self_collision_is_reported_with_link_names():

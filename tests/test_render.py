@@ -82,13 +82,6 @@ def _ray_cast(scene: Scene, K: np.ndarray, T: np.ndarray, n: int) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def renderer():
-    r = DepthRenderer(256)
-    yield r
-    r.close()
-
-
-@pytest.fixture(scope="module")
 def cameras():
     return sample_cameras(SCENE, np.random.default_rng(7))
 
