@@ -56,6 +56,10 @@ class OptimizerConfig:
     activation: float = 0.02  # m, collision activation distance
     swept: bool = True
     precond_ridge: float = 1e-2  # relative ridge of the smoothness preconditioner
+    # pose error (m, rad) of a typical seed, where the preconditioner takes the pose cost's curvature
+    # (~ w / error for the pseudo-Huber); taking it at zero error (w / eps) made goal steps 100x too
+    # short: seeds that end 3 cm / 20° off (learned seeds) rarely reached the goal in 50 iterations
+    precond_pose_error: tuple[float, float] = (0.1, 1.0)
     tol: float = 1e-7  # stop a seed when its relative cost decrease stays below this
     patience: int = 5  # ... for this many iterations
 
@@ -156,10 +160,10 @@ class Objective:
         self.derivative_caps = ((np.diff(np.eye(T), n=1, axis=0), f * lim.velocity * dt),
                                 (np.diff(np.eye(T), n=2, axis=0), f * lim.acceleration * dt**2))
         self.H = _smoothness_hessian(T, config.w_acceleration, config.w_jerk)
-        # the pose cost's curvature at the goal ≈ w / eps |J|², with |J| ~ 0.5 m/rad for the position
+        # the pose cost's curvature ≈ w / error |J|², with |J| ~ 0.5 m/rad for the position
+        e_p, e_r = config.precond_pose_error
         self.precond = _preconditioner(T, config.w_acceleration, config.w_jerk, config.precond_ridge,
-                                       config.w_position / config.position_eps * 0.25
-                                       + config.w_rotation / config.rotation_eps)
+                                       config.w_position / e_p * 0.25 + config.w_rotation / e_r)
 
     def expand(self, x: np.ndarray, seed: np.ndarray) -> np.ndarray:
         """Free variables ``x (N, T-5, 7)`` of seeds ``seed (N,)`` -> trajectories ``(N, T, 7)``."""
