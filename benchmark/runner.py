@@ -123,6 +123,9 @@ def _worker_main(conn, planner: str, args: dict) -> None:
         t0 = time.perf_counter()
         try:
             out = obj.plan(query)
+        except PlanError as e:  # a planner that cannot take this query says why, as a failure code
+            conn.send(Outcome(None, e.reason, str(e), time.perf_counter() - t0))
+            continue
         except Exception as e:
             conn.send(Outcome(None, "exception", f"{type(e).__name__}: {e}"[:500], time.perf_counter() - t0))
             continue

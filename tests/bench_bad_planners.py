@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from benchmark.protocol import Plan
+from benchmark.protocol import Plan, PlanError
 
 
 class Straight:
@@ -33,6 +33,8 @@ class Misbehave(Straight):
         q = self.line(query)
         if what == "raises":
             raise RuntimeError("planner bug")
+        if what == "declines":  # a planner that cannot take this query, saying why
+            raise PlanError("no_view", "needs a depth view")
         if what == "hangs":
             time.sleep(3600)
         if what == "aborts":
@@ -61,7 +63,8 @@ class Misbehave(Straight):
 
 
 BEHAVIOUR = {1: "raises", 2: "hangs", 3: "aborts", 4: "segfaults", 5: "nan", 6: "wrong_shape", 7: "bad_dt",
-             8: "none", 9: "out_of_limits", 10: "too_fast", 11: "child_process"}
+             8: "none", 9: "out_of_limits", 10: "too_fast", 11: "child_process",
+             12: "declines"}
 
 
 def straight(**args):

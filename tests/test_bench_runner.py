@@ -40,15 +40,15 @@ def rows(folder: str) -> list[dict]:
 
 
 def test_every_bad_output_becomes_its_failure_and_the_run_goes_on(tmp_path):
-    cs, goals = cases(12)
+    cs, goals = cases(13)
     spec = RunSpec(f"{PLANNERS}:misbehave", {"goals": goals}, observation="mesh", timeout=1.5)
     summary = run(spec, cs, str(tmp_path), workers=2)  # crashes and restarts while another worker plans
     got = {r["problem"]: r for r in rows(str(tmp_path))}
     expected = {0: "", 1: "exception", 2: "timeout", 3: "crash", 4: "crash", 5: "nan", 6: "wrong_shape",
-                7: "bad_dt", 8: "no_solution", 9: "joint_limits", 10: "velocity", 11: ""}
+                7: "bad_dt", 8: "no_solution", 9: "joint_limits", 10: "velocity", 11: "", 12: "no_view"}
     assert {j: r["failure"] for j, r in got.items()} == expected
-    assert summary.done == 12 and summary.success == 2
-    assert "planner bug" in got[1]["failure_detail"]
+    assert summary.done == 13 and summary.success == 2
+    assert "planner bug" in got[1]["failure_detail"] and got[12]["failure_detail"] == "needs a depth view"
     assert "SIGABRT" in got[3]["failure_detail"] and "SIGSEGV" in got[4]["failure_detail"]
     # solved = a scorable trajectory came back; limit failures are solved but not successful
     assert [j for j, r in got.items() if r["solved"]] == [0, 9, 10, 11]

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from benchmark.diffusion.checkpoint import CheckpointError
 from benchmark.diffusion.config import ModelConfig, TrainConfig
-from benchmark.protocol import Query, as_plan
+from benchmark.protocol import PlanError, Query, as_plan
 from datagen.dataset import ARRAYS, DatasetWriter, open_dataset, scenes_to_columns
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Scene
@@ -180,7 +180,8 @@ def test_planner_errors(tmp_path, trained):
     planner = diffusion(checkpoint=out, device="cpu")
     q = Query(problem=0, start_q=NEUTRAL_Q, goal_pose=default_robot().ee_pose(NEUTRAL_Q), robot=default_robot(),
               views=(), scene=open_dataset(store).scene(0))
-    with pytest.raises(ValueError, match="needs a depth view"):
+    with pytest.raises(PlanError, match="needs a depth view") as err:  # recorded as status no_view
         planner.plan(q)
+    assert err.value.reason == "no_view"
     with pytest.raises(ValueError, match=r"denoising steps must be in \[1, 100\]"):
         diffusion(checkpoint=out, denoise_steps=0)

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from benchmark.observation import planning_checker
-from benchmark.protocol import Plan, Query
+from benchmark.protocol import Plan, PlanError, Query
 
 DEFAULT_CHECKPOINT = "models/diffusion.pt"
 
@@ -34,8 +34,8 @@ class _Diffusion:
         self.seeder.schedule.timesteps(self.denoise_steps)  # fail now, not on the first query
 
     def _samples(self, query: Query, goal_q: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-        if not query.views:
-            raise ValueError("the diffusion seeder needs a depth view: the query has none")
+        if not query.views:  # mesh mode on a problem no kept view shows
+            raise PlanError("no_view", "the diffusion seeder needs a depth view: the query has none")
         t0 = time.perf_counter()
         q = self.seeder.sample(query.views[0], query.start_q, query.goal_pose, n=self.n_trajs,
                                steps=self.denoise_steps, rng=np.random.default_rng(query.seed), goal_q=goal_q)
