@@ -14,12 +14,12 @@ BENCH   := .venv/bin/seeder-bench
 BENCH_RUNS ?= linear optimizer "optimizer --planner-arg attempts=10" bitstar expert
 # diffusion configurations (planner args), run when $(MODEL) exists: the paper's IK-free seeder at three
 # iteration budgets, the goal-IK inpainting variant, and the samples alone
-DIFFUSION_RUNS ?= "diffusion iters=25" "diffusion iters=50" "diffusion iters=200" \
+DIFFUSION_RUNS ?= "diffusion iters=25" "diffusion iters=50" "diffusion iters=200" "diffusion iters=50 early_stop=True" \
 	"diffusion iters=50 goal_ik=True" "diffusion iters=50 goal_ik=True early_stop=True" "diffusion-only"
 # torch: the CPU build where there is no CUDA driver (see shared FACTS: an unpinned torch pulls CUDA).
 TORCH   := $(shell command -v nvidia-smi >/dev/null 2>&1 && echo "torch>=2.2" || echo "torch==2.13.0")
 
-.PHONY: setup test lint perf dataset train bench report clean
+.PHONY: setup test lint perf dataset train bench bench-ntrajs report clean
 
 setup: $(VENV)
 
@@ -56,6 +56,13 @@ bench: $(VENV)
 	    for kv in "$$@"; do args="$$args --planner-arg $$kv"; done; \
 	    $(BENCH) run --planner $$name $$args --dataset $(OUT) --observation $$obs --out $(RESULTS)/$$obs || exit 1; \
 	  done; fi; \
+	done
+
+# the paper's n_trajs ablation (depth, 50 iterations) into $(RESULTS)/ntrajs
+bench-ntrajs: $(VENV)
+	for n in 1 4 12 32; do \
+	  $(BENCH) run --planner diffusion --planner-arg checkpoint=$(MODEL) --planner-arg n_trajs=$$n \
+	    --dataset $(OUT) --observation depth --out $(RESULTS)/ntrajs || exit 1; \
 	done
 
 report: $(VENV)

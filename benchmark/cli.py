@@ -124,8 +124,9 @@ def report(
     folders: list[str] = typer.Argument(..., help="result folders (each with results.sqlite)"),
     out: str = typer.Option(..., help="report folder: report.md, report.html, PNGs, merged results.sqlite"),
     overwrite: bool = typer.Option(False, help="replace an existing report"),
+    reference: str = typer.Option("expert", help="planner whose plan time the others are divided into"),
 ) -> None:
-    """Write the paper's table, splits, failure reasons and plots for one or more result folders.
+    """Write the paper's table, plan-time ratios, splits, failure reasons and plots for result folders.
 
     Example: seeder-bench report results/depth results/mesh --out report/
     """
@@ -134,7 +135,7 @@ def report(
     if os.path.exists(os.path.join(out, "report.md")) and not overwrite:
         _fail(f"{out} already holds a report (use --overwrite)")
     try:
-        paths = write_report(folders, out)
+        paths = write_report(folders, out, reference)
     except (ValueError, FileNotFoundError) as e:
         _fail(str(e))
     typer.echo("wrote " + ", ".join(paths))

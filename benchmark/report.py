@@ -116,8 +116,36 @@ def subset(runs: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarra
     return {k: v[mask] for k, v in runs.items()}
 
 
-def tables(cols: list[Column]) -> list[tuple[str, list[str], list[list[str]]]]:
-    """``(title, header, rows)`` of every table in the report."""
+def speedups(cols: list[Column], reference: str = "expert") -> tuple[str, list[str], list[list[str]]] | None:
+    """The paper's speed claim as a table: the ``reference`` planner's plan time (its plain configuration,
+    same observation and dataset) divided by each other column's, at the mean, p75 and p98 over each
+    one's successes, on all problems and on those that needed the graph planner; None without a reference."""
+    keys = ("time", "time_p75", "time_p98")
+
+    def ref_of(c: Column) -> Column | None:
+        return next((r for r in cols if r.setup.get("planner") == reference and not r.setup.get("planner_args")
+                     and all(r.setup.get(k) == c.setup.get(k) for k in ("observation", "dataset", "split"))), None)
+
+    rows = []
+    for c in cols:
+        ref = ref_of(c)
+        if ref is None or ref is c:
+            continue
+        cells = []
+        for graph in (False, True):
+            a, b = (summary(subset(x.runs, x.runs["graph_planner"] == 1)) if graph else summary(x.runs)
+                    for x in (ref, c))
+            cells += ["×" + _fmt("{:.2f}", a[k] / b[k]) if b[k] > 0 else "–" for k in keys]
+        rows.append([c.label] + cells)
+    if not rows:
+        return None
+    header = ["planner", "mean", "p75", "p98", "mean (needed the graph planner)", "p75 (graph)", "p98 (graph)"]
+    return (f"Plan time against {reference}: {reference}'s ÷ the planner's (> 1: faster; over each one's successes)",
+            header, rows)
+
+
+def tables(cols: list[Column], reference: str = "expert") -> list[tuple[str, list[str], list[list[str]]]]:
+    """``(title, header, rows)`` of every table in the report (``reference``: see :func:`speedups`)."""
     header = ["metric"] + [c.label for c in cols]
     sums = [summary(c.runs) for c in cols]
     out = [("Main table (means over successful problems)", header,
@@ -134,6 +162,9 @@ def tables(cols: list[Column]) -> list[tuple[str, list[str], list[list[str]]]]:
             rows.append([names(v)] + cells)
         out.append((title, [first] + header[1:], rows))
 
+    speed = speedups(cols, reference)
+    if speed is not None:
+        out.append(speed)
     kinds = sorted({k for c in cols for k in c.runs["scene_kind"]})
     split("By scene family: success · mean plan time", "scene_kind", kinds, str, "scene family")
     split("By difficulty: success · mean plan time", "graph_planner", [0, 1], lambda v: DIFFICULTY[bool(v)],
@@ -289,8 +320,9 @@ def plot_failures(picks: list[tuple[Column, int]], path: str) -> None:
     plt.close(fig)
 
 
-def write_report(folders: list[str], out: str) -> list[str]:
-    """Write ``report.md``, ``report.html``, the PNGs and the merged ``results.sqlite`` into ``out``."""
+def write_report(folders: list[str], out: str, reference: str = "expert") -> list[str]:
+    """Write ``report.md``, ``report.html``, the PNGs and the merged ``results.sqlite`` into ``out``
+    (plan-time ratios against the ``reference`` planner)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -312,7 +344,7 @@ def write_report(folders: list[str], out: str) -> list[str]:
     elif picks:
         notes.append("failure pictures skipped: the dataset of the runs is not at its recorded path")
     notes.append(f"Planner Arena database: {DB_NAME} (all experiments of {', '.join(folders)})")
-    tt = tables(cols)
+    tt = tables(cols, reference)
     paths = [os.path.join(out, "report.md"), os.path.join(out, "report.html")]
     with open(paths[0], "w") as fh:
         fh.write(markdown(tt, images, notes))

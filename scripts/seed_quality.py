@@ -4,7 +4,10 @@ For each problem of a split (its first view), draws ``--n`` samples and measures
 expert trajectory: mean over waypoints of the joint-space L2 norm [rad]. Reports the mean over samples
 and the best of the samples, beside the straight line from the start to the problem's IK goal (the
 expert's own first seed) and, as an oracle, the straight line to the expert's own last waypoint, for all
-problems and for those that needed the graph planner.
+problems, for those that needed the graph planner, and for those whose straight line collides with the
+scene (ground truth, densely): the problems where a seed has to know the way round. It also reports the
+pose error of the samples' last waypoints (best of the samples by position + rotation, median over
+problems): what the optimizer must close when the planner solves no IK.
 
 Run: .venv/bin/python scripts/seed_quality.py --dataset data/dataset.zarr --checkpoint models/diffusion.pt
 """
@@ -36,6 +39,8 @@ def main() -> int:
     from benchmark.diffusion.checkpoint import CheckpointError
     from benchmark.diffusion.seeder import Seeder
     from datagen.dataset import DatasetError, open_dataset
+    from datagen.groundtruth import GroundTruthChecker
+    from datagen.transforms import quat_angle
 
     try:
         ds = open_dataset(args.dataset)
@@ -55,18 +60,29 @@ def main() -> int:
         line = np.linspace(p.start_q, p.goal_q, len(traj.q))
         oracle = np.linspace(p.start_q, traj.q[-1], len(traj.q))
         d = distance(s, traj.q)
-        rows.append((traj.graph_planner, d.mean(), d.min(), distance(line, traj.q), distance(oracle, traj.q)))
+        collides = not GroundTruthChecker(ds.scene(p.scene), seeder.robot).check_trajectory(line).ok
+        ee = seeder.robot.ee_pose(s[:, -1])
+        dp = np.linalg.norm(ee[:, :3] - p.goal_pose[:3], axis=1)
+        dr = quat_angle(ee[:, 3:], np.broadcast_to(p.goal_pose[3:], ee[:, 3:].shape))
+        b = np.argmin(dp / 0.005 + dr / np.radians(2.86))
+        rows.append((traj.graph_planner, d.mean(), d.min(), distance(line, traj.q), distance(oracle, traj.q),
+                     collides, dp[b], np.degrees(dr[b])))
     if not rows:
         print(f"error: no problems with views in split {args.split!r}", file=sys.stderr)
         return 1
     a = np.array(rows, dtype=float)
     out = {}
-    for name, sel in (("all", np.ones(len(a), bool)), ("graph_planner", a[:, 0] > 0)):
+    for name, sel in (("all", np.ones(len(a), bool)), ("graph_planner", a[:, 0] > 0),
+                      ("straight_line_collides", a[:, 5] > 0)):
+        out[name] = {"problems": int(sel.sum())}
         if sel.any():
-            out[name] = {"problems": int(sel.sum()), "diffusion_mean_rad": float(a[sel, 1].mean()),
-                         "diffusion_best_rad": float(a[sel, 2].mean()), "straight_line_rad": float(a[sel, 3].mean()),
-                         "straight_line_to_expert_end_rad": float(a[sel, 4].mean()),
-                         "diffusion_mean_closer_share": float(np.mean(a[sel, 1] < a[sel, 3]))}
+            out[name].update({
+                "diffusion_mean_rad": float(a[sel, 1].mean()), "diffusion_best_rad": float(a[sel, 2].mean()),
+                "straight_line_rad": float(a[sel, 3].mean()),
+                "straight_line_to_expert_end_rad": float(a[sel, 4].mean()),
+                "diffusion_mean_closer_share": float(np.mean(a[sel, 1] < a[sel, 3])),
+                "sample_end_error_mm_median": float(np.median(a[sel, 6]) * 1000),
+                "sample_end_error_deg_median": float(np.median(a[sel, 7]))})
     print(json.dumps({"split": args.split, "samples": args.n, "steps": args.steps, **out}, indent=1))
     return 0
 

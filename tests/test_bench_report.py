@@ -8,7 +8,7 @@ import pytest
 
 from benchmark.cases import Case
 from benchmark.offline import load_trajectories, score_file
-from benchmark.report import load_columns, summary, write_report
+from benchmark.report import load_columns, summary, tables, write_report
 from benchmark.results import DB_NAME
 from benchmark.runner import RunSpec
 from datagen.robot import NEUTRAL_Q, default_robot
@@ -90,6 +90,11 @@ def test_report_tables_plots_and_merged_database(tmp_path):
     assert "| plan time mean s | 0.015 | 0.100 |" in md
     assert "| cubby | 50.0 % · 0.010 s (n=2) | 50.0 % · 0.100 s (n=2) |" in md
     assert "| needed the graph planner | 100.0 % · 0.020 s (n=1) | 100.0 % · 0.100 s (n=1) |" in md
+    assert "Plan time against expert" not in md  # no expert among these runs
+    # plan-time ratios against a reference: good's successes take 0.01 and 0.02 s, half's 0.1 s
+    speed = {t[0]: t for t in tables(list(cols.values()), reference="good")}
+    (title, _, rows), = [v for k, v in speed.items() if k.startswith("Plan time against good")]
+    assert rows == [["half [depth]", "×0.15", "×0.18", "×0.20", "×0.20", "×0.20", "×0.20"]]
     assert "| collision | 1 (25.0 %) | 1 (25.0 %) |" in md and "| no_solution | 0 (0.0 %) | 1 (25.0 %) |" in md
     assert "<table>" in open(os.path.join(out, "report.html")).read()
     for png in ("plan_time.png", "success_vs_budget.png"):
