@@ -215,7 +215,7 @@ def problems_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
             "origin": np.array([ORIGINS.index(p.origin) for p in problems], np.int8).reshape(P),
             # drops per (scene, reason): the stats command reports them per family
             "drop_scene": np.array([r[0] for r in drop_rows], np.int32),
-            "drop_reasons": np.array([r[1] for r in drop_rows], dtype="<U64"),
+            "drop_reasons": np.array([r[1] for r in drop_rows], dtype=str),
             "drop_counts": np.array([r[2] for r in drop_rows], np.int64)}
 
 
@@ -322,7 +322,7 @@ def solve_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
         if r["solved"]:
             traj[j] = r["trajectory"]
     return {"solved": np.array([r["solved"] for r in rows], bool).reshape(n),
-            "reason": np.array([r["reason"] for r in rows], dtype="<U64").reshape(n),
+            "reason": np.array([r["reason"] for r in rows], dtype=str).reshape(n),
             "trajectory": traj, "dt": np.array([r.get("dt", 0.0) for r in rows], float).reshape(n),
             "graph_planner": np.array([r.get("graph_planner", False) for r in rows], bool).reshape(n),
             "solve_time": np.array([r["solve_time"] for r in rows], np.float32).reshape(n),

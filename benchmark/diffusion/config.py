@@ -46,7 +46,7 @@ class TrainConfig:
     """One training run. ``steps`` optimizer steps of ``batch`` samples; the default fits 30 min on 2 cores."""
 
     model: ModelConfig = field(default_factory=ModelConfig)
-    steps: int = 4000
+    steps: int = 5000
     batch: int = 32
     lr: float = 3e-4
     weight_decay: float = 1e-4
