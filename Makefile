@@ -1,7 +1,7 @@
 # seeder — every target that needs the environment builds it first.
 PY      := .venv/bin/python
 VENV    := .venv/.installed
-SCENES  ?= 160
+SCENES  ?= 480
 WORKERS ?= 2
 SEED    ?= 0
 OUT     ?= data/dataset.zarr

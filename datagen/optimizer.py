@@ -44,7 +44,9 @@ class OptimizerConfig:
     max_step: float = 0.3  # rad, largest change of any variable in one step
     w_position: float = 2e4  # per m, on sqrt(|δt|² + eps²) - eps
     position_eps: float = 1e-3  # m
-    w_rotation: float = 2e3  # per rad, on sqrt(θ² + eps²) - eps with θ² ≈ 3 - tr(R_goalᵀ R)
+    # per rad, on sqrt(θ² + eps²) - eps with θ² ≈ 3 - tr(R_goalᵀ R); at 2e3 seeds 8–47° off turned too
+    # slowly (free space: 1 of 12 within 2.86° after 25 iterations; 9 of 12 at 1e4)
+    w_rotation: float = 1e4
     rotation_eps: float = 1e-2  # rad
     w_acceleration: float = 30.0
     w_jerk: float = 3.0

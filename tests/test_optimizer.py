@@ -74,6 +74,16 @@ def test_optimizer_reaches_goal_pose_in_free_space():
     assert np.all(ROBOT.limits.within(res.q))
 
 
+def test_seeds_that_end_off_the_goal_reach_it_in_50_iterations():
+    """Learned seeds end centimetres and tens of degrees off the goal (no IK): here 9–35 cm and 8–47°.
+    Preconditioning the goal block at zero pose error, or a rotation weight of 2e3, left 5 to 10 of
+    these 12 seeds outside the tolerance after 50 iterations."""
+    pose = ROBOT.ee_pose(GOAL_Q)
+    ends = GOAL_Q + np.random.default_rng(0).normal(0.0, 0.2, (12, 7))
+    res = optimize(linear_seeds(START, ends), START, pose, None, OptimizerConfig(w_collision=0.0, iterations=50))
+    assert np.all(res.position_error < 0.005) and np.all(np.degrees(res.rotation_error) < 2.86)
+
+
 def test_optimizer_batches_several_problems():
     """Two problems in one call give the same answer as each alone."""
     other_start, other_goal = NEUTRAL_Q, GOAL_Q - np.array([1.2, 0.2, 0, 0.3, 0, 0, 0])
