@@ -116,30 +116,43 @@ def subset(runs: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarra
     return {k: v[mask] for k, v in runs.items()}
 
 
+def _peer(cols: list[Column], c: Column, planner: str) -> Column | None:
+    """The plain-configuration run of ``planner`` on ``c``'s observation, dataset and split, if any."""
+    return next((r for r in cols if r.setup.get("planner") == planner and not r.setup.get("planner_args")
+                 and all(r.setup.get(k) == c.setup.get(k) for k in ("observation", "dataset", "split"))), None)
+
+
+def hard_problems(cols: list[Column], c: Column) -> np.ndarray | None:
+    """Problem ids where the ``linear`` run beside ``c`` collided: the straight line to an IK goal cuts
+    through the scene, so a seed has to know the way round (None without such a run). A stand-in for
+    "needed the graph planner" where that label is rare."""
+    lin = _peer(cols, c, "linear")
+    return None if lin is None else lin.runs["problem"][lin.runs["failure"] == "collision"]
+
+
 def speedups(cols: list[Column], reference: str = "expert") -> tuple[str, list[str], list[list[str]]] | None:
     """The paper's speed claim as a table: the ``reference`` planner's plan time (its plain configuration,
     same observation and dataset) divided by each other column's, at the mean, p75 and p98 over each
-    one's successes, on all problems and on those that needed the graph planner; None without a reference."""
+    one's successes, on all problems, on those that needed the graph planner and on those whose straight
+    line collides (:func:`hard_problems`); None without a reference."""
     keys = ("time", "time_p75", "time_p98")
-
-    def ref_of(c: Column) -> Column | None:
-        return next((r for r in cols if r.setup.get("planner") == reference and not r.setup.get("planner_args")
-                     and all(r.setup.get(k) == c.setup.get(k) for k in ("observation", "dataset", "split"))), None)
-
     rows = []
     for c in cols:
-        ref = ref_of(c)
+        ref = _peer(cols, c, reference)
         if ref is None or ref is c:
             continue
+        hard = hard_problems(cols, c)
+        subsets = [lambda x: np.ones(len(x.runs["problem"]), bool), lambda x: x.runs["graph_planner"] == 1,
+                   lambda x: np.isin(x.runs["problem"], hard if hard is not None else [])]
         cells = []
-        for graph in (False, True):
-            a, b = (summary(subset(x.runs, x.runs["graph_planner"] == 1)) if graph else summary(x.runs)
-                    for x in (ref, c))
+        for m in subsets:
+            a, b = (summary(subset(x.runs, m(x))) for x in (ref, c))
             cells += ["×" + _fmt("{:.2f}", a[k] / b[k]) if b[k] > 0 else "–" for k in keys]
         rows.append([c.label] + cells)
     if not rows:
         return None
-    header = ["planner", "mean", "p75", "p98", "mean (needed the graph planner)", "p75 (graph)", "p98 (graph)"]
+    header = ["planner", "mean", "p75", "p98", "mean (needed the graph planner)", "p75 (graph)", "p98 (graph)",
+              "mean (straight line collides)", "p75 (line collides)", "p98 (line collides)"]
     return (f"Plan time against {reference}: {reference}'s ÷ the planner's (> 1: faster; over each one's successes)",
             header, rows)
 
@@ -151,15 +164,14 @@ def tables(cols: list[Column], reference: str = "expert") -> list[tuple[str, lis
     out = [("Main table (means over successful problems)", header,
             [[label] + [_fmt(fmt, s[key]) for s in sums] for key, label, fmt in TABLE_ROWS])]
 
+    def cell(c: Column, m: np.ndarray | None) -> str:
+        if m is None:
+            return "–"
+        s = summary(subset(c.runs, m))
+        return f"{_fmt('{:.1f}', s['success'])} % · {_fmt('{:.3f}', s['time'])} s (n={int(m.sum())})"
+
     def split(title, key, values, names, first):
-        rows = []
-        for v in values:
-            cells = []
-            for c in cols:
-                m = c.runs[key] == v
-                s = summary(subset(c.runs, m))
-                cells.append(f"{_fmt('{:.1f}', s['success'])} % · {_fmt('{:.3f}', s['time'])} s (n={int(m.sum())})")
-            rows.append([names(v)] + cells)
+        rows = [[names(v)] + [cell(c, c.runs[key] == v) for c in cols] for v in values]
         out.append((title, [first] + header[1:], rows))
 
     speed = speedups(cols, reference)
@@ -169,6 +181,10 @@ def tables(cols: list[Column], reference: str = "expert") -> list[tuple[str, lis
     split("By scene family: success · mean plan time", "scene_kind", kinds, str, "scene family")
     split("By difficulty: success · mean plan time", "graph_planner", [0, 1], lambda v: DIFFICULTY[bool(v)],
           "expert trajectory")
+    hard = [hard_problems(cols, c) for c in cols]
+    if any(h is not None for h in hard):
+        out[-1][2].append(["straight line collides (linear's collision)"] +
+                          [cell(c, None if h is None else np.isin(c.runs["problem"], h)) for c, h in zip(cols, hard)])
     reasons = sorted({f for c in cols for f in c.runs["failure"] if f},
                      key=lambda f: -sum(int(np.sum(c.runs["failure"] == f)) for c in cols))
     out.append(("Failure reasons: problems (share of all)", ["reason"] + header[1:],

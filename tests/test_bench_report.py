@@ -91,10 +91,20 @@ def test_report_tables_plots_and_merged_database(tmp_path):
     assert "| cubby | 50.0 % · 0.010 s (n=2) | 50.0 % · 0.100 s (n=2) |" in md
     assert "| needed the graph planner | 100.0 % · 0.020 s (n=1) | 100.0 % · 0.100 s (n=1) |" in md
     assert "Plan time against expert" not in md  # no expert among these runs
-    # plan-time ratios against a reference: good's successes take 0.01 and 0.02 s, half's 0.1 s
-    speed = {t[0]: t for t in tables(list(cols.values()), reference="good")}
-    (title, _, rows), = [v for k, v in speed.items() if k.startswith("Plan time against good")]
-    assert rows == [["half [depth]", "×0.15", "×0.18", "×0.20", "×0.20", "×0.20", "×0.20"]]
+    # a `linear` run marks the problems whose straight line collides: here 1 and 3 (given 1's line)
+    lin = q.copy()
+    lin[3] = q[1]
+    score_file(write_npz(tmp_path / "lin.npz", problem=np.arange(4), waypoints=lin, dt=np.full(4, 0.1),
+                         plan_time=np.full(4, 0.001)), cases(), b, RunSpec("linear", {}, split="all"))
+    cols = {c.label: c for c in load_columns([a, b])}
+    # plan-time ratios against a reference: good's successes take 0.01 and 0.02 s, half's 0.1 s; on the
+    # problems whose line collides only problem 3 succeeds (0.02 s against 0.1 s)
+    got = {t[0]: t for t in tables(list(cols.values()), reference="good")}
+    (_, _, rows), = [v for k, v in got.items() if k.startswith("Plan time against good")]
+    assert rows[0] == ["half [depth]", "×0.15", "×0.18", "×0.20", "×0.20", "×0.20", "×0.20", "×0.20", "×0.20", "×0.20"]
+    (_, _, rows), = [v for k, v in got.items() if k.startswith("By difficulty")]
+    assert rows[-1][:3] == ["straight line collides (linear's collision)", "50.0 % · 0.020 s (n=2)",
+                            "50.0 % · 0.100 s (n=2)"]
     assert "| collision | 1 (25.0 %) | 1 (25.0 %) |" in md and "| no_solution | 0 (0.0 %) | 1 (25.0 %) |" in md
     assert "<table>" in open(os.path.join(out, "report.html")).read()
     for png in ("plan_time.png", "success_vs_budget.png"):
