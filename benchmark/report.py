@@ -142,11 +142,15 @@ def speedups(cols: list[Column], reference: str = "expert") -> tuple[str, list[s
         if ref is None or ref is c:
             continue
         hard = hard_problems(cols, c)
-        subsets = [lambda x: np.ones(len(x.runs["problem"]), bool), lambda x: x.runs["graph_planner"] == 1,
-                   lambda x: np.isin(x.runs["problem"], hard if hard is not None else [])]
+        hard = [] if hard is None else hard
+
+        def masks(x: Column) -> list[np.ndarray]:  # all, needed the graph planner, straight line collides
+            return [np.ones(len(x.runs["problem"]), bool), x.runs["graph_planner"] == 1,
+                    np.isin(x.runs["problem"], hard)]
+
         cells = []
-        for m in subsets:
-            a, b = (summary(subset(x.runs, m(x))) for x in (ref, c))
+        for ma, mb in zip(masks(ref), masks(c)):
+            a, b = summary(subset(ref.runs, ma)), summary(subset(c.runs, mb))
             cells += ["×" + _fmt("{:.2f}", a[k] / b[k]) if b[k] > 0 else "–" for k in keys]
         rows.append([c.label] + cells)
     if not rows:
