@@ -130,6 +130,12 @@ def hard_problems(cols: list[Column], c: Column) -> np.ndarray | None:
     return None if lin is None else lin.runs["problem"][lin.runs["failure"] == "collision"]
 
 
+def _difficulty_masks(x: Column, hard: np.ndarray | None) -> list[np.ndarray]:
+    """Masks of ``x``'s runs: all problems, those that needed the graph planner, those in ``hard``."""
+    return [np.ones(len(x.runs["problem"]), bool), x.runs["graph_planner"] == 1,
+            np.isin(x.runs["problem"], [] if hard is None else hard)]
+
+
 def speedups(cols: list[Column], reference: str = "expert") -> tuple[str, list[str], list[list[str]]] | None:
     """The paper's speed claim as a table: the ``reference`` planner's plan time (its plain configuration,
     same observation and dataset) divided by each other column's, at the mean, p75 and p98 over each
@@ -142,14 +148,8 @@ def speedups(cols: list[Column], reference: str = "expert") -> tuple[str, list[s
         if ref is None or ref is c:
             continue
         hard = hard_problems(cols, c)
-        hard = [] if hard is None else hard
-
-        def masks(x: Column) -> list[np.ndarray]:  # all, needed the graph planner, straight line collides
-            return [np.ones(len(x.runs["problem"]), bool), x.runs["graph_planner"] == 1,
-                    np.isin(x.runs["problem"], hard)]
-
         cells = []
-        for ma, mb in zip(masks(ref), masks(c)):
+        for ma, mb in zip(_difficulty_masks(ref, hard), _difficulty_masks(c, hard)):
             a, b = summary(subset(ref.runs, ma)), summary(subset(c.runs, mb))
             cells += ["×" + _fmt("{:.2f}", a[k] / b[k]) if b[k] > 0 else "–" for k in keys]
         rows.append([c.label] + cells)
