@@ -66,7 +66,7 @@ bench-ntrajs: $(VENV)
 	done
 
 report: $(VENV)
-	$(BENCH) report $(RESULTS)/depth $(RESULTS)/mesh --out $(REPORT) --overwrite
+	$(BENCH) report $(RESULTS)/depth $(RESULTS)/mesh $(wildcard $(RESULTS)/ntrajs) --out $(REPORT) --overwrite
 
 clean:
 	rm -rf .venv .pytest_cache
