@@ -247,27 +247,34 @@ def plot_plan_time(cols: list[Column], path: str) -> None:
 
 
 def plot_success_vs_budget(cols: list[Column], path: str) -> None:
-    """Share of all problems solved successfully within a plan-time budget."""
+    """Share of all problems solved successfully within a plan-time budget, one panel per observation
+    (the legend below each panel, so long planner names and many runs stay readable)."""
     import matplotlib.pyplot as plt
 
     times = np.concatenate([c.runs["time"][c.runs["success"].astype(bool)] for c in cols])
     lo = max(1e-4, np.nanmin(times) / 2) if len(times) else 1e-3
     hi = max(lo * 10, np.nanmax(times) * 1.5) if len(times) else 1.0
     budgets = np.geomspace(lo, hi, 200)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    groups: dict[str, list[Column]] = {}
+    for c in cols:
+        groups.setdefault(str(c.setup.get("observation", "")), []).append(c)
+    tallest = max(len(g) for g in groups.values())
+    fig, axes = plt.subplots(1, len(groups), figsize=(6.5 * len(groups), 4.0 + 0.16 * tallest), squeeze=False)
     styles = ["-", "--", ":", "-."]
-    for i, c in enumerate(cols):
-        ok = c.runs["success"].astype(bool)
-        t = np.sort(c.runs["time"][ok])
-        n = max(1, len(c.runs["problem"]))
-        ax.plot(budgets, 100.0 * np.searchsorted(t, budgets, side="right") / n, styles[i // 10 % 4],
-                label=c.label)
-    ax.set_xscale("log")
-    ax.set_xlabel("plan-time budget [s]")
-    ax.set_ylabel("success within budget [% of problems]")
-    ax.set_ylim(0, 100)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    for ax, (obs, group) in zip(axes[0], groups.items()):
+        for i, c in enumerate(group):
+            ok = c.runs["success"].astype(bool)
+            t = np.sort(c.runs["time"][ok])
+            n = max(1, len(c.runs["problem"]))
+            ax.plot(budgets, 100.0 * np.searchsorted(t, budgets, side="right") / n, styles[i // 10 % 4],
+                    label=c.label.replace(f" [{obs}]", ""))
+        ax.set_xscale("log")
+        ax.set_title(f"{obs} observation" if obs else "", fontsize=10)
+        ax.set_xlabel("plan-time budget [s]")
+        ax.set_ylabel("success within budget [% of problems]")
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=1, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
