@@ -13,7 +13,7 @@ BENCH   := .venv/bin/seeder-bench
 # the paper's comparison: the floor, cuRobo-1 / -10, BIT*, the expert, and the diffusion seeder when trained
 BENCH_RUNS ?= linear optimizer "optimizer --planner-arg attempts=10" bitstar expert
 # diffusion configurations (planner args), run when $(MODEL) exists: the paper's IK-free seeder at three
-# iteration budgets, the goal-IK inpainting variant, and the samples alone
+# iteration budgets and with early stop, the goal-IK inpainting variant, and the samples alone
 DIFFUSION_RUNS ?= "diffusion iters=25" "diffusion iters=50" "diffusion iters=200" "diffusion iters=50 early_stop=True" \
 	"diffusion iters=50 goal_ik=True" "diffusion iters=50 goal_ik=True early_stop=True" "diffusion-only"
 # torch: the CPU build where there is no CUDA driver (see shared FACTS: an unpinned torch pulls CUDA).

@@ -151,7 +151,8 @@ def speedups(cols: list[Column], reference: str = "expert") -> tuple[str, list[s
         cells = []
         for ma, mb in zip(_difficulty_masks(ref, hard), _difficulty_masks(c, hard)):
             a, b = summary(subset(ref.runs, ma)), summary(subset(c.runs, mb))
-            cells += ["×" + _fmt("{:.2f}", a[k] / b[k]) if b[k] > 0 else "–" for k in keys]
+            ratios = [a[k] / b[k] if b[k] > 0 else float("nan") for k in keys]
+            cells += [f"×{r:.2f}" if np.isfinite(r) else "–" for r in ratios]
         rows.append([c.label] + cells)
     if not rows:
         return None
