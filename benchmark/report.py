@@ -226,22 +226,34 @@ def html_page(title_tables, images: list[str], notes: list[str]) -> str:
             f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n")
 
 
+def _by_observation(cols: list[Column]) -> dict[str, list[Column]]:
+    groups: dict[str, list[Column]] = {}
+    for c in cols:
+        groups.setdefault(str(c.setup.get("observation", "")), []).append(c)
+    return groups
+
+
 def plot_plan_time(cols: list[Column], path: str) -> None:
-    """Plan-time quantile bars per planner (the paper's Fig. 2), over successful problems."""
+    """Plan-time quantile bars per planner (the paper's Fig. 2), over successful problems: horizontal
+    bars so planner names stay readable, one panel per observation."""
     import matplotlib.pyplot as plt
 
     keys = [("time", "mean"), ("time_median", "median"), ("time_p75", "p75"), ("time_p98", "p98")]
-    sums = [summary(c.runs) for c in cols]
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(cols) + 2), 4.5))
+    groups = _by_observation(cols)
+    tallest = max(len(g) for g in groups.values())
+    fig, axes = plt.subplots(1, len(groups), figsize=(7.5 * len(groups), 1.5 + 0.42 * tallest), squeeze=False)
     width = 0.8 / len(keys)
-    x = np.arange(len(cols))
-    for k, (key, name) in enumerate(keys):
-        ax.bar(x + (k - (len(keys) - 1) / 2) * width, [s[key] for s in sums], width, label=name)
-    ax.set_xticks(x, [c.label for c in cols], rotation=30, ha="right", fontsize=8)
-    ax.set_yscale("log")
-    ax.set_ylabel("plan time [s] (successful problems)")
-    ax.legend(fontsize=8, ncols=len(keys), loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
-    ax.grid(axis="y", alpha=0.3)
+    for ax, (obs, group) in zip(axes[0], groups.items()):
+        sums = [summary(c.runs) for c in group]
+        y = np.arange(len(group))[::-1]  # first planner on top
+        for k, (key, name) in enumerate(keys):
+            ax.barh(y - (k - (len(keys) - 1) / 2) * width, [s[key] for s in sums], width, label=name)
+        ax.set_yticks(y, [c.label.replace(f" [{obs}]", "") for c in group], fontsize=7)
+        ax.set_xscale("log")
+        ax.set_xlabel("plan time [s] (successful problems)")
+        ax.set_title(f"{obs} observation" if obs else "", fontsize=10)
+        ax.grid(axis="x", alpha=0.3)
+        ax.legend(fontsize=7, ncols=len(keys), loc="lower center", bbox_to_anchor=(0.5, 1.04), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -256,9 +268,7 @@ def plot_success_vs_budget(cols: list[Column], path: str) -> None:
     lo = max(1e-4, np.nanmin(times) / 2) if len(times) else 1e-3
     hi = max(lo * 10, np.nanmax(times) * 1.5) if len(times) else 1.0
     budgets = np.geomspace(lo, hi, 200)
-    groups: dict[str, list[Column]] = {}
-    for c in cols:
-        groups.setdefault(str(c.setup.get("observation", "")), []).append(c)
+    groups = _by_observation(cols)
     tallest = max(len(g) for g in groups.values())
     fig, axes = plt.subplots(1, len(groups), figsize=(6.5 * len(groups), 4.0 + 0.16 * tallest), squeeze=False)
     styles = ["-", "--", ":", "-."]
