@@ -9,6 +9,7 @@ settings is recomputed rather than reused.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -237,9 +238,11 @@ def save_config(cfg: RunConfig, path: str) -> None:
 
 
 def stage_fingerprint(cfg: RunConfig, stage: str) -> str:
-    """Hash of what ``stage``'s outputs depend on: seed, package version, its and earlier stages' sections."""
+    """Hash of what ``stage``'s outputs depend on: seed, package version, the code that computes them, and
+    its and earlier stages' sections."""
     data = to_dict(cfg)
-    relevant = {"seed": data["seed"], "package": _package_version(), **{s: data[s] for s in STAGE_SECTIONS[stage]}}
+    relevant = {"seed": data["seed"], "package": _package_version(), "code": code_hash(),
+                **{s: data[s] for s in STAGE_SECTIONS[stage]}}
     relevant["scenes"].pop("count")  # a batch's scene range is hashed with it; a longer run reuses batches
     return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -252,6 +255,34 @@ def work_config(work: str, new: bool = False, **changes) -> RunConfig:
         raise ConfigError(f"{work} is not a work folder (no config.yaml): start with seeder-data scenes or run")
     cfg = load_config(path) if os.path.exists(path) else RunConfig()
     return override(cfg, work=work, **changes)
+
+
+# The packages whose code computes stage outputs (and their data files: sphere model, collision pairs).
+_CODE_PACKAGES = ("datagen", "render", "pipelines")
+
+
+def source_hash(roots: list[str]) -> str:
+    """sha256 over every file under ``roots`` but caches (relative path and bytes, in sorted order)."""
+    h = hashlib.sha256()
+    for root in roots:
+        files = []
+        for d, dirs, names in os.walk(root):
+            dirs[:] = sorted(x for x in dirs if x != "__pycache__")
+            files += [os.path.join(d, n) for n in names if not n.endswith((".pyc", ".pyo"))]
+        for f in sorted(files):
+            h.update(os.path.relpath(f, os.path.dirname(root)).encode() + b"\0")
+            with open(f, "rb") as fh:
+                h.update(fh.read() + b"\0")
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=1)
+def code_hash() -> str:
+    """:func:`source_hash` of the installed stage code: a work folder made by other code is recomputed,
+    not silently reused (an edit to the optimizer changes the trajectories of the solve stage)."""
+    import importlib
+
+    return source_hash([os.path.dirname(importlib.import_module(p).__file__) for p in _CODE_PACKAGES])
 
 
 def _package_version() -> str:

@@ -59,6 +59,23 @@ def test_fingerprint_follows_the_settings_a_stage_reads():
     assert stage_fingerprint(a, "scenes") != stage_fingerprint(override(a, seed=1), "scenes")
 
 
+def test_fingerprints_cover_the_code(tmp_path, monkeypatch):
+    import pipelines.config as config
+
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "a.py").write_text("x = 1\n")
+    (pkg / "sub" / "b.json").write_text("{}")
+    before = config.source_hash([str(pkg)])
+    assert config.source_hash([str(pkg)]) == before
+    (pkg / "sub" / "b.json").write_text("{\"r\": 1}")  # a data file counts too
+    assert config.source_hash([str(pkg)]) != before
+    cfg = RunConfig()
+    fp = stage_fingerprint(cfg, "scenes")
+    monkeypatch.setattr(config, "code_hash", lambda: "other code")
+    assert stage_fingerprint(cfg, "scenes") != fp
+
+
 # -------------------------------------------------------------------------------- batch files
 def test_batch_file_detects_truncation_and_corruption(tmp_path):
     path = str(tmp_path / "s" / "batch_00000.npz")
