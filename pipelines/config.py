@@ -17,6 +17,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 
+from datagen.dataset import Layout
 from datagen.scene import KINDS
 
 
@@ -60,17 +61,6 @@ class RenderConfig:
 
 
 @dataclass(frozen=True)
-class PackConfig:
-    """zarr layout: rows per inner chunk / shard for scenes and problems, and for views; zstd level."""
-
-    chunk_rows: int = 256
-    shard_rows: int = 4096
-    view_chunk_rows: int = 4
-    view_shard_rows: int = 64
-    clevel: int = 3
-
-
-@dataclass(frozen=True)
 class RunConfig:
     """Everything ``seeder-data run`` needs. ``work`` defaults to ``<out without .zarr>.work``;
     ``scheduler``: None = a local dask cluster of ``workers`` processes, ``tcp://host:port`` = that
@@ -85,7 +75,7 @@ class RunConfig:
     problems: ProblemsConfig = field(default_factory=ProblemsConfig)
     solve: SolveConfig = field(default_factory=SolveConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
-    pack: PackConfig = field(default_factory=PackConfig)
+    pack: Layout = field(default_factory=Layout)  # the zarr layout, as the writer takes it
 
     @property
     def work_dir(self) -> str:

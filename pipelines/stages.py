@@ -31,7 +31,6 @@ from datagen.dataset import (
     SCHEMA,
     VERSION,
     DatasetWriter,
-    Layout,
     depth_from_mm,
     depth_to_mm,
     normalization,
@@ -458,12 +457,10 @@ def pack(cfg: RunConfig, overwrite: bool = False) -> dict:
              "seed": cfg.seed, "package_version": importlib.metadata.version("seeder"),
              "counts": counts, "render_backend": "+".join(sorted(backends)),
              "normalization": normalization(np.concatenate(train_traj) if train_traj else np.zeros((0, 32, 7)))}
-    p = cfg.pack
-    layout = Layout(p.chunk_rows, p.shard_rows, p.view_chunk_rows, p.view_shard_rows, p.clevel)
     res = cfg.render.resolution
     writer = DatasetWriter(cfg.out, {"scenes": len(scenes), "problems": n_problems, "views": n_views},
                            {"K": kmax, "C": cmax, "G": max(gmax, 1), "M": cfg.render.max_views, "H": res, "W": res},
-                           attrs, layout=layout, overwrite=overwrite)
+                           attrs, layout=cfg.pack, overwrite=overwrite)
     try:
         writer.append(cols)
         view_offset = 0
