@@ -12,9 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from datagen.scene import Scene
+from datagen.splits import SPLIT_OR_ALL
 from datagen.types import Problem, View
-
-SPLITS = ("train", "val", "test", "all")
 
 
 @dataclass(frozen=True)
@@ -52,13 +51,13 @@ class _Views(Sequence):
 
 
 class DatasetCases(Sequence):
-    """The problems of one split of a dataset (``split`` in SPLITS), read on access."""
+    """The problems of one split of a dataset (``split`` in SPLIT_OR_ALL), read on access."""
 
     def __init__(self, path: str, split: str = "test"):
         from datagen.dataset import open_dataset
 
-        if split not in SPLITS:
-            raise ValueError(f"unknown split {split!r}: expected one of {', '.join(SPLITS)}")
+        if split not in SPLIT_OR_ALL:
+            raise ValueError(f"unknown split {split!r}: expected one of {', '.join(SPLIT_OR_ALL)}")
         self.dataset = open_dataset(path)
         ds = self.dataset
         self.indices = np.arange(ds.n_problems) if split == "all" else ds.problems_in_split(split)

@@ -14,8 +14,8 @@ import os
 import numpy as np
 
 from benchmark.protocol import PlanError, as_plan
+from benchmark.recording import Outcome, Recorder, RunSpec
 from benchmark.results import ResultsDB
-from benchmark.runner import Outcome, Recorder, RunSpec
 
 REQUIRED = ("problem", "waypoints", "dt")
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from datagen.robot import Robot
 from datagen.scene import Scene
 from datagen.types import View
 
@@ -34,7 +35,7 @@ class Query:
     problem: int
     start_q: np.ndarray
     goal_pose: np.ndarray
-    robot: object
+    robot: Robot
     views: tuple[View, ...] = ()
     scene: Scene | None = None
     seed: int = 0

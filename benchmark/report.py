@@ -315,10 +315,10 @@ def plot_failures(picks: list[tuple[Column, int]], path: str) -> None:
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     from datagen.dataset import open_dataset
+    from datagen.picture import robot_triangles
     from datagen.robot import default_robot
 
     robot = default_robot()
-    hulls = {i: m.convex_hull for i, m in robot.collision_meshes.items()}  # few faces, same silhouette
     datasets = {}
     fig = plt.figure(figsize=(5 * len(picks), 5))
     for k, (col, i) in enumerate(picks):
@@ -337,10 +337,8 @@ def plot_failures(picks: list[tuple[Column, int]], path: str) -> None:
         ax.plot(*ee.T, "b-", lw=1.5, label="planned hand path")
         w = r["collision_waypoint"]
         at = q[min(len(q) - 1, int(np.ceil(w)))] if np.isfinite(w) else q[-1]
-        frames = robot.fk(at)
-        triangles = np.concatenate([(h.vertices @ frames[i, :3, :3].T + frames[i, :3, 3])[h.faces]
-                                    for i, h in hulls.items()])
-        ax.add_collection3d(Poly3DCollection(triangles, alpha=0.35, facecolor="tab:red", edgecolor="none"))
+        ax.add_collection3d(Poly3DCollection(robot_triangles(robot, at), alpha=0.35, facecolor="tab:red",
+                                             edgecolor="none"))
         ax.plot([], [], color="tab:red", lw=6, alpha=0.5, label="arm at failure")
         ax.scatter(*problem.goal_pose[:3], color="tab:green", s=40, label="goal")
         lo, hi = scene.bounds()

@@ -4,12 +4,17 @@ jerk and duration. The planner's own collision model plays no part."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from datagen.derivatives import finite_differences
 from datagen.timing import toppra_duration
-from datagen.transforms import quat_angle
+from datagen.transforms import pose_error
+
+if TYPE_CHECKING:
+    from datagen.groundtruth import GroundTruthChecker
+    from datagen.robot import Robot
 
 # Failure codes from the ground-truth check that are contacts (the `collision` column).
 CONTACTS = ("collision", "self_collision")
@@ -54,15 +59,11 @@ class Score:
     optimal_time: float
 
 
-def pose_errors(robot, q: np.ndarray, goal_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Translation [mm] and orientation [deg] error of ``panda_hand`` at ``q (..., 7)`` vs ``goal_pose (..., 7)``."""
-    goal_pose = np.asarray(goal_pose, float)
-    if goal_pose.shape[-1] != 7:
-        raise ValueError(f"expected goal poses of shape (..., 7) = xyz + wxyz, got {goal_pose.shape}")
-    pose = robot.ee_pose(q)
-    mm = 1000.0 * np.linalg.norm(pose[..., :3] - goal_pose[..., :3], axis=-1)
-    deg = np.degrees(quat_angle(pose[..., 3:], goal_pose[..., 3:]))
-    return mm, deg
+def pose_errors(robot: Robot, q: np.ndarray, goal_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translation [mm] and orientation [deg] error of ``panda_hand`` at ``q (..., 7)`` vs ``goal_pose (..., 7)``
+    (:func:`datagen.transforms.pose_error` in the units of the thresholds)."""
+    metres, radians = pose_error(robot.ee_pose(q), goal_pose)
+    return 1000.0 * metres, np.degrees(radians)
 
 
 def max_jerk(q: np.ndarray, dt: float) -> float:
@@ -70,7 +71,7 @@ def max_jerk(q: np.ndarray, dt: float) -> float:
     return float(np.abs(finite_differences(q, dt)[2]).max())
 
 
-def score_plan(checker, robot, waypoints: np.ndarray, dt: float, goal_pose: np.ndarray,
+def score_plan(checker: GroundTruthChecker, robot: Robot, waypoints: np.ndarray, dt: float, goal_pose: np.ndarray,
                thresholds: Thresholds = DELTA, loose: Thresholds = DELTA_LOOSE) -> Score:
     """Score ``waypoints (T, 7)`` at step ``dt`` with a ``GroundTruthChecker`` of the problem's scene."""
     q = np.asarray(waypoints, float)

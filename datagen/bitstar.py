@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 import pickle
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,11 +19,14 @@ from datagen.optimizer import seed_profile
 from datagen.robot import Robot, check_q, default_robot
 from datagen.types import T_WAYPOINTS
 
+if TYPE_CHECKING:
+    from datagen.collision import PlanningChecker
+
 # Extra wall time [s] the child gets beyond the planner's own time limit (fork, setup, the reply).
 GRACE_S = 1.0
 
 
-def plan_bitstar(start_q: np.ndarray, goal_qs: np.ndarray, checker, time_limit: float = 5.0, *,
+def plan_bitstar(start_q: np.ndarray, goal_qs: np.ndarray, checker: PlanningChecker, time_limit: float = 5.0, *,
                  rng: np.random.Generator, resolution: float = 0.02, shortcuts: int = 30,
                  n: int = T_WAYPOINTS, robot: Robot | None = None) -> np.ndarray | None:
     """A joint path from ``start_q (7,)`` to any of ``goal_qs (G, 7)`` -> ``(n, 7)`` or None.

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from datagen.scene import KINDS, Scene
+from datagen.splits import SPLITS
 from datagen.types import ORIGINS, T_WAYPOINTS, Problem, Trajectory, View
 
 SCHEMA = "seeder-dataset"
 VERSION = 1
-SPLITS = ("train", "val", "test")
 DEPTH_SCALE = 1000.0  # stored depth unit: millimetres per metre
 GROUPS = ("scenes", "problems", "views")
 # Scene kind codes: our families, then ``external`` for imported scenes of other families.
@@ -171,11 +171,13 @@ class Layout:
             (self.chunk_rows, self.shard_rows)
 
 
-def _is_local(path: str) -> bool:
+def is_local(path: str) -> bool:
+    """Whether store ``path`` is on this machine's filesystem: a plain path or a ``file://`` URL."""
     return "://" not in str(path) or str(path).startswith("file://")
 
 
-def _local(path: str) -> str:
+def local_path(path: str) -> str:
+    """The filesystem path of local store ``path`` (its ``file://`` prefix removed)."""
     return str(path)[len("file://"):] if str(path).startswith("file://") else str(path)
 
 
@@ -196,8 +198,8 @@ class DatasetWriter:
         from zarr.codecs import BloscCodec
 
         self.path = str(path)
-        if _is_local(self.path):
-            final = _local(self.path)
+        if is_local(self.path):
+            final = local_path(self.path)
             if os.path.exists(final) and not overwrite:
                 raise FileExistsError(f"{final} exists; pass --overwrite to replace it")
             self._tmp = f"{final}.tmp-{os.getpid()}"
@@ -269,7 +271,7 @@ class DatasetWriter:
             if self._written[name] != arr.shape[0]:
                 raise DatasetError(f"{name}: {self._written[name]} rows written, {arr.shape[0]} declared")
         if self._tmp is not None:
-            final = _local(self.path)
+            final = local_path(self.path)
             if os.path.exists(final):
                 shutil.rmtree(final)
             os.replace(self._tmp, final)
@@ -310,7 +312,7 @@ class Dataset:
         import zarr
 
         self.path = str(path)
-        if _is_local(self.path) and not os.path.exists(_local(self.path)):
+        if is_local(self.path) and not os.path.exists(local_path(self.path)):
             raise FileNotFoundError(f"no dataset at {self.path}")
         try:
             self.root = zarr.open_group(self.path, mode="r")

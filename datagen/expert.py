@@ -11,6 +11,7 @@ the one with the lowest score is kept:
     score = duration [s] + max|jerk| / 1000 [rad/s³] + (δt / 5 mm + δr / 2.86°) / 10
 
 so speed and smoothness decide, and pose error breaks ties between otherwise equal seeds.
+:func:`refine` is that optimize-then-select step alone, for a planner that brings its own seeds.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +30,9 @@ from datagen.optimizer import OptimizerConfig, OptimizeResult, jitter, linear_se
 from datagen.robot import Robot, default_robot
 from datagen.timing import DT_BOUNDS, required_dt
 from datagen.types import Problem, Trajectory
+
+if TYPE_CHECKING:
+    from datagen.collision import PlanningChecker
 
 
 @dataclass(frozen=True)
@@ -111,7 +116,7 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
         if config.approach > 0:
             seeds = np.concatenate([seeds, approach_seeds(robot, start, ends, config.approach)])
         seeds = np.concatenate([seeds, jitter(seeds, max(0, config.n_seeds - len(seeds)), rng, config.jitter)])
-        traj, why, n = optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=False)
+        traj, why, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=False)
         iterations += n
         if traj is not None:
             return done(traj, "")
@@ -121,9 +126,28 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     if path is None:
         return done(None, f"unsolved: {why}; BIT* found no path in {config.graph_time_limit:g} s")
     seeds = np.concatenate([path[None], jitter(path[None], max(0, config.n_seeds - 1), rng, config.graph_jitter)])
-    traj, gwhy, n = optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=True)
+    traj, gwhy, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=True)
     iterations += n
     return done(traj, "" if traj is not None else f"unsolved: {why}; from BIT* seeds: {gwhy}")
+
+
+def refine(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, checker: PlanningChecker, robot: Robot,
+           config: ExpertConfig, *, early_stop: bool) -> Trajectory | None:
+    """Refine given seeds as the expert refines its own: optimize, then keep the best that passes the
+    expert's checks (pose tolerance, limits, dense planning-collision check, then :func:`score`).
+
+    ``seeds (n, T, 7)`` [rad], ``start_q (7,)`` [rad], ``goal_pose (7,)`` xyz [m] + wxyz of ``panda_hand``
+    in the base frame, ``checker`` the planning model of the world. ``early_stop``: look for an acceptable
+    seed every ``config.check_every`` iterations and stop at the first (``config.optimizer.iterations`` is
+    then a budget); otherwise run them all and pick once. No acceptance test (a planner never sees ground
+    truth); the trajectory is not labelled ``graph_planner``. None if no seed passes.
+    """
+    if early_stop:
+        traj, _, _ = _optimize_and_pick(seeds, start_q, goal_pose, checker, robot, config, accept=None, graph=False)
+    else:
+        res = optimize(seeds, start_q, goal_pose, checker, config.optimizer, robot=robot)
+        traj, _ = _pick(res, checker, robot, config, accept=None, graph=False)
+    return traj
 
 
 def approach_seeds(robot: Robot, start: np.ndarray, goals: np.ndarray, distance: float) -> np.ndarray:
@@ -155,23 +179,25 @@ def score(q: np.ndarray, dt: np.ndarray, position_error: np.ndarray, rotation_er
                                                     + rotation_error / rotation_tol) / 10.0
 
 
-def optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph):
-    """Optimise, looking for an acceptable seed every ``config.check_every`` iterations ->
-    ``(trajectory | None, why not, iterations)``."""
+def _optimize_and_pick(seeds: np.ndarray, start: np.ndarray, goal_pose: np.ndarray, checker: PlanningChecker,
+                       robot: Robot, config: ExpertConfig, accept: Accept | None,
+                       graph: bool) -> tuple[Trajectory | None, str, int]:
+    """Optimise ``seeds (n, T, 7)`` from ``start (7,)`` to ``goal_pose (7,)``, looking for an acceptable
+    seed every ``config.check_every`` iterations -> ``(trajectory | None, why not, iterations)``."""
     found: list[tuple[Trajectory | None, str]] = []
 
     def until(res: OptimizeResult) -> bool:
-        found.append(pick(res, checker, robot, config, accept, graph))
+        found.append(_pick(res, checker, robot, config, accept, graph))
         return found[-1][0] is not None
 
     res = optimize(seeds, start, goal_pose, checker, config.optimizer, robot=robot, until=until,
                    check_every=config.check_every)
     if not found or found[-1][0] is None:
-        found.append(pick(res, checker, robot, config, accept, graph))
+        found.append(_pick(res, checker, robot, config, accept, graph))
     return *found[-1], int(res.iterations.max())
 
 
-def pick(res: OptimizeResult, checker, robot: Robot, config: ExpertConfig, accept: Accept | None,
+def _pick(res: OptimizeResult, checker: PlanningChecker, robot: Robot, config: ExpertConfig, accept: Accept | None,
           graph: bool) -> tuple[Trajectory | None, str]:
     """The best seed that passes every check, or None and why none did."""
     rot_tol = np.radians(config.rotation_tol_deg)
@@ -240,8 +266,8 @@ def _reach(robot: Robot) -> float:
     return total
 
 
-def _more_goals(robot: Robot, goal_pose: np.ndarray, goals: np.ndarray, checker, rng: np.random.Generator,
-                n: int) -> np.ndarray:
+def _more_goals(robot: Robot, goal_pose: np.ndarray, goals: np.ndarray, checker: PlanningChecker,
+                rng: np.random.Generator, n: int) -> np.ndarray:
     """``goals (G, 7)`` plus fresh collision-free IK solutions, distinct ones first -> ``(G', 7)``."""
     from datagen.ik import solve_ik
 

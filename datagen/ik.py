@@ -15,11 +15,15 @@ gradient step) and vanishing near it (a Gauss–Newton step), so no line search 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from datagen.robot import Robot, check_q
 from datagen.transforms import pose_to_matrix
+
+if TYPE_CHECKING:
+    from datagen.collision import PlanningChecker
 
 POS_TOL = 1e-4  # m
 ROT_TOL = np.radians(0.05)  # rad
@@ -48,6 +52,14 @@ def solve_ik(robot: Robot, pose: np.ndarray, rng: np.random.Generator, n_starts:
             raise ValueError(f"expected seeds of shape (K, 7), got {seeds.shape}")
         seeds = seeds[None]
     return solve_ik_batch(robot, pose[None], rng, n_starts, max_solutions, valid, seeds, **kw)[0]
+
+
+def goal_solutions(robot: Robot, goal_pose: np.ndarray, checker: PlanningChecker, rng: np.random.Generator,
+                   n_starts: int = 32, max_solutions: int = 8) -> np.ndarray:
+    """IK solutions of ``goal_pose (7,)`` (xyz [m] + wxyz of ``panda_hand``) that ``checker`` finds
+    collision-free -> ``(S, 7)`` [rad], ``S <= max_solutions``; options as :func:`solve_ik`."""
+    return solve_ik(robot, goal_pose, rng, n_starts=n_starts, max_solutions=max_solutions,
+                    valid=checker.config_valid)
 
 
 def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_starts: int = 32,
@@ -86,7 +98,7 @@ def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_
         if len(q) == 0:
             break
         frames = robot.fk(q)
-        e = pose_error(frames[:, robot.ee_index], target[owner])
+        e = error_twist(frames[:, robot.ee_index], target[owner])
         done = (np.linalg.norm(e[:, :3], axis=1) <= pos_tol) & (np.linalg.norm(e[:, 3:], axis=1) <= rot_tol)
         if done.any():
             _keep(kept, q[done], owner[done], valid, max_solutions, min_distance)
@@ -109,9 +121,11 @@ def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_
     return [np.array(k).reshape(-1, 7) for k in kept]
 
 
-def pose_error(T: np.ndarray, target: np.ndarray) -> np.ndarray:
+def error_twist(T: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Error twist from ``T (N, 4, 4)`` to ``target (N, 4, 4)``: ``(N, 6)`` = position difference [m]
-    and rotation vector of ``R_target R^T`` [rad], both in the base frame."""
+    and rotation vector of ``R_target R^T`` [rad], both in the base frame. The residual each
+    Levenberg–Marquardt step solves ``J dq = e`` for; its two norms equal
+    :func:`datagen.transforms.pose_error` up to rounding."""
     dp = target[:, :3, 3] - T[:, :3, 3]
     R = target[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2)
     w = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)

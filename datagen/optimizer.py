@@ -21,13 +21,17 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from datagen.robot import Robot, check_q, default_robot
 from datagen.timing import DT_BOUNDS, choose_dt
-from datagen.transforms import matrix_to_quat, quat_angle, quat_to_matrix
+from datagen.transforms import pose_error, quat_to_matrix
 from datagen.types import T_WAYPOINTS
+
+if TYPE_CHECKING:
+    from datagen.collision import PlanningChecker
 
 PIN = 3  # waypoints equal to the start (and to the goal) at each end
 
@@ -148,12 +152,13 @@ class Objective:
     ``config.w_collision == 0``), ``problem (B,)`` each seed's problem, ``T`` waypoints.
     """
 
-    def __init__(self, robot: Robot, start_q: np.ndarray, goal_pose: np.ndarray, checkers: Sequence,
+    def __init__(self, robot: Robot, start_q: np.ndarray, goal_pose: np.ndarray, checkers: Sequence[PlanningChecker],
                  problem: np.ndarray, config: OptimizerConfig, T: int):
         self.robot, self.config, self.T = robot, config, T
         self.start = start_q[problem]  # (B, 7)
-        self.goal_p = goal_pose[problem, :3]
-        self.goal_R = quat_to_matrix(goal_pose[problem, 3:])
+        self.goal_pose = goal_pose[problem]
+        self.goal_p = self.goal_pose[:, :3]
+        self.goal_R = quat_to_matrix(self.goal_pose[:, 3:])
         self.checkers, self.problem = checkers, problem
         lim = robot.limits
         m = config.bound_margin * (lim.upper - lim.lower)
@@ -176,12 +181,6 @@ class Objective:
     def reduce(G: np.ndarray) -> np.ndarray:
         """Gradient w.r.t. ``Q (N, T, 7)`` -> w.r.t. the free variables ``(N, T-5, 7)``."""
         return np.concatenate([G[:, PIN:-PIN], G[:, -PIN:].sum(1, keepdims=True)], axis=1)
-
-    def pose_errors(self, q_goal: np.ndarray, seed: np.ndarray):
-        """Position error vector ``(N, 3)``, rotation matrices ``(N, 3, 3)``, and frames, at ``q_goal (N, 7)``."""
-        frames = self.robot.fk(q_goal)
-        T_ee = frames[:, self.robot.ee_index]
-        return T_ee[:, :3, 3] - self.goal_p[seed], T_ee[:, :3, :3], frames
 
     def cost(self, x: np.ndarray, seed: np.ndarray):
         """Total cost ``(N,)``, its gradient ``(N, T-5, 7)`` and the collision part ``(N,)``."""
@@ -212,8 +211,9 @@ class Objective:
         cost = cost + coll
         gx = self.reduce(G)
         # goal pose of the last waypoint
-        g = x[:, -1]
-        ep, R, frames = self.pose_errors(g, seed)
+        frames = self.robot.fk(x[:, -1])
+        ee = self.robot.ee_index
+        ep, R = frames[:, ee, :3, 3] - self.goal_p[seed], frames[:, ee, :3, :3]  # position error, hand rotation
         M = np.einsum("nij,nkj->nik", R, self.goal_R[seed])  # R R_gᵀ
         w = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1)
         # pseudo-Huber shaping: the pull towards the goal stays ~w even at small errors, so collision
@@ -221,7 +221,6 @@ class Objective:
         sp = np.sqrt(np.sum(ep**2, -1) + c.position_eps**2)
         sr = np.sqrt(np.maximum(3.0 - np.einsum("nii->n", M), 0.0) + c.rotation_eps**2)
         cost = cost + c.w_position * (sp - c.position_eps) + c.w_rotation * (sr - c.rotation_eps)
-        ee = self.robot.ee_index
         Jv = self.robot.point_jacobian(frames, np.array([ee]), frames[:, ee, None, :3, 3])[:, 0]
         Jw = frames[:, self.robot.joint_frame][..., :3, 2] * self.robot.moved_by[ee][None, :, None]  # (N, 7, 3)
         gx[:, -1] += (c.w_position / sp)[:, None] * np.einsum("nij,ni->nj", Jv, ep) + (
@@ -229,7 +228,8 @@ class Objective:
         return cost, gx, coll
 
 
-def optimize(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, checker,
+def optimize(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray,
+             checker: PlanningChecker | Sequence[PlanningChecker],
              config: OptimizerConfig = OptimizerConfig(), problem: np.ndarray | None = None,
              robot: Robot | None = None, until: Callable[[OptimizeResult], bool] | None = None,
              check_every: int = 25) -> OptimizeResult:
@@ -276,10 +276,9 @@ def _project(P: Objective, x: np.ndarray) -> np.ndarray:
 def _result(P: Objective, x, f, coll, iters, finite) -> OptimizeResult:
     everyone = np.arange(len(x))
     q = P.expand(x, everyone)
-    ep, R, _ = P.pose_errors(x[:, -1], everyone)
-    rot = quat_angle(matrix_to_quat(R), matrix_to_quat(P.goal_R))
-    return OptimizeResult(q=q, dt=choose_dt(q, P.robot.limits), position_error=np.linalg.norm(ep, axis=1),
-                          rotation_error=rot, cost=f.copy(), collision=coll.copy(), iterations=iters.copy(),
+    position, rotation = pose_error(P.robot.ee_pose(x[:, -1]), P.goal_pose)
+    return OptimizeResult(q=q, dt=choose_dt(q, P.robot.limits), position_error=position,
+                          rotation_error=rotation, cost=f.copy(), collision=coll.copy(), iterations=iters.copy(),
                           finite=finite)
 
 

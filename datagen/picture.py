@@ -20,22 +20,12 @@ EXTRA_COLOUR = "#2ca02c"
 OBSTACLE_COLOUR = "#9a9a9a"
 AXIS_LENGTH = 0.1  # m, goal frame axes
 VIEWS = (("perspective", 30.0, -125.0, "persp"), ("top", 90.0, -90.0, "ortho"))
+CYLINDER_SECTIONS = 24  # sides of a drawn cylinder: fewer than Scene.meshes' default, enough at picture size
 
 
-def _primitive_meshes(scene: Scene):
-    import trimesh
-
-    from datagen.transforms import make_transform
-
-    for c in scene.cuboids():
-        yield trimesh.creation.box(c.dims, make_transform(quat_to_matrix(c.quat), c.center))
-    for c in scene.cylinders():
-        yield trimesh.creation.cylinder(c.radius, c.height, sections=24,
-                                        transform=make_transform(quat_to_matrix(c.quat), c.center))
-
-
-def _robot_triangles(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """Collision hulls of the robot at ``q (7,)`` as triangles ``(F, 3, 3)`` in the base frame."""
+def robot_triangles(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """Collision hulls of the robot at ``q (7,)`` as triangles ``(F, 3, 3)`` in the base frame (the
+    solids the ground truth checks, with few faces to draw)."""
     frames = robot.fk(q)
     tris = []
     for i, mesh in robot.collision_meshes.items():
@@ -71,10 +61,10 @@ def draw_problem(scene: Scene, problem: Problem, path, robot: Robot | None = Non
         extra = np.asarray(extra, float)
         if extra.ndim != 2 or extra.shape[1] != 7:
             raise ValueError(f"extra must be configurations of shape (T, 7), got {extra.shape}")
-    obstacle_tris = [m.vertices[m.faces] for m in _primitive_meshes(scene)]
-    obstacle_tris = np.concatenate(obstacle_tris) if obstacle_tris else np.zeros((0, 3, 3))
-    start_tris, goal_tris = _robot_triangles(robot, problem.start_q), _robot_triangles(robot, problem.goal_q)
-    ghosts = [] if extra is None else [_robot_triangles(robot, q) for q in extra[1:-1:max(1, len(extra) // 4)]]
+    obstacles = scene.meshes(CYLINDER_SECTIONS)
+    obstacle_tris = obstacles.vertices[obstacles.faces]
+    start_tris, goal_tris = robot_triangles(robot, problem.start_q), robot_triangles(robot, problem.goal_q)
+    ghosts = [] if extra is None else [robot_triangles(robot, q) for q in extra[1:-1:max(1, len(extra) // 4)]]
     T_goal = pose_to_matrix(problem.goal_pose)
 
     everything = np.concatenate([obstacle_tris.reshape(-1, 3), start_tris.reshape(-1, 3), goal_tris.reshape(-1, 3)])

@@ -31,8 +31,8 @@ from datagen.scene import Scene, TargetRegion
 from datagen.transforms import (
     invert_transform,
     matrix_to_pose,
+    pose_error,
     pose_to_matrix,
-    quat_angle,
     quat_to_matrix,
     rotation_about,
 )
@@ -85,12 +85,6 @@ def sample_region_poses(region: TargetRegion, rng: np.random.Generator, k: int) 
     T = np.zeros((k, 4, 4))
     T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, points, 1.0
     return right_gripper_to_hand(matrix_to_pose(T))
-
-
-def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Translation [m] and rotation [rad] between poses ``(..., 7)`` -> two ``(...)`` arrays."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    return np.linalg.norm(a[..., :3] - b[..., :3], axis=-1), quat_angle(a[..., 3:], b[..., 3:])
 
 
 def region_weights(regions: tuple[TargetRegion, ...]) -> np.ndarray:

@@ -26,7 +26,8 @@ from datagen.transforms import (
 DOF = 7
 FINGER_WIDTH = 0.04  # m, per finger (cuRobo's open gripper)
 EE_LINK = "panda_hand"
-# Velocity / acceleration / jerk limits of the Franka datasheet (shared FACTS); positions come from the URDF.
+# Velocity / acceleration / jerk limits: Franka Emika Panda datasheet / FCI documentation, "robot and
+# interface specifications"; positions come from the URDF.
 ACCEL_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
 NEUTRAL_Q = np.array([-0.0178, -0.7601, 0.0198, -2.3421, 0.0298, 1.5412, 0.7535])  # MπNet

@@ -121,8 +121,9 @@ class Scene:
             return np.zeros(3), np.zeros(3)
         return c.min(0), c.max(0)
 
-    def meshes(self):
-        """The primitives as one trimesh (cylinders tessellated; for pictures and rendering only)."""
+    def meshes(self, sections: int = 48):
+        """The primitives as one trimesh, cuboids first (cylinders tessellated into ``sections``
+        sides; for pictures and rendering only)."""
         import trimesh
 
         from datagen.transforms import make_transform
@@ -131,6 +132,6 @@ class Scene:
         for c in self.cuboids():
             parts.append(trimesh.creation.box(c.dims, make_transform(quat_to_matrix(c.quat), c.center)))
         for c in self.cylinders():
-            parts.append(trimesh.creation.cylinder(c.radius, c.height, sections=48,
+            parts.append(trimesh.creation.cylinder(c.radius, c.height, sections=sections,
                                                    transform=make_transform(quat_to_matrix(c.quat), c.center)))
         return trimesh.util.concatenate(parts) if parts else trimesh.Trimesh()

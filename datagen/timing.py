@@ -17,7 +17,8 @@ def required_dt(q: np.ndarray, limits: Limits) -> np.ndarray:
     """Smallest uniform dt [s] at which ``q (..., T, 7)`` meets velocity, acceleration and jerk limits.
 
     With unit-step differences v₁, a₁, j₁ the limits scale as 1/dt, 1/dt², 1/dt³, so
-    dt = max(|v₁|/vmax, √(|a₁|/amax), ∛(|j₁|/jmax)) (the FACTS formula at dt₀ = 1). Returns ``(...)``.
+    dt = max(|v₁|/vmax, √(|a₁|/amax), ∛(|j₁|/jmax)) (cuRobo's formula, Sundaralingam et al. 2023, at
+    dt₀ = 1). Returns ``(...)``.
     """
     q = np.asarray(q, dtype=np.float64)
     if q.ndim < 2 or q.shape[-1] != 7:

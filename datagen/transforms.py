@@ -1,4 +1,5 @@
-"""Rigid transforms: quaternions (wxyz), rotation matrices, 4x4 poses and 7-vector poses.
+"""Rigid transforms: quaternions (wxyz), rotation matrices, 4x4 poses and 7-vector poses, and the
+error between two poses.
 
 All functions are vectorised over leading axes. A pose vector is ``(..., 7)`` = xyz + quaternion wxyz.
 """
@@ -95,6 +96,16 @@ def matrix_to_pose(T: np.ndarray) -> np.ndarray:
     """Homogeneous matrices ``(..., 4, 4)`` -> pose vectors ``(..., 7)`` (xyz + wxyz, w >= 0)."""
     T = np.asarray(T, dtype=np.float64)
     return np.concatenate([T[..., :3, 3], matrix_to_quat(T[..., :3, :3])], axis=-1)
+
+
+def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Error between pose vectors ``a, b (..., 7)`` (xyz + wxyz, broadcast together) -> translation
+    ``(...)`` [m], the distance between the positions, and rotation ``(...)`` [rad], the angle of
+    the relative rotation (:func:`quat_angle`)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape[-1] != 7 or b.shape[-1] != 7:
+        raise ValueError(f"expected poses of shape (..., 7) = xyz + wxyz, got {a.shape} and {b.shape}")
+    return np.linalg.norm(a[..., :3] - b[..., :3], axis=-1), quat_angle(a[..., 3:], b[..., 3:])
 
 
 def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:

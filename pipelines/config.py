@@ -17,6 +17,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 
+from datagen import package_version
 from datagen.dataset import Layout
 from datagen.scene import KINDS
 
@@ -231,7 +232,7 @@ def stage_fingerprint(cfg: RunConfig, stage: str) -> str:
     """Hash of what ``stage``'s outputs depend on: seed, package version, the code that computes them, and
     its and earlier stages' sections."""
     data = to_dict(cfg)
-    relevant = {"seed": data["seed"], "package": _package_version(), "code": code_hash(),
+    relevant = {"seed": data["seed"], "package": package_version(), "code": code_hash(),
                 **{s: data[s] for s in STAGE_SECTIONS[stage]}}
     relevant["scenes"].pop("count")  # a batch's scene range is hashed with it; a longer run reuses batches
     return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
@@ -273,9 +274,3 @@ def code_hash() -> str:
     import importlib
 
     return source_hash([os.path.dirname(importlib.import_module(p).__file__) for p in _CODE_PACKAGES])
-
-
-def _package_version() -> str:
-    import importlib.metadata
-
-    return importlib.metadata.version("seeder")

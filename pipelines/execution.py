@@ -16,12 +16,14 @@ import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
+from datagen.dataset import is_local, local_path
+from datagen.threads import one_thread_env
+from pipelines.batches import STAGES, batch_status, n_batches
 from pipelines.config import RunConfig, save_config
-from pipelines.stages import STAGES, batch_status, n_batches, pack, run_batch
+from pipelines.pack import pack
+from pipelines.stages import run_batch
 
 log = logging.getLogger("seeder.pipeline")
-THREAD_ENV = {v: "1" for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
-                               "NUMBA_NUM_THREADS")}
 
 
 class PipelineError(RuntimeError):
@@ -59,7 +61,7 @@ class Executor:
             dask.config.set({"distributed.worker.daemon": False})
             cluster = self._stack.enter_context(LocalCluster(
                 n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                env=THREAD_ENV, silence_logs=logging.ERROR))
+                env=one_thread_env(), silence_logs=logging.ERROR))
             self.client = self._stack.enter_context(Client(cluster))
         return self
 
@@ -189,30 +191,12 @@ def run_pipeline(cfg: RunConfig, overwrite: bool = False, show_progress: bool = 
     return reports, counts
 
 
-@contextlib.contextmanager
-def cli_errors():
-    """In a command: expected failures become ``error: <one line>`` on stderr and exit code 1."""
-    import typer
-
-    from datagen.dataset import DatasetError
-    from pipelines.config import ConfigError
-    from pipelines.stages import BatchInvalid
-
-    try:
-        yield
-    except (ConfigError, DatasetError, BatchInvalid, PipelineError, FileExistsError, FileNotFoundError,
-            PermissionError, NotADirectoryError, ValueError) as e:
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        typer.echo(f"error: {msg}", err=True)
-        raise typer.Exit(1) from None
-
-
 def check_writable(folder: str, store: str | None = None) -> None:
     """Create ``folder`` and the parent folder of ``store`` and prove we can write there, else a
     one-line PermissionError."""
     targets = [folder]
-    if store is not None and ("://" not in store or store.startswith("file://")):
-        targets.append(os.path.dirname(os.path.abspath(store.removeprefix("file://"))))
+    if store is not None and is_local(store):
+        targets.append(os.path.dirname(os.path.abspath(local_path(store))))
     for path in targets:
         if "://" in path:
             continue  # remote stores report their own errors

@@ -1,13 +1,13 @@
 """Problem sets from other tools as seeder datasets, and seeder datasets as those tools' files.
 
-Import (MπNet HDF5, robometrics YAML): the file's scenes and problems, ground-truth collision flags
-for each start and goal (kept and flagged, never dropped), depth views rendered by the pipeline's own
-:func:`pipelines.stages.render_scene`, written by :class:`datagen.dataset.DatasetWriter` with four
-extra per-problem arrays (:data:`EXTRA`). Imported problems have no expert solution: their
-``problems/trajectory`` is the file's own solution resampled to 32 waypoints (MπNet), or the straight
-joint-space line start → ``goal_q`` (robometrics), at the smallest uniform dt meeting the limits; the
-array's ``source`` attribute says which. Export writes a dataset's problems (and trajectories,
-resampled to MπNet's 50 steps) in either format.
+Import (MπNet HDF5, robometrics YAML, MoveIt scene / request YAML): the file's scenes and problems,
+ground-truth collision flags for each start and goal (kept and flagged, never dropped), depth views
+rendered by the pipeline's own :func:`render.scene_views.render_scene`, written by
+:class:`datagen.dataset.DatasetWriter` with four extra per-problem arrays (:data:`EXTRA`). Imported
+problems have no expert solution: their ``problems/trajectory`` is the file's own solution resampled
+to 32 waypoints (MπNet), or the straight joint-space line start → ``goal_q`` (robometrics, MoveIt),
+at the smallest uniform dt meeting the limits; the array's ``source`` attribute says which. Export
+writes a dataset's problems (and trajectories, resampled to MπNet's 50 steps) in any of them.
 """
 
 from __future__ import annotations
@@ -18,12 +18,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from datagen.dataset import SCHEMA, SPLITS, VERSION, DatasetWriter, Spec, depth_to_mm, normalization, robot_attrs
+from datagen import package_version
+from datagen.dataset import SCHEMA, VERSION, DatasetWriter, Spec, depth_to_mm, normalization, robot_attrs
 from datagen.interop import ImportedSet
+from datagen.splits import SPLIT_OR_ALL, SPLITS
 from datagen.types import T_WAYPOINTS
 from pipelines.config import RenderConfig, to_dict
 
-FORMATS = ("mpinets", "robometrics")
+FORMATS = ("mpinets", "robometrics", "moveit")
 # Spawn keys under the import seed: one stream per (purpose, scene or problem).
 _RENDER_KEY, _IK_KEY = 0, 1
 
@@ -63,15 +65,22 @@ class ImportSummary:
 
 # ------------------------------------------------------------------------------------ reading
 def read_set(fmt: str, path: str, solutions: str = "global_solutions") -> ImportedSet:
-    """The scenes and problems of a file in ``fmt`` (one of FORMATS); FormatError if malformed."""
+    """The scenes and problems of a file in ``fmt`` (one of FORMATS; ``moveit``: a folder or a
+    ``.tar.bz2``); FormatError if malformed."""
+    from datagen.interop.moveit import read_moveit
     from datagen.interop.mpinets import read_mpinets
     from datagen.interop.robometrics import read_robometrics
 
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}: expected one of {', '.join(FORMATS)}")
-    if not os.path.isfile(path):
+    if fmt == "moveit":
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no folder or .tar.bz2 at {path}")
+        data = read_moveit(path)
+    elif not os.path.isfile(path):
         raise FileNotFoundError(f"no file at {path}")
-    data = read_mpinets(path, solutions) if fmt == "mpinets" else read_robometrics(path)
+    else:
+        data = read_mpinets(path, solutions) if fmt == "mpinets" else read_robometrics(path)
     if not data.problems:
         raise ValueError(f"{path}: no problems in the file")
     return data
@@ -149,7 +158,7 @@ def render_views(data: ImportedSet, rc: RenderConfig, seed: int, progress=None) 
     """Each scene's kept views (as our render stage keeps them) and per problem the views showing its goal:
     ``views/*`` arrays and ``problems/views (P, rc.max_views)`` (store indices, -1 padded).
     ``progress(done, total)`` is told after each scene."""
-    from pipelines.stages import _renderer, render_scene
+    from render.scene_views import render_scene, view_renderer
 
     scene_of = np.array([p.scene for p in data.problems])
     goals = np.stack([p.goal_pose[:3] for p in data.problems]).reshape(-1, 3)
@@ -159,7 +168,8 @@ def render_views(data: ImportedSet, rc: RenderConfig, seed: int, progress=None) 
     for done, s in enumerate(used, 1):
         mine = np.flatnonzero(scene_of == s)
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_RENDER_KEY, int(s))))
-        kept, local = render_scene(data.scenes[s], goals[mine], rng, rc)
+        kept, local = render_scene(data.scenes[s], goals[mine], rng, resolution=rc.resolution,
+                                   max_views=rc.max_views, tol=rc.tol)
         views_of[mine] = np.where(local >= 0, local + len(view_scene), -1)
         for v in kept:
             view_scene.append(int(s))
@@ -171,7 +181,7 @@ def render_views(data: ImportedSet, rc: RenderConfig, seed: int, progress=None) 
     n = rc.resolution
     return {"views/scene": np.array(view_scene, np.int32), "views/depth": np.array(depth, np.uint16).reshape(-1, n, n),
             "views/K": np.array(Ks, float).reshape(-1, 3, 3), "views/T_base_cam": np.array(Ts, float).reshape(-1, 4, 4),
-            "problems/views": views_of, "backend": _renderer(rc.resolution).backend}
+            "problems/views": views_of, "backend": view_renderer(rc.resolution).backend}
 
 
 # --------------------------------------------------------------------------------------- import
@@ -182,8 +192,6 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
 
     ``progress(done, total)`` is told after each scene rendered.
     """
-    import importlib.metadata
-
     from datagen.dataset import scenes_to_columns
 
     if split not in SPLITS:
@@ -215,7 +223,7 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
              "config": {"import": {"format": fmt, "file": os.path.abspath(path), "solutions": solutions
                                    if fmt == "mpinets" else None, "split": split},
                         "render": to_dict(render)},
-             "seed": seed, "package_version": importlib.metadata.version("seeder"),
+             "seed": seed, "package_version": package_version(),
              "counts": {"scenes": S, "problems": P, "views": summary.views, "per_label": per_label,
                         "start_collides": summary.start_collides, "goal_collides": summary.goal_collides,
                         "no_view": summary.no_view},
@@ -278,29 +286,43 @@ def export_set(dataset: str, fmt: str, out: str, frame: str = "right_gripper", s
                split: str = "all", overwrite: bool = False) -> int:
     """Write ``dataset``'s problems of ``split`` to ``out`` in ``fmt``; returns the number written.
 
-    The file is written under a temporary name and renamed, so ``out`` is never half-written.
+    The file (``moveit``: the folder, one sub-folder per label of an imported store) is written under a
+    temporary name and renamed, so ``out`` is never half-written.
     """
+    import shutil
+
     from datagen.dataset import open_dataset
+    from datagen.interop.moveit import only_problem_files, write_moveit
     from datagen.interop.mpinets import write_mpinets
     from datagen.interop.robometrics import write_robometrics
 
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}: expected one of {', '.join(FORMATS)}")
-    if split not in (*SPLITS, "all"):
-        raise ValueError(f"unknown split {split!r}: expected one of {', '.join(SPLITS)}, all")
+    if split not in SPLIT_OR_ALL:
+        raise ValueError(f"unknown split {split!r}: expected one of {', '.join(SPLIT_OR_ALL)}")
     if os.path.exists(out) and not overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
-    data = dataset_set(open_dataset(dataset), split)
+    # --overwrite replaces a folder only when it holds nothing but what this export writes
+    if fmt == "moveit" and os.path.exists(out) and not (os.path.isdir(out) and only_problem_files(out)):
+        raise FileExistsError(f"{out} is not a folder of sceneNNNN.yaml / requestNNNN.yaml files; not replacing it")
+    ds = open_dataset(dataset)
+    data = dataset_set(ds, split)
     folder = os.path.dirname(os.path.abspath(out))
     os.makedirs(folder, exist_ok=True)
-    tmp = os.path.join(folder, f".{os.path.basename(out)}.tmp-{os.getpid()}")
+    tmp = os.path.join(folder, f".{os.path.basename(os.path.abspath(out))}.tmp-{os.getpid()}")
     try:
         if fmt == "mpinets":
             write_mpinets(tmp, data, solutions)
-        else:
+        elif fmt == "robometrics":
             write_robometrics(tmp, data, frame)
+        else:
+            write_moveit(tmp, data, by_label="problems/label" in ds.root)
+            if os.path.isdir(out):
+                shutil.rmtree(out)
         os.replace(tmp, out)
     finally:
-        if os.path.exists(tmp):
+        if os.path.isdir(tmp):
+            shutil.rmtree(tmp)
+        elif os.path.exists(tmp):
             os.remove(tmp)
     return len(data.problems)

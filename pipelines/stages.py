@@ -1,11 +1,9 @@
-"""The dataset pipeline's stages: scenes → problems → solve → render, then pack.
+"""The dataset pipeline's four stages: scenes → problems → solve → render (then :mod:`pipelines.pack`).
 
-Each stage maps (config, batch index) to one ``.npz`` file of arrays, a pure function: every random
-choice comes from a generator keyed by (stage, scene index[, problem]) under the root seed, never by
+Each stage maps (config, batch index) to one ``.npz`` batch file of arrays (:mod:`pipelines.batches`),
+a pure function: every random choice comes from :func:`pipelines.batches.stage_rng`, never from
 worker, batch size or order, so reruns, resumes and any number of workers give the same bytes
-(``problems/solve_time``, a measurement, excepted). A batch file carries a checksum of its arrays
-and a fingerprint of the settings that made it; :func:`batch_status` tells apart done, missing,
-corrupt (truncated, checksum mismatch) and stale (other settings) outputs.
+(``problems/solve_time``, a measurement, excepted).
 
 Solving runs in a child process per batch (``solve.isolate``): if native code (OMPL, FCL) kills
 it, the problem in flight is recorded as unsolved with reason ``crash`` and a fresh child carries
@@ -15,171 +13,26 @@ on with the rest — a crash loses one problem, never the stage.
 from __future__ import annotations
 
 import functools
-import hashlib
 import logging
 import multiprocessing
-import os
-import re
 import time
 import traceback
-import zipfile
 
 import numpy as np
 
-from datagen.dataset import (
-    SCENE_KINDS,
-    SCHEMA,
-    VERSION,
-    DatasetWriter,
-    depth_from_mm,
-    depth_to_mm,
-    normalization,
-    robot_attrs,
-    scene_from_columns,
-    scene_split,
-    scenes_to_columns,
-)
-from datagen.scene import Scene, TargetRegion
-from datagen.types import ORIGINS, T_WAYPOINTS, Problem, View
-from pipelines.config import EXECUTION_KEYS, RenderConfig, RunConfig, expert_config, stage_fingerprint, to_dict
+from datagen.dataset import depth_to_mm, scene_split
+from datagen.scene import Scene
+from datagen.threads import one_thread_per_process
+from datagen.types import ORIGINS, T_WAYPOINTS, Problem
+from pipelines.batches import batch_fingerprint, batch_path, batch_scenes, load, scene_kind, stage_rng, write_batch
+from pipelines.config import RunConfig, expert_config
+from pipelines.encoding import problems_from_batch, scenes_from_batch, scenes_to_batch
 
-STAGES = ("scenes", "problems", "solve", "render")
-STAGE_KEYS = {name: i for i, name in enumerate(STAGES)}
 # Solver children start from a clean single-threaded fork server: forking a dask worker (threads) is unsafe.
 SOLVER_START_METHOD = "forkserver"
 log = logging.getLogger("seeder.pipeline")
 
 
-class BatchInvalid(Exception):
-    """A batch file that exists but cannot be used (the message says why)."""
-
-
-# ------------------------------------------------------------------------------ batches and seeds
-def n_batches(cfg: RunConfig) -> int:
-    return -(-cfg.scenes.count // cfg.scenes.batch_size)
-
-
-def batch_scenes(cfg: RunConfig, b: int) -> range:
-    """Global scene indices of batch ``b``."""
-    lo = b * cfg.scenes.batch_size
-    return range(lo, min(lo + cfg.scenes.batch_size, cfg.scenes.count))
-
-
-def scene_kind(cfg: RunConfig, index: int) -> str:
-    return cfg.scenes.kinds[index % len(cfg.scenes.kinds)]
-
-
-def stage_rng(cfg: RunConfig, stage: str, *key: int) -> np.random.Generator:
-    """The generator of ``stage`` for ``key`` (scene index, problem...) under the root seed."""
-    return np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(STAGE_KEYS[stage], *key)))
-
-
-def batch_path(work: str, stage: str, b: int) -> str:
-    return os.path.join(work, stage, f"batch_{b:05d}.npz")
-
-
-def batch_fingerprint(cfg: RunConfig, stage: str, b: int) -> str:
-    r = batch_scenes(cfg, b)
-    return f"{stage_fingerprint(cfg, stage)}:{r.start}-{r.stop}"
-
-
-def _checksum(arrays: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for k in sorted(arrays):
-        a = np.ascontiguousarray(arrays[k])
-        h.update(f"{k}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def write_batch(path: str, arrays: dict[str, np.ndarray], fingerprint: str) -> None:
-    """Write atomically: a temporary file in the same folder, fsync, then rename over ``path``."""
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    meta = {"__checksum__": np.array(_checksum(arrays)), "__fingerprint__": np.array(fingerprint)}
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays, **meta)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def read_batch(path: str, fingerprint: str | None = None) -> dict[str, np.ndarray]:
-    """The arrays of a batch file; raises FileNotFoundError or :class:`BatchInvalid`."""
-    if not os.path.exists(path):
-        raise FileNotFoundError(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
-        raise BatchInvalid(f"unreadable ({type(e).__name__}: {e})") from None
-    checksum, fp = arrays.pop("__checksum__", None), arrays.pop("__fingerprint__", None)
-    if checksum is None or str(checksum) != _checksum(arrays):
-        raise BatchInvalid("checksum mismatch")
-    if fingerprint is not None and str(fp) != fingerprint:
-        raise BatchInvalid("made with other settings")
-    return arrays
-
-
-def batch_status(cfg: RunConfig, stage: str, b: int) -> str:
-    """``'ok'``, ``'missing'`` or the reason the existing file is unusable."""
-    try:
-        read_batch(batch_path(cfg.work_dir, stage, b), batch_fingerprint(cfg, stage, b))
-        return "ok"
-    except FileNotFoundError:
-        return "missing"
-    except BatchInvalid as e:
-        return str(e)
-
-
-def load(cfg: RunConfig, stage: str, b: int) -> dict[str, np.ndarray]:
-    """A finished batch of an earlier stage (a one-line error if it is missing or invalid)."""
-    path = batch_path(cfg.work_dir, stage, b)
-    try:
-        return read_batch(path, batch_fingerprint(cfg, stage, b))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path} missing: run the {stage} stage first") from None
-    except BatchInvalid as e:
-        raise BatchInvalid(f"{path}: {e}; rerun the {stage} stage") from None
-
-
-# ------------------------------------------------------------------------- scene batch encoding
-def scenes_to_batch(scenes: list[Scene]) -> dict[str, np.ndarray]:
-    """Scenes with their target regions as padded arrays (targets stay in the work folder)."""
-    out = scenes_to_columns(scenes, dtype=np.float64)  # exact geometry for the later stages
-    R = max([len(s.targets) for s in scenes], default=0)
-    S = len(scenes)
-    out.update(n_targets=np.array([len(s.targets) for s in scenes], np.int32),
-               target_center=np.zeros((S, R, 3)), target_dims=np.zeros((S, R, 3)),
-               target_quat=np.zeros((S, R, 4)), target_frame_quat=np.zeros((S, R, 4)),
-               target_approach=np.full((S, R), "", dtype="<U16"))
-    for i, s in enumerate(scenes):
-        for r, t in enumerate(s.targets):
-            out["target_center"][i, r], out["target_dims"][i, r] = t.center, t.dims
-            out["target_quat"][i, r], out["target_frame_quat"][i, r] = t.quat, t.frame_quat
-            out["target_approach"][i, r] = t.approach
-    return out
-
-
-def scenes_from_batch(arrays: dict[str, np.ndarray]) -> list[Scene]:
-    scenes = []
-    for i in range(len(arrays["kind"])):
-        s = scene_from_columns(arrays, i)
-        targets = tuple(TargetRegion(arrays["target_center"][i, r], arrays["target_dims"][i, r],
-                                     arrays["target_quat"][i, r], str(arrays["target_approach"][i, r]),
-                                     arrays["target_frame_quat"][i, r])
-                        for r in range(int(arrays["n_targets"][i])))
-        scenes.append(Scene(**{**s.__dict__, "targets": targets}))
-    return scenes
-
-
-def problems_from_batch(arrays: dict[str, np.ndarray]) -> list[Problem]:
-    return [Problem(scene=int(arrays["scene"][j]), start_q=arrays["start_q"][j], goal_pose=arrays["goal_pose"][j],
-                    goal_q=arrays["goal_q"][j], goal_ik=arrays["goal_ik"][j][: int(arrays["n_goal_ik"][j])],
-                    origin=ORIGINS[int(arrays["origin"][j])]) for j in range(len(arrays["scene"]))]
-
-
-# -------------------------------------------------------------------------------------- stages
 def scenes_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
     """Batch ``b``'s scenes (each a pure function of root seed and scene index)."""
     from datagen.scenes import make_scene
@@ -262,7 +115,7 @@ def _rank_in_scene(scene_of: list[int]) -> list[int]:
 
 
 def _solve_child(conn, cfg: RunConfig, b: int, todo: list[int]) -> None:
-    _single_thread()
+    one_thread_per_process()
     try:
         for j, res in _solve_problems(cfg, b, todo):
             conn.send(("result", j, res))
@@ -328,27 +181,11 @@ def solve_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
             "iterations": np.array([r.get("iterations", 0) for r in rows], np.int32).reshape(n)}
 
 
-def render_scene(scene: Scene, goals: np.ndarray, rng: np.random.Generator,
-                 rc: RenderConfig) -> tuple[list[View], np.ndarray]:
-    """The views of one scene that show goals ``(P, 3)``: 12 cameras, keep up to ``rc.max_views``.
-
-    Returns the kept views and ``(P, rc.max_views)`` int32 positions in them of the views showing
-    each goal (-1 padded). Also used by ``seeder-data import`` so imported sets get the same views.
-    """
-    from render.cameras import sample_cameras
-    from render.visibility import goal_visible, problem_views, select_views
-
-    renderer = _renderer(rc.resolution)
-    cams = sample_cameras(scene, rng, resolution=rc.resolution)
-    views = [View(renderer.render(scene, K, T), K, T) for K, T in cams]
-    visible = np.stack([goal_visible(v, goals, tol=rc.tol) for v in views])  # (12, P)
-    kept = select_views(visible, rng, max_views=rc.max_views)
-    return [views[k] for k in kept], problem_views(visible, kept, width=rc.max_views)
-
-
 def render_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
     """12 cameras per scene, keep up to ``max_views`` that show solved goals; per solved problem the
     kept views (batch-local indices, -1 padded) that show its goal."""
+    from render.scene_views import render_scene, view_renderer
+
     sb, pb, vb = load(cfg, "scenes", b), load(cfg, "problems", b), load(cfg, "solve", b)
     rc = cfg.render
     solved_scene = pb["scene"][vb["solved"]]
@@ -359,47 +196,28 @@ def render_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
         mine = np.flatnonzero(solved_scene == i)
         if len(mine) == 0:  # nothing solved here: no problem needs a view of this scene
             continue
-        kept, local = render_scene(scene, goals[mine], stage_rng(cfg, "render", i), rc)
+        kept, local = render_scene(scene, goals[mine], stage_rng(cfg, "render", i), resolution=rc.resolution,
+                                   max_views=rc.max_views, tol=rc.tol)
         views_of[mine] = np.where(local >= 0, local + len(view_scene), -1)
         for v in kept:
             view_scene.append(i)
             depth.append(depth_to_mm(v.depth))
             Ks.append(v.K)
             Ts.append(v.T_base_cam)
-    backend = _renderer(rc.resolution).backend
+    backend = view_renderer(rc.resolution).backend
     H = W = rc.resolution
     return {"view_scene": np.array(view_scene, np.int32), "depth": np.array(depth, np.uint16).reshape(-1, H, W),
             "K": np.array(Ks, float).reshape(-1, 3, 3), "T_base_cam": np.array(Ts, float).reshape(-1, 4, 4),
             "problem_views": views_of, "backend": np.array(backend)}
 
 
-@functools.lru_cache(maxsize=2)
-def _renderer(resolution: int):
-    """One renderer per process and resolution: starting pybullet and its EGL plugin costs ~1 s."""
-    from render.depth import DepthRenderer
-
-    return DepthRenderer(resolution=resolution)
-
-
 STAGE_FUNCTIONS = {"scenes": scenes_stage, "problems": problems_stage, "solve": solve_stage,
                    "render": render_stage}
 
 
-def _single_thread() -> None:
-    """One thread per worker for numpy's BLAS, numba and torch (workers are the parallelism)."""
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ[var] = "1"
-    import sys
-
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
-    if "numba" in sys.modules:
-        sys.modules["numba"].set_num_threads(1)
-
-
 def run_batch(cfg: RunConfig, stage: str, b: int) -> dict:
     """Compute and write one batch (the unit of work a dask task runs). Returns a small summary."""
-    _single_thread()
+    one_thread_per_process()
     t0 = time.perf_counter()
     arrays = STAGE_FUNCTIONS[stage](cfg, b)
     write_batch(batch_path(cfg.work_dir, stage, b), arrays, batch_fingerprint(cfg, stage, b))
@@ -408,135 +226,3 @@ def run_batch(cfg: RunConfig, stage: str, b: int) -> dict:
         summary["solved"] = int(arrays["solved"].sum())
         summary["problems"] = int(len(arrays["solved"]))
     return summary
-
-
-# ---------------------------------------------------------------------------------------- pack
-def pack(cfg: RunConfig, overwrite: bool = False) -> dict:
-    """Build the zarr store at ``cfg.out`` from the finished batches; returns the ``counts`` attribute."""
-    import importlib.metadata
-
-    B = n_batches(cfg)
-    scenes, scene_idx = [], []
-    kmax = cmax = gmax = 0
-    n_problems = n_views = 0
-    unsolved: list[str] = []
-    dropped: dict[str, int] = {}
-    backends = set()
-    train_traj = []
-    for b in range(B):
-        sb, pb, vb = load(cfg, "scenes", b), load(cfg, "problems", b), load(cfg, "solve", b)
-        rb = load(cfg, "render", b)
-        batch_scenes_ = scenes_from_batch(sb)
-        scenes += batch_scenes_
-        scene_idx += sb["index"].tolist()
-        kmax = max([kmax] + [s.n_cuboids for s in batch_scenes_])
-        cmax = max([cmax] + [s.n_cylinders for s in batch_scenes_])
-        ok = vb["solved"]
-        if ok.any():
-            gmax = max(gmax, int(pb["n_goal_ik"][ok].max()))
-        n_problems += int(ok.sum())
-        n_views += len(rb["view_scene"])
-        unsolved += vb["reason"][~ok].tolist()
-        for r, n in zip(pb["drop_reasons"].tolist(), pb["drop_counts"].tolist()):
-            dropped[r] = dropped.get(r, 0) + int(n)
-        backends.add(str(rb["backend"]))
-        split = dict(zip(sb["index"].tolist(), sb["split"].tolist()))
-        train = np.array([split[s] == 0 for s in pb["scene"][ok].tolist()], bool)
-        train_traj.append(vb["trajectory"][ok][train])
-    if scene_idx != list(range(cfg.scenes.count)):
-        raise RuntimeError("scene batches do not cover the scene range in order")
-    splits = scene_split(cfg.seed, np.arange(cfg.scenes.count))
-    graph = 0
-    cols = {f"scenes/{k}": v for k, v in scenes_to_columns(scenes, kmax, cmax).items()}
-    cols["scenes/split"] = splits
-    counts = {"scenes": len(scenes), "problems": n_problems, "views": n_views,
-              "unsolved": _tally(unsolved), "dropped": dict(sorted(dropped.items())),
-              "scenes_per_kind": {k: int(np.sum(cols["scenes/kind"] == i)) for i, k in enumerate(SCENE_KINDS)}}
-    attrs = {"schema": SCHEMA, "version": VERSION, "robot": robot_attrs(),
-             "config": {k: v for k, v in to_dict(cfg).items() if k not in EXECUTION_KEYS},
-             "seed": cfg.seed, "package_version": importlib.metadata.version("seeder"),
-             "counts": counts, "render_backend": "+".join(sorted(backends)),
-             "normalization": normalization(np.concatenate(train_traj) if train_traj else np.zeros((0, 32, 7)))}
-    res = cfg.render.resolution
-    writer = DatasetWriter(cfg.out, {"scenes": len(scenes), "problems": n_problems, "views": n_views},
-                           {"K": kmax, "C": cmax, "G": max(gmax, 1), "M": cfg.render.max_views, "H": res, "W": res},
-                           attrs, layout=cfg.pack, overwrite=overwrite)
-    try:
-        writer.append(cols)
-        view_offset = 0
-        for b in range(B):
-            pb, vb, rb = load(cfg, "problems", b), load(cfg, "solve", b), load(cfg, "render", b)
-            ok = vb["solved"]
-            goal_ik = np.zeros((int(ok.sum()), max(gmax, 1), 7))
-            goal_ik[:, : pb["goal_ik"].shape[1]] = pb["goal_ik"][ok][:, : max(gmax, 1)]
-            pv = rb["problem_views"]
-            graph += int(vb["graph_planner"][ok].sum())
-            writer.append({
-                "problems/scene": pb["scene"][ok], "problems/origin": pb["origin"][ok],
-                "problems/start_q": pb["start_q"][ok], "problems/goal_pose": pb["goal_pose"][ok],
-                "problems/goal_q": pb["goal_q"][ok], "problems/goal_ik": goal_ik,
-                "problems/n_goal_ik": pb["n_goal_ik"][ok],
-                "problems/trajectory": vb["trajectory"][ok].astype(np.float32), "problems/dt": vb["dt"][ok],
-                "problems/graph_planner": vb["graph_planner"][ok], "problems/solve_time": vb["solve_time"][ok],
-                "problems/iterations": vb["iterations"][ok],
-                "problems/views": np.where(pv >= 0, pv + view_offset, -1).astype(np.int32),
-                "views/scene": rb["view_scene"], "views/depth": rb["depth"], "views/K": rb["K"],
-                "views/T_base_cam": rb["T_base_cam"]})
-            view_offset += len(rb["view_scene"])
-        counts["graph_planner"] = graph
-        writer.root.attrs["counts"] = counts
-        writer.close()
-    except BaseException:
-        writer.abort()
-        raise
-    return counts
-
-
-def _tally(reasons: list[str]) -> dict[str, int]:
-    """Count reasons by kind: per-problem details in a trailing "(...)" are dropped."""
-    kinds = [re.sub(r"\s*\(.*\)\s*$", "", r) for r in reasons]
-    return {k: kinds.count(k) for k in sorted(set(kinds))}
-
-
-
-def work_problem(cfg: RunConfig, j: int) -> tuple[Scene, Problem, list[View]]:
-    """Problem ``j`` of a work folder (counting every sampled problem, batch by batch), its scene and
-    the views that show its goal (none before the render stage, or if it was not solved)."""
-    start = 0
-    for b in range(n_batches(cfg)):
-        pb = load(cfg, "problems", b)
-        n = len(pb["scene"])
-        if j < start + n:
-            k = j - start
-            sb = load(cfg, "scenes", b)
-            problem = problems_from_batch(pb)[k]
-            scene = scenes_from_batch(sb)[sb["index"].tolist().index(problem.scene)]
-            views: list[View] = []
-            if batch_status(cfg, "render", b) == "ok":
-                solved = load(cfg, "solve", b)["solved"]
-                rb = load(cfg, "render", b)
-                if solved[k]:
-                    row = rb["problem_views"][int(np.sum(solved[:k]))]
-                    views = [View(depth_from_mm(rb["depth"][v]), rb["K"][v], rb["T_base_cam"][v])
-                             for v in row if v >= 0]
-            return scene, problem, views
-        start += n
-    raise IndexError(f"problem {j} out of range: the work folder has {start} problems")
-
-
-def work_contents(cfg: RunConfig) -> tuple[dict[int, Scene], list[Problem], dict[int, dict[str, int]]]:
-    """Scenes by index, every sampled problem, and drops per scene of a work folder's finished batches."""
-    scenes: dict[int, Scene] = {}
-    problems: list[Problem] = []
-    drops: dict[int, dict[str, int]] = {}
-    for b in range(n_batches(cfg)):
-        if batch_status(cfg, "scenes", b) != "ok":
-            continue
-        sb = load(cfg, "scenes", b)
-        scenes.update(zip(sb["index"].tolist(), scenes_from_batch(sb)))
-        if batch_status(cfg, "problems", b) == "ok":
-            pb = load(cfg, "problems", b)
-            problems += problems_from_batch(pb)
-            for s, r, n in zip(pb["drop_scene"].tolist(), pb["drop_reasons"].tolist(), pb["drop_counts"].tolist()):
-                drops.setdefault(s, {})[r] = n
-    return scenes, problems, drops

@@ -16,16 +16,16 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from benchmark.diffusion.checkpoint import (
+from datagen.dataset import open_dataset
+from datagen.loader import ShardLoader, collate
+from datagen.robot import Robot, default_robot
+from diffusion.checkpoint import (
     CheckpointError,
     dataset_hash,
     load_checkpoint,
     save_checkpoint,
 )
-from benchmark.diffusion.config import TrainConfig
-from datagen.dataset import open_dataset
-from datagen.loader import ShardLoader, collate
-from datagen.robot import Robot, default_robot
+from diffusion.config import TrainConfig
 
 
 def batches(loader: ShardLoader, size: int) -> Iterator[dict]:
@@ -94,7 +94,7 @@ def train(dataset: str, out: str, cfg: TrainConfig, overwrite: bool = False, dev
     """Train (or resume) to ``cfg.steps``; returns the history ``{loss, val_step, val_loss, step}``."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from benchmark.diffusion.trainer import Trainer
+    from diffusion.trainer import Trainer
 
     robot = robot or default_robot()
     ds = open_dataset(dataset)

@@ -16,12 +16,12 @@ import time
 import numpy as np
 import torch
 
-from benchmark.diffusion.checkpoint import save_checkpoint
-from benchmark.diffusion.config import PAPER_MODEL, TrainConfig
-from benchmark.diffusion.seeder import Seeder
-from benchmark.diffusion.trainer import Trainer
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.types import View
+from diffusion.checkpoint import save_checkpoint
+from diffusion.config import PAPER_MODEL, TrainConfig
+from diffusion.seeder import Seeder
+from diffusion.trainer import Trainer
 from render.cameras import intrinsics, look_at
 
 

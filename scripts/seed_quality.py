@@ -36,11 +36,11 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
-    from benchmark.diffusion.checkpoint import CheckpointError
-    from benchmark.diffusion.seeder import Seeder
     from datagen.dataset import DatasetError, open_dataset
     from datagen.groundtruth import GroundTruthChecker
     from datagen.transforms import quat_angle
+    from diffusion.checkpoint import CheckpointError
+    from diffusion.seeder import Seeder
 
     try:
         ds = open_dataset(args.dataset)

@@ -31,12 +31,12 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path):
     ]
     for args, message in cases:
         r = CLI.invoke(app, args)
-        assert r.exit_code == 2, (args, r.output)
+        assert r.exit_code == 1, (args, r.output)
         assert message in r.output and len(r.output.strip().splitlines()) == 1, (args, r.output)
 
 
 def test_report_never_overwrites_without_asking(tmp_path):
     (tmp_path / "report.md").write_text("old")
     r = CLI.invoke(app, ["report", str(tmp_path), "--out", str(tmp_path)])
-    assert r.exit_code == 2 and "--overwrite" in r.output
+    assert r.exit_code == 1 and "--overwrite" in r.output
     assert (tmp_path / "report.md").read_text() == "old"

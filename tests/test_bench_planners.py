@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from benchmark.cases import Case
+from benchmark.recording import RunSpec
 from benchmark.results import DB_NAME
-from benchmark.runner import RunSpec, run
+from benchmark.runner import run
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Scene
 from datagen.types import Problem, View

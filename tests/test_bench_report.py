@@ -8,9 +8,9 @@ import pytest
 
 from benchmark.cases import Case
 from benchmark.offline import load_trajectories, score_file
+from benchmark.recording import RunSpec
 from benchmark.report import load_columns, summary, tables, write_report
 from benchmark.results import DB_NAME
-from benchmark.runner import RunSpec
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Scene
 from datagen.types import Problem

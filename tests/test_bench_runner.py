@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from benchmark.cases import Case
+from benchmark.recording import RunSpec
 from benchmark.results import DB_NAME, decode_trajectory
-from benchmark.runner import RunError, RunSpec, choose_views, run
+from benchmark.runner import RunError, choose_views, run
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Scene
 from datagen.types import Problem

@@ -7,7 +7,6 @@ import zarr
 from datagen.dataset import (
     ARRAYS,
     SCHEMA,
-    SPLITS,
     VERSION,
     DatasetError,
     DatasetWriter,
@@ -23,6 +22,7 @@ from datagen.dataset import (
 )
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Cylinder, Scene
+from datagen.splits import SPLITS
 
 
 def make_columns(rng, S=6, per_scene=3, views_per_scene=2, res=16):

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from benchmark.diffusion.kinematics import LinkPointsFK, link_surface_points
-from benchmark.diffusion.loss import FKLoss
-from benchmark.diffusion.normalise import Normalisation
-from benchmark.diffusion.schedule import Schedule
 from datagen.robot import default_robot
+from diffusion.kinematics import LinkPointsFK, link_surface_points
+from diffusion.loss import FKLoss
+from diffusion.normalise import Normalisation
+from diffusion.schedule import Schedule
 
 torch.set_num_threads(1)
 

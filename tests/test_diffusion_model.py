@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from benchmark.diffusion.config import ModelConfig, TrainConfig
-from benchmark.diffusion.kinematics import LinkPointsFK, link_surface_points
-from benchmark.diffusion.model import SeederNet, model_inputs
-from benchmark.diffusion.normalise import PROBLEM_FEATURES, Normalisation, depth_points
 from datagen.robot import default_robot
 from datagen.transforms import make_transform, rotation_about
+from diffusion.config import ModelConfig, TrainConfig
+from diffusion.kinematics import LinkPointsFK, link_surface_points
+from diffusion.model import SeederNet, model_inputs
+from diffusion.normalise import PROBLEM_FEATURES, Normalisation, depth_points
 
 torch.set_num_threads(1)
 TINY = ModelConfig(image_size=16, patch=8, vit_dim=32, vit_layers=1, vit_heads=2, problem_dim=16,

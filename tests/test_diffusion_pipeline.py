@@ -7,12 +7,12 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from benchmark.diffusion.checkpoint import CheckpointError
-from benchmark.diffusion.config import ModelConfig, TrainConfig
 from benchmark.protocol import PlanError, Query, as_plan
 from datagen.dataset import ARRAYS, DatasetWriter, open_dataset, scenes_to_columns
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Scene
+from diffusion.checkpoint import CheckpointError
+from diffusion.config import ModelConfig, TrainConfig
 from pipelines.train import train
 
 torch.set_num_threads(1)
@@ -151,8 +151,8 @@ def test_planners_return_valid_trajectories(trained, mode):
 
 
 def test_goal_inpainting_pins_both_ends_and_plans(trained):
-    from benchmark.diffusion.seeder import Seeder
     from benchmark.planners.diffusion import diffusion
+    from diffusion.seeder import Seeder
 
     store, out, _, _ = trained
     ds = open_dataset(store)

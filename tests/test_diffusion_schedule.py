@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from benchmark.diffusion.schedule import Schedule
+from diffusion.schedule import Schedule
 
 torch.set_num_threads(1)
 

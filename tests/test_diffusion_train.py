@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from benchmark.diffusion.checkpoint import CheckpointError, save_checkpoint
-from benchmark.diffusion.config import ModelConfig, TrainConfig
-from benchmark.diffusion.seeder import Seeder
-from benchmark.diffusion.trainer import Trainer, reverse_problems
 from datagen.robot import default_robot
 from datagen.transforms import make_transform, rotation_about
 from datagen.types import View
+from diffusion.checkpoint import CheckpointError, save_checkpoint
+from diffusion.config import ModelConfig, TrainConfig
+from diffusion.seeder import Seeder
+from diffusion.trainer import Trainer, reverse_problems
 
 torch.set_num_threads(1)
 TINY = ModelConfig(image_size=16, patch=8, vit_dim=32, vit_layers=1, vit_heads=2, problem_dim=32,

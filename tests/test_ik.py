@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from datagen.ik import POS_TOL, ROT_TOL, pose_error, solve_ik, solve_ik_batch
+from datagen.ik import POS_TOL, ROT_TOL, error_twist, solve_ik, solve_ik_batch
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.transforms import make_transform, quat_angle, rotation_about
 
@@ -70,16 +70,16 @@ def test_unreachable_pose_gives_no_solution():
     assert sols.shape == (0, 7)
 
 
-def test_pose_error_hand_computed():
+def test_error_twist_hand_computed():
     T = np.eye(4)[None]
     for angle in (0.3, 3.1):
         target = make_transform(rotation_about("z", angle), np.array([0.1, -0.2, 0.3]))[None]
-        np.testing.assert_allclose(pose_error(T, target)[0], [0.1, -0.2, 0.3, 0, 0, angle], atol=1e-12)
+        np.testing.assert_allclose(error_twist(T, target)[0], [0.1, -0.2, 0.3, 0, 0, angle], atol=1e-12)
     # the error is in the base frame: a rotated current pose
     R = rotation_about("x", np.pi / 2)
     T = make_transform(R)[None]
     target = make_transform(rotation_about("y", 0.2) @ R)[None]
-    np.testing.assert_allclose(pose_error(T, target)[0, 3:], [0, 0.2, 0], atol=1e-12)
+    np.testing.assert_allclose(error_twist(T, target)[0, 3:], [0, 0.2, 0], atol=1e-12)
 
 
 def test_bad_input_raises_clear_errors():

@@ -10,7 +10,6 @@ from typer.testing import CliRunner
 
 from datagen.dataset import (
     SCHEMA,
-    SPLITS,
     VERSION,
     DatasetWriter,
     normalization,
@@ -24,6 +23,7 @@ from datagen.interop.mpinets import read_mpinets, resample
 from datagen.interop.robometrics import read_robometrics
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Scene
+from datagen.splits import SPLITS
 from datagen.transforms import quat_angle
 from datagen.types import T_WAYPOINTS, Problem
 from pipelines.cli import app

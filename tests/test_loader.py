@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from test_dataset import make_columns, write
 
-from datagen.dataset import SPLITS, open_dataset
+from datagen.dataset import open_dataset
 from datagen.loader import ShardLoader, collate
+from datagen.splits import SPLITS
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import zarr
 from typer.testing import CliRunner
 
 from datagen.dataset import ARRAYS, MEASURED
-from pipelines import stages
+from pipelines import batches, encoding, stages
 from pipelines.cli import app
 from pipelines.config import ConfigError, RunConfig, from_dict, load_config, override, stage_fingerprint
 from pipelines.execution import Executor, run_stage
@@ -80,25 +80,25 @@ def test_fingerprints_cover_the_code(tmp_path, monkeypatch):
 def test_batch_file_detects_truncation_and_corruption(tmp_path):
     path = str(tmp_path / "s" / "batch_00000.npz")
     arrays = {"a": np.arange(1000.0), "b": np.array(["x", "yz"])}
-    stages.write_batch(path, arrays, "fp")
-    got = stages.read_batch(path, "fp")
+    batches.write_batch(path, arrays, "fp")
+    got = batches.read_batch(path, "fp")
     assert got.keys() == arrays.keys() and np.array_equal(got["a"], arrays["a"])
     assert os.listdir(tmp_path / "s") == ["batch_00000.npz"]  # no temporary left behind
-    with pytest.raises(stages.BatchInvalid, match="made with other settings"):
-        stages.read_batch(path, "other")
+    with pytest.raises(batches.BatchInvalid, match="made with other settings"):
+        batches.read_batch(path, "other")
     data = open(path, "rb").read()
     with open(path, "wb") as fh:  # one byte flipped inside an array: the zip CRC notices
         fh.write(data.replace(np.float64(500).tobytes(), np.float64(-1).tobytes()))
-    with pytest.raises(stages.BatchInvalid, match="unreadable.*CRC"):
-        stages.read_batch(path, "fp")
+    with pytest.raises(batches.BatchInvalid, match="unreadable.*CRC"):
+        batches.read_batch(path, "fp")
     members = {**arrays, "a": arrays["a"] + 1}  # a well-formed file whose arrays are not the ones hashed
-    np.savez(path, **members, __checksum__=np.array(stages._checksum(arrays)), __fingerprint__=np.array("fp"))
-    with pytest.raises(stages.BatchInvalid, match="checksum mismatch"):
-        stages.read_batch(path, "fp")
+    np.savez(path, **members, __checksum__=np.array(batches._checksum(arrays)), __fingerprint__=np.array("fp"))
+    with pytest.raises(batches.BatchInvalid, match="checksum mismatch"):
+        batches.read_batch(path, "fp")
     with open(path, "wb") as fh:
         fh.write(data[: len(data) // 2])
-    with pytest.raises(stages.BatchInvalid, match="unreadable"):
-        stages.read_batch(path, "fp")
+    with pytest.raises(batches.BatchInvalid, match="unreadable"):
+        batches.read_batch(path, "fp")
 
 
 def test_stage_skips_done_batches_and_recomputes_corrupt_ones(tmp_path, monkeypatch):
@@ -114,7 +114,7 @@ def test_stage_skips_done_batches_and_recomputes_corrupt_ones(tmp_path, monkeypa
         rep = run_stage(ex, cfg, "scenes")
         assert calls == [0, 1, 2] and rep.skipped == 0
         assert run_stage(ex, cfg, "scenes").skipped == 3 and calls == [0, 1, 2]  # a rerun is a no-op
-        with open(stages.batch_path(cfg.work_dir, "scenes", 1), "r+b") as fh:
+        with open(batches.batch_path(cfg.work_dir, "scenes", 1), "r+b") as fh:
             fh.truncate(100)
         rep = run_stage(ex, cfg, "scenes")
         assert calls == [0, 1, 2, 1] and rep.recomputed == ["batch 1: unreadable (BadZipFile: File is not a zip file)"]
@@ -124,9 +124,9 @@ def test_stage_skips_done_batches_and_recomputes_corrupt_ones(tmp_path, monkeypa
 
 def test_seeds_depend_on_stage_and_key_only():
     cfg = RunConfig(seed=4)
-    a = stages.stage_rng(cfg, "solve", 3, 1).random()
-    assert a == stages.stage_rng(override(cfg, workers=1, **{"scenes.batch_size": 7}), "solve", 3, 1).random()
-    assert a != stages.stage_rng(cfg, "solve", 3, 2).random() != stages.stage_rng(cfg, "render", 3, 1).random()
+    a = batches.stage_rng(cfg, "solve", 3, 1).random()
+    assert a == batches.stage_rng(override(cfg, workers=1, **{"scenes.batch_size": 7}), "solve", 3, 1).random()
+    assert a != batches.stage_rng(cfg, "solve", 3, 2).random() != batches.stage_rng(cfg, "render", 3, 1).random()
 
 
 # ----------------------------------------------------------------------------------- CLI errors
@@ -169,14 +169,14 @@ def test_a_solver_crash_costs_one_problem_not_the_batch(tmp_path, monkeypatch):
 
     cfg = from_dict({"work": str(tmp_path), "scenes": {"count": 1}})
     P = 4
-    stages.write_batch(stages.batch_path(cfg.work_dir, "scenes", 0),
-                       {**stages.scenes_to_batch([_box_scene()]), "index": np.array([0], np.int32)},
-                       stages.batch_fingerprint(cfg, "scenes", 0))
+    batches.write_batch(batches.batch_path(cfg.work_dir, "scenes", 0),
+                        {**encoding.scenes_to_batch([_box_scene()]), "index": np.array([0], np.int32)},
+                        batches.batch_fingerprint(cfg, "scenes", 0))
     z = np.zeros((P, 7))
-    stages.write_batch(stages.batch_path(cfg.work_dir, "problems", 0),
-                       {"scene": np.zeros(P, np.int32), "start_q": z, "goal_pose": z, "goal_q": z,
-                        "goal_ik": z[:, None], "n_goal_ik": np.ones(P, np.int32), "origin": np.zeros(P, np.int8)},
-                       stages.batch_fingerprint(cfg, "problems", 0))
+    batches.write_batch(batches.batch_path(cfg.work_dir, "problems", 0),
+                        {"scene": np.zeros(P, np.int32), "start_q": z, "goal_pose": z, "goal_q": z,
+                         "goal_ik": z[:, None], "n_goal_ik": np.ones(P, np.int32), "origin": np.zeros(P, np.int8)},
+                        batches.batch_fingerprint(cfg, "problems", 0))
     monkeypatch.setattr(stages, "_solve_one", stand_in)
     monkeypatch.setattr(stages, "SOLVER_START_METHOD", "fork")  # the child must see the stand-in
     out = stages.solve_stage(cfg, 0)

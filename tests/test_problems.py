@@ -138,7 +138,7 @@ def test_region_pose_sampling_rules():
     rg = hand_to_right_gripper(P.sample_region_poses(table, rng, 4000))
     lift = (rg[:, 2] - (table.center[2] - table.dims[2] / 2)) / table.dims[2]
     assert abs(lift.mean() - 1 / 3) < 0.02  # 1 - sqrt(U): density falling linearly with height
-    R = quat_to_matrix(rg[:, 3:])  # URDF rpy of R = Rz(yaw) Ry(pitch) Rx(roll), FACTS' tabletop rule
+    R = quat_to_matrix(rg[:, 3:])  # URDF rpy of R = Rz(yaw) Ry(pitch) Rx(roll), MπNet's tabletop rule (docs/scenes.md)
     roll = np.arctan2(R[:, 2, 1], R[:, 2, 2]) % (2 * np.pi)
     pitch, yaw = -np.arcsin(R[:, 2, 0]), np.arctan2(R[:, 1, 0], R[:, 0, 0])
     assert roll.min() >= 3 * np.pi / 4 - 1e-9 and roll.max() <= 5 * np.pi / 4 + 1e-9

@@ -121,7 +121,7 @@ def test_limits_match_the_urdf_and_the_datasheet():
     np.testing.assert_array_equal(LIM.lower, lower)
     np.testing.assert_array_equal(LIM.upper, upper)
     np.testing.assert_array_equal(LIM.velocity, vel)
-    # FACTS.md: the Franka datasheet
+    # Franka Emika Panda datasheet / FCI documentation, "robot and interface specifications"
     np.testing.assert_allclose(LIM.lower, [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
     np.testing.assert_allclose(LIM.upper, [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
     np.testing.assert_allclose(LIM.velocity, [2.175] * 4 + [2.61] * 3)

@@ -1,4 +1,4 @@
-"""Scene families: FACTS.md's distributions, determinism, degenerate draws, bad input.
+"""Scene families: MπNet's distributions (docs/scenes.md), determinism, degenerate draws, bad input.
 
 Ranges are checked on parameters recovered from the generated primitives (un-yawing the boards),
 not on the generator's internals. Geometry only (``check_reach=False``): fast.

@@ -14,15 +14,6 @@ from benchmark.protocol import Plan, Query
 from datagen.types import T_WAYPOINTS, Problem
 
 
-def goal_solutions(query: Query, checker, rng: np.random.Generator, n_starts: int = 32,
-                   max_solutions: int = 8) -> np.ndarray:
-    """The planner's own IK of the query's goal pose, valid under its planning checker -> ``(S, 7)``."""
-    from datagen.ik import solve_ik
-
-    return solve_ik(query.robot, query.goal_pose, rng, n_starts=n_starts, max_solutions=max_solutions,
-                    valid=checker.config_valid)
-
-
 class _Classical:
     """Shared shape: perception (timed as the ``perception`` phase), then :meth:`_solve` on the world."""
 
@@ -47,9 +38,10 @@ class _IKFirst(_Classical):
 
     def _solve(self, query, world, rng):
         from datagen.collision import PlanningChecker
+        from datagen.ik import goal_solutions
 
         checker = PlanningChecker(world, query.robot)
-        goals = goal_solutions(query, checker, rng, self.ik_starts, self.ik_solutions)
+        goals = goal_solutions(query.robot, query.goal_pose, checker, rng, self.ik_starts, self.ik_solutions)
         return self._from_goals(query, goals, checker, rng) if len(goals) else None
 
     def _from_goals(self, query, goals, checker, rng) -> tuple[np.ndarray, float] | None:

@@ -25,7 +25,7 @@ class _Diffusion:
 
     def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5,
                  device: str | None = None, threads: int = 1):
-        from benchmark.diffusion.seeder import Seeder
+        from diffusion.seeder import Seeder
 
         self.n_trajs, self.denoise_steps = int(n_trajs), int(denoise_steps)
         if self.n_trajs < 1:
@@ -50,30 +50,23 @@ class _Seeded(_Diffusion):
         self.goal_ik, self.early_stop = bool(goal_ik), bool(early_stop)
 
     def plan(self, query: Query) -> Plan | None:
-        from benchmark.planners.classical import goal_solutions
-        from datagen.expert import ExpertConfig, optimize_and_pick, pick
-        from datagen.optimizer import OptimizerConfig, optimize
+        from datagen.expert import ExpertConfig, refine
+        from datagen.ik import goal_solutions
+        from datagen.optimizer import OptimizerConfig
 
         checker, t_perception = planning_checker(query, self.voxel)
         phases = {"perception": t_perception}
         goal_q = None
         if self.goal_ik:
             t0 = time.perf_counter()
-            goal_q = goal_solutions(query, checker, np.random.default_rng(query.seed))
+            goal_q = goal_solutions(query.robot, query.goal_pose, checker, np.random.default_rng(query.seed))
             phases["ik"] = time.perf_counter() - t0
             if len(goal_q) == 0:
                 return None
         seeds, t_sample = self._samples(query, goal_q)
         t0 = time.perf_counter()
         config = ExpertConfig(optimizer=OptimizerConfig(iterations=self.iters))
-        # the expert's selection: pose tolerance, limits, dense planning-collision check, then its score;
-        # with early_stop, looked for every few iterations as the expert does (iters is then a budget)
-        if self.early_stop:
-            traj, _, _ = optimize_and_pick(seeds, query.start_q, query.goal_pose, checker, query.robot, config,
-                                           accept=None, graph=False)
-        else:
-            res = optimize(seeds, query.start_q, query.goal_pose, checker, config.optimizer, robot=query.robot)
-            traj, _ = pick(res, checker, query.robot, config, accept=None, graph=False)
+        traj = refine(seeds, query.start_q, query.goal_pose, checker, query.robot, config, early_stop=self.early_stop)
         phases.update(encode_sample=t_sample, optimize=time.perf_counter() - t0)
         return None if traj is None else Plan(traj.q, traj.dt, phases)
 

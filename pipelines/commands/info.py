@@ -9,7 +9,8 @@ def dataset_info(ds) -> dict:
     """Counts per family and split, graph-planner share, bytes per problem (pure over the store)."""
     import numpy as np
 
-    from datagen.dataset import SCENE_KINDS, SPLITS
+    from datagen.dataset import SCENE_KINDS
+    from datagen.splits import SPLITS
     from pipelines.execution import store_bytes
 
     cols = ds.scene_columns()
@@ -40,8 +41,9 @@ def register(app: typer.Typer) -> None:
         """
         import json
 
-        from datagen.dataset import SPLITS, open_dataset
-        from pipelines.execution import cli_errors
+        from datagen.dataset import open_dataset
+        from datagen.splits import SPLITS
+        from pipelines.commands import cli_errors
 
         with cli_errors():
             d = dataset_info(open_dataset(path))

@@ -1,10 +1,14 @@
-"""``seeder-data import`` / ``seeder-data export``: MπNet HDF5 and robometrics YAML in and out."""
+"""``seeder-data import`` / ``seeder-data export``: MπNet HDF5, robometrics YAML and MoveIt YAML in and out."""
 
 from __future__ import annotations
 
 import typer
 
+from datagen.splits import SPLIT_OR_ALL, SPLITS
+
 SOLUTIONS_HELP = "MπNet solution dataset: global_solutions | hybrid_solutions"
+IMPORT_SPLIT_HELP = "split of every imported scene: " + " | ".join(SPLITS)
+EXPORT_SPLIT_HELP = " | ".join(SPLIT_OR_ALL)
 
 
 def _import_app() -> typer.Typer:
@@ -15,7 +19,8 @@ def _import_app() -> typer.Typer:
     def run(fmt: str, file: str, out: str, solutions: str, split: str, seed: int, overwrite: bool) -> None:
         import os
 
-        from pipelines.execution import check_writable, cli_errors, make_progress
+        from pipelines.commands import cli_errors
+        from pipelines.execution import check_writable, make_progress
         from pipelines.interop import import_set
 
         with cli_errors():
@@ -33,7 +38,7 @@ def _import_app() -> typer.Typer:
         file: str = typer.Argument(..., help="MπNet HDF5 file"),
         out: str = typer.Option(..., "--out", help="dataset store to write (.zarr)"),
         solutions: str = typer.Option("global_solutions", "--solutions", help=SOLUTIONS_HELP),
-        split: str = typer.Option("test", "--split", help="split of every imported scene: train | val | test"),
+        split: str = typer.Option("test", "--split", help=IMPORT_SPLIT_HELP),
         seed: int = typer.Option(0, "--seed", help="seed of the camera poses"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing store"),
     ):
@@ -48,7 +53,7 @@ def _import_app() -> typer.Typer:
     def robometrics(
         file: str = typer.Argument(..., help="robometrics / cuRobo / VAMP YAML problem sets"),
         out: str = typer.Option(..., "--out", help="dataset store to write (.zarr)"),
-        split: str = typer.Option("test", "--split", help="split of every imported scene: train | val | test"),
+        split: str = typer.Option("test", "--split", help=IMPORT_SPLIT_HELP),
         seed: int = typer.Option(0, "--seed", help="seed of the camera poses (and IK where goal_ik is empty)"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing store"),
     ):
@@ -57,6 +62,22 @@ def _import_app() -> typer.Typer:
         Example: seeder-data import robometrics motion_benchmaker.yaml --out data/mbm.zarr
         """
         run("robometrics", file, out, "global_solutions", split, seed, overwrite)
+
+    @app.command("moveit")
+    def moveit(
+        path: str = typer.Argument(..., help="folder of sceneNNNN.yaml / requestNNNN.yaml pairs, a folder of "
+                                   "such folders, or a .tar.bz2 of them (MotionBenchMaker)"),
+        out: str = typer.Option(..., "--out", help="dataset store to write (.zarr)"),
+        split: str = typer.Option("test", "--split", help=IMPORT_SPLIT_HELP),
+        seed: int = typer.Option(0, "--seed", help="seed of the camera poses"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing store"),
+    ):
+        """MoveIt planning scenes with joint-goal motion plan requests; the set (folder) name is kept as the
+        problem's label, the goal pose is FK of the goal configuration.
+
+        Example: seeder-data import moveit problems.tar.bz2 --out data/mbm.zarr
+        """
+        run("moveit", path, out, "global_solutions", split, seed, overwrite)
 
     return app
 
@@ -67,7 +88,7 @@ def _export_app() -> typer.Typer:
                       no_args_is_help=True)
 
     def run(fmt: str, dataset: str, out: str, split: str, overwrite: bool, **kw) -> None:
-        from pipelines.execution import cli_errors
+        from pipelines.commands import cli_errors
         from pipelines.interop import export_set
 
         with cli_errors():
@@ -79,7 +100,7 @@ def _export_app() -> typer.Typer:
         dataset: str = typer.Argument(..., help="dataset store"),
         out: str = typer.Option(..., "--out", help="HDF5 file to write"),
         solutions: str = typer.Option("global_solutions", "--solutions", help=SOLUTIONS_HELP),
-        split: str = typer.Option("all", "--split", help="train | val | test | all"),
+        split: str = typer.Option("all", "--split", help=EXPORT_SPLIT_HELP),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing file"),
     ):
         """Problems with their trajectories resampled to MπNet's 50 steps; goals in right_gripper.
@@ -93,7 +114,7 @@ def _export_app() -> typer.Typer:
         dataset: str = typer.Argument(..., help="dataset store"),
         out: str = typer.Option(..., "--out", help="YAML file to write"),
         frame: str = typer.Option("right_gripper", "--frame", help="goal frame: right_gripper | panda_hand"),
-        split: str = typer.Option("all", "--split", help="train | val | test | all"),
+        split: str = typer.Option("all", "--split", help=EXPORT_SPLIT_HELP),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing file"),
     ):
         """Problems grouped into sets by label (an imported set's name, else the scene kind).
@@ -101,6 +122,20 @@ def _export_app() -> typer.Typer:
         Example: seeder-data export robometrics data/dataset.zarr --out problems.yaml --frame panda_hand
         """
         run("robometrics", dataset, out, split, overwrite, frame=frame)
+
+    @app.command("moveit")
+    def moveit(
+        dataset: str = typer.Argument(..., help="dataset store"),
+        out: str = typer.Option(..., "--out", help="folder to write"),
+        split: str = typer.Option("all", "--split", help=EXPORT_SPLIT_HELP),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing export folder"),
+    ):
+        """sceneNNNN.yaml + requestNNNN.yaml per problem (joint goal = goal_q), a folder per label of an
+        imported store, else all in the --out folder.
+
+        Example: seeder-data export moveit data/mbm.zarr --out mbm_problems
+        """
+        run("moveit", dataset, out, split, overwrite)
 
     return app
 

@@ -16,9 +16,10 @@ def register(app: typer.Typer) -> None:
 
         Example: seeder-data pack --work data/work --out data/dataset.zarr
         """
+        from pipelines.commands import cli_errors
         from pipelines.config import save_config, work_config
-        from pipelines.execution import check_writable, cli_errors, store_bytes
-        from pipelines.stages import pack as pack_batches
+        from pipelines.execution import check_writable, store_bytes
+        from pipelines.pack import pack as pack_batches
 
         with cli_errors():
             cfg = work_config(work, out=out)

@@ -17,8 +17,9 @@ def register(app: typer.Typer) -> None:
 
         Example: seeder-data problems --work data/work
         """
+        from pipelines.commands import cli_errors
         from pipelines.config import work_config
-        from pipelines.execution import cli_errors, run_stages
+        from pipelines.execution import run_stages
 
         with cli_errors():
             cfg = work_config(work, **{"problems.n": n, "workers": workers, "scheduler": scheduler})

@@ -44,8 +44,9 @@ def register(app: typer.Typer) -> None:
 
         Example: seeder-data run --scenes 32 --workers 2 --seed 0 --out data/dataset.zarr
         """
+        from pipelines.commands import cli_errors
         from pipelines.config import RunConfig, load_config, override
-        from pipelines.execution import check_writable, cli_errors, run_pipeline
+        from pipelines.execution import check_writable, run_pipeline
 
         with cli_errors():
             cfg = load_config(str(config)) if config else RunConfig()

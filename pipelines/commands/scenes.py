@@ -19,7 +19,8 @@ def register(app: typer.Typer) -> None:
 
         Example: seeder-data scenes --count 8 --kinds cubby,tabletop --seed 0 --out data/work
         """
-        from pipelines.execution import check_writable, cli_errors, run_stages
+        from pipelines.commands import cli_errors
+        from pipelines.execution import check_writable, run_stages
 
         with cli_errors():
             from pipelines.config import work_config

@@ -19,7 +19,8 @@ def register(app: typer.Typer) -> None:
         """
         import os
 
-        from pipelines.execution import check_writable, cli_errors
+        from pipelines.commands import cli_errors
+        from pipelines.execution import check_writable
 
         with cli_errors():
             from datagen.dataset import open_dataset
@@ -28,7 +29,7 @@ def register(app: typer.Typer) -> None:
 
             if os.path.isfile(os.path.join(path, "config.yaml")):
                 from pipelines.config import work_config
-                from pipelines.stages import work_problem
+                from pipelines.workfolder import work_problem
 
                 scene, prob, views = work_problem(work_config(path), problem)
             else:

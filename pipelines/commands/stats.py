@@ -18,12 +18,12 @@ def register(app: typer.Typer) -> None:
         import os
 
         from datagen.stats import columns, summarize
-        from pipelines.execution import cli_errors
+        from pipelines.commands import cli_errors
 
         with cli_errors():
             if os.path.isfile(os.path.join(path, "config.yaml")):
                 from pipelines.config import work_config
-                from pipelines.stages import work_contents
+                from pipelines.workfolder import work_contents
 
                 scenes, problems, drops = work_contents(work_config(path))
                 if not scenes:

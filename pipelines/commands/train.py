@@ -21,12 +21,13 @@ def register(app: typer.Typer) -> None:
         """
         import dataclasses
 
-        from pipelines.execution import check_writable, cli_errors
+        from pipelines.commands import cli_errors
+        from pipelines.execution import check_writable
 
         with cli_errors():
             import os
 
-            from benchmark.diffusion.config import TrainConfig
+            from diffusion.config import TrainConfig
             from pipelines.train import train as run
 
             cfg = TrainConfig.from_yaml(config) if config else TrainConfig()

@@ -22,7 +22,7 @@ def register(app: typer.Typer) -> None:
 
         from datagen.dataset import open_dataset
         from pipelines.checks import validate as check_all
-        from pipelines.execution import cli_errors
+        from pipelines.commands import cli_errors
 
         with cli_errors():
             ds = open_dataset(path)

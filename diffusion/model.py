@@ -6,15 +6,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from benchmark.diffusion.config import ModelConfig
-from benchmark.diffusion.encoder import PointViT, ProblemEncoder
-from benchmark.diffusion.normalise import Normalisation, depth_points
-from benchmark.diffusion.unet import UNet1D
+from diffusion.config import ModelConfig
+from diffusion.encoder import PointViT, ProblemEncoder
+from diffusion.normalise import Normalisation, depth_points
+from diffusion.unet import UNet1D
 
 
 class SeederNet(nn.Module):
     """``encode(**inputs) -> cond (B, vit_dim + problem_dim)``; ``forward(x_t (B, 32, 7), t (B,), cond)`` -> the
-    clean-trajectory estimate ``x0_hat (B, 32, 7)`` (normalised joints; see :mod:`benchmark.diffusion.loss`)."""
+    clean-trajectory estimate ``x0_hat (B, 32, 7)`` (normalised joints; see :mod:`diffusion.loss`)."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()

@@ -4,11 +4,11 @@ import time
 
 import numpy as np
 
-from benchmarks import bench, median_time
 from datagen.groundtruth import GroundTruthChecker, place
 from datagen.robot import default_robot
 from datagen.scenes import make_scene
 from datagen.types import T_WAYPOINTS
+from perf import bench, median_time
 
 
 def free_trajectories(gt: GroundTruthChecker, rng: np.random.Generator, k: int, near: float | None = None):

@@ -6,8 +6,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from benchmark.diffusion.config import ModelConfig
-from benchmark.diffusion.normalise import CAMERA_FEATURES, PROBLEM_FEATURES
+from diffusion.config import ModelConfig
+from diffusion.normalise import CAMERA_FEATURES, PROBLEM_FEATURES
 
 
 class PointViT(nn.Module):

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from benchmark.diffusion.checkpoint import CheckpointError, load_checkpoint
-from benchmark.diffusion.config import TrainConfig
-from benchmark.diffusion.model import SeederNet, model_inputs
-from benchmark.diffusion.normalise import Normalisation
-from benchmark.diffusion.schedule import Schedule
 from datagen.robot import Robot, default_robot
 from datagen.types import View
+from diffusion.checkpoint import CheckpointError, load_checkpoint
+from diffusion.config import TrainConfig
+from diffusion.model import SeederNet, model_inputs
+from diffusion.normalise import Normalisation
+from diffusion.schedule import Schedule
 
 
 class Seeder:

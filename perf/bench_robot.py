@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from benchmarks import bench, median_time
 from datagen.robot import default_robot
+from perf import bench, median_time
 
 
 @bench("fk_12x32")

@@ -53,7 +53,7 @@ class TrainConfig:
     warmup: int = 100  # linear learning-rate warm-up steps, then cosine decay to 10 %
     ema_decay: float = 0.995
     alpha: float = 4.0  # loss weight (1 + alpha * graph_planner), paper: 4
-    joint_weight: float = 1.0  # joint-space MSE added to the FK loss (see benchmark/diffusion/loss.py)
+    joint_weight: float = 1.0  # joint-space MSE added to the FK loss (see diffusion/loss.py)
     reverse_p: float = 0.5  # probability of swapping start and goal (paper: half the time)
     points_per_link: int = 8  # surface samples per collision mesh for the FK loss
     shuffle_buffer: int = 1024

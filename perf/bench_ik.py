@@ -4,9 +4,9 @@ import time
 
 import numpy as np
 
-from benchmarks import bench, median_time
 from datagen.ik import solve_ik, solve_ik_batch
 from datagen.robot import default_robot
+from perf import bench, median_time
 
 
 def reachable_poses(n: int, seed: int) -> np.ndarray:

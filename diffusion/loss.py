@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import torch
 
-from benchmark.diffusion.kinematics import LinkPointsFK
-from benchmark.diffusion.normalise import Normalisation
+from diffusion.kinematics import LinkPointsFK
+from diffusion.normalise import Normalisation
 
 
 class FKLoss(torch.nn.Module):

@@ -6,8 +6,8 @@ import tempfile
 
 import numpy as np
 
-from benchmarks import bench, median_time
 from datagen.dataset import SCHEMA, VERSION, DatasetWriter, scene_split
+from perf import bench, median_time
 
 S, PER_SCENE, VIEWS_PER_SCENE, RES = 64, 12, 4, 256
 

@@ -6,13 +6,14 @@ import time
 import numpy as np
 
 from benchmark.cases import Case
-from benchmark.runner import RunSpec, run
+from benchmark.recording import RunSpec
+from benchmark.runner import run
 from benchmark.scoring import score_plan
-from benchmarks import bench
 from datagen.groundtruth import GroundTruthChecker
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.scene import Cuboid, Scene
 from datagen.types import Problem
+from perf import bench
 
 
 class _Replay:
@@ -53,7 +54,7 @@ def bench_overhead():
     a short and a long run with a planner that costs nothing (start-up and warm-up cancel out)."""
     small, large = 5, 65
     cases, goals = _cases(large)
-    spec = RunSpec("benchmarks.bench_harness:replay", {"goals": goals}, observation="mesh", timeout=30.0)
+    spec = RunSpec("perf.bench_harness:replay", {"goals": goals}, observation="mesh", timeout=30.0)
     walls = {}
     for n in (small, large):
         ts = []

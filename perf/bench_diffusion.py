@@ -2,16 +2,16 @@
 
 import numpy as np
 
-from benchmarks import bench, median_time
+from perf import bench, median_time
 
 
 def _setup(batch: int):
     import torch
 
-    from benchmark.diffusion.config import TrainConfig
-    from benchmark.diffusion.trainer import Trainer
     from datagen.robot import NEUTRAL_Q, default_robot
     from datagen.types import View
+    from diffusion.config import TrainConfig
+    from diffusion.trainer import Trainer
     from render.cameras import intrinsics, look_at
 
     torch.set_num_threads(1)
@@ -31,7 +31,7 @@ def _setup(batch: int):
 @bench("diffusion_sample_12x5")
 def diffusion_sample_12x5():
     """Encode one 256² view + 5 DDIM steps for 12 samples (the planner's sampling phase); baseline: 1 sample."""
-    from benchmark.diffusion.seeder import Seeder
+    from diffusion.seeder import Seeder
 
     robot, trainer, view, b = _setup(1)
     seeder = Seeder(trainer.ema, trainer.norm, trainer.schedule, trainer.device, robot)

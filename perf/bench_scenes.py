@@ -9,10 +9,10 @@ import time
 
 import numpy as np
 
-from benchmarks import bench, median_time
 from datagen.problems import make_problems
 from datagen.scene import KINDS
 from datagen.scenes import make_scene
+from perf import bench, median_time
 
 SCENES = 4  # scene indices timed per family (scenes differ a lot in cost)
 TARGET_S = 0.5

@@ -13,13 +13,13 @@ import math
 import numpy as np
 import torch
 
-from benchmark.diffusion.config import TrainConfig
-from benchmark.diffusion.kinematics import LinkPointsFK, link_surface_points
-from benchmark.diffusion.loss import FKLoss
-from benchmark.diffusion.model import SeederNet, model_inputs
-from benchmark.diffusion.normalise import Normalisation
-from benchmark.diffusion.schedule import Schedule
 from datagen.robot import Robot
+from diffusion.config import TrainConfig
+from diffusion.kinematics import LinkPointsFK, link_surface_points
+from diffusion.loss import FKLoss
+from diffusion.model import SeederNet, model_inputs
+from diffusion.normalise import Normalisation
+from diffusion.schedule import Schedule
 
 BATCH_KEYS = ("depth", "K", "T_base_cam", "start_q", "goal_pose", "trajectory", "graph_planner")
 
@@ -123,7 +123,7 @@ class Trainer:
         return total / max(n, 1)
 
     def payload(self, dataset_hash: str, history: dict) -> dict:
-        """Everything a checkpoint holds (see :mod:`benchmark.diffusion.checkpoint`)."""
+        """Everything a checkpoint holds (see :mod:`diffusion.checkpoint`)."""
         return {"train_config": self.cfg.to_dict(), "normalisation": self.norm.to_dict(),
                 "dataset_hash": dataset_hash, "urdf_hash": self.robot.urdf_hash, "state": self.state(),
                 "history": history}

@@ -1,6 +1,6 @@
-"""Performance suite. ``python -m benchmarks [NAME ...]`` prints one JSON object per figure.
+"""Performance suite. ``python -m perf [NAME ...]`` prints one JSON object per figure.
 
-Each ``benchmarks/bench_*.py`` registers functions with :func:`bench`; a function returns a dict
+Each ``perf/bench_*.py`` registers functions with :func:`bench`; a function returns a dict
 with at least ``median_s`` and ``n`` (and ``baseline`` / ``ratio`` where it measures against
 something in the same run). Figures are medians of repeated runs on one core.
 """

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from benchmarks import bench, median_time
+from perf import bench, median_time
 
 N_SCENES = 1  # per family: 4 scenes, ~60 problems
 

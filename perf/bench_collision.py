@@ -5,11 +5,11 @@ import time
 
 import numpy as np
 
-from benchmarks import bench, median_time
 from datagen.collision import PlanningChecker
 from datagen.robot import default_robot
 from datagen.scene import Cuboid, Cylinder, Scene
 from datagen.sdf import BOX
+from perf import bench, median_time
 
 
 def bench_scene(rng: np.random.Generator) -> Scene:

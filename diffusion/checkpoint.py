@@ -10,9 +10,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from importlib import metadata
 
 import torch
+
+from datagen import package_version
 
 FORMAT = "seeder-diffusion-checkpoint"
 FORMAT_VERSION = 1
@@ -20,13 +21,6 @@ FORMAT_VERSION = 1
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, unreadable or does not match what loads it."""
-
-
-def package_version() -> str:
-    try:
-        return metadata.version("seeder")
-    except metadata.PackageNotFoundError:
-        return "0+unknown"
 
 
 def dataset_hash(attrs: dict) -> str:

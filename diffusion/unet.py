@@ -8,7 +8,7 @@ import math
 import torch
 from torch import nn
 
-from benchmark.diffusion.config import ModelConfig
+from diffusion.config import ModelConfig
 
 
 def step_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:

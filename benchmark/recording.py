@@ -1,0 +1,118 @@
+"""What a benchmark run records: the spec naming an experiment, each problem's outcome, and that outcome
+scored against ground truth into a ``runs`` row of the results database.
+
+The runner (:mod:`benchmark.runner`) and the scoring of trajectory files (:mod:`benchmark.offline`)
+record through the same :class:`Recorder`, so a plan is scored the same wherever it was made.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+from benchmark.cases import Case
+from benchmark.protocol import Plan, split_times
+from benchmark.registry import config_name
+from benchmark.results import ResultsDB, encode_trajectory
+from benchmark.scoring import DELTA, DELTA_LOOSE, Thresholds, score_plan
+
+OBSERVATIONS = ("depth", "mesh")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What identifies an experiment: rerunning the same spec resumes it. ``workers`` and ``limit``
+    are how it runs, not what it measures, and are not part of its identity."""
+
+    planner: str
+    planner_args: dict = field(default_factory=dict)
+    observation: str = "depth"
+    views: int = 1
+    timeout: float = 30.0
+    seed: int = 0
+    thresholds: Thresholds = DELTA
+    loose: Thresholds = DELTA_LOOSE
+    dataset: str = ""
+    split: str = "test"
+
+    def __post_init__(self):
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"unknown observation {self.observation!r}: expected one of {', '.join(OBSERVATIONS)}")
+        if self.views < 1:
+            raise ValueError(f"views must be >= 1, got {self.views}")
+        if not self.timeout > 0:
+            raise ValueError(f"timeout must be positive, got {self.timeout}")
+
+    @property
+    def name(self) -> str:
+        return f"{config_name(self.planner, self.planner_args)} [{self.observation}]"
+
+    def setup(self) -> dict:
+        return {**asdict(self), "dataset": os.path.abspath(self.dataset) if self.dataset else ""}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What came back for one query (from a worker, or a file): a plan or a failure code with its detail."""
+
+    plan: Plan | None
+    failure: str
+    detail: str
+    wall: float
+
+
+class Recorder:
+    """Scores outcomes against ground truth and appends their rows to one experiment of ``db``,
+    counting as it goes; keeps the last scene's checker (a scene's problems are consecutive)."""
+
+    def __init__(self, db: ResultsDB, spec: RunSpec, on_result: Callable[[dict], None] | None = None):
+        from datagen.robot import default_robot
+
+        self.db, self.spec, self.on_result = db, spec, on_result
+        self.robot = default_robot()
+        self.planner_id = db.planner_id(config_name(spec.planner, spec.planner_args), spec.planner_args)
+        self.experiment_id = db.experiment_id(spec.name, spec.setup(), spec.timeout, spec.seed)
+        self.done, self.success, self.failures = 0, 0, {}
+        self._checker: tuple[int, object] | None = None
+
+    def checker(self, case: Case):
+        from datagen.groundtruth import GroundTruthChecker
+
+        if self._checker is None or self._checker[0] != case.problem.scene:
+            self._checker = (case.problem.scene, GroundTruthChecker(case.scene, self.robot))
+        return self._checker[1]
+
+    def __call__(self, case: Case, views: list[int], outcome: Outcome, **override) -> dict:
+        """Score and append one problem; ``override`` replaces columns (e.g. times from a file)."""
+        checker = self.checker(case) if outcome.plan is not None else None
+        row = {**score_row(case, views, outcome, checker, self.robot, self.spec), **override}
+        self.db.add_run(self.experiment_id, self.planner_id, row)
+        self.done += 1
+        self.success += bool(row["success"])
+        if row["failure"]:
+            self.failures[row["failure"]] = self.failures.get(row["failure"], 0) + 1
+        if self.on_result:
+            self.on_result(row)
+        return row
+
+
+def score_row(case: Case, views: list[int], outcome: Outcome, checker, robot, spec: RunSpec) -> dict:
+    """The ``runs`` row of one problem: the planner's outcome scored against ground truth (``checker``, a
+    ``GroundTruthChecker`` of the case's scene, is needed only when the outcome has a plan)."""
+    row = {"problem": case.index, "scene_kind": case.kind, "graph_planner": bool(case.graph_planner),
+           "views": json.dumps(views), "failure": outcome.failure, "failure_detail": outcome.detail,
+           "solved": outcome.plan is not None, "success": False, "success_loose": False, "collision": False}
+    plan = outcome.plan
+    row["time"], row["total_time"] = split_times(outcome.wall, plan.phase_times if plan else {})
+    if plan is None:
+        return row
+    s = score_plan(checker, robot, plan.waypoints, plan.dt, case.problem.goal_pose, spec.thresholds, spec.loose)
+    row.update(success=s.success, success_loose=s.success_loose, collision=s.collision, failure=s.failure,
+               collision_waypoint=s.waypoint, penetration=s.penetration,
+               translation_error_mm=s.translation_error_mm, orientation_error_deg=s.orientation_error_deg,
+               max_jerk=s.max_jerk, motion_time=s.motion_time, optimal_time=s.optimal_time,
+               phase_times=json.dumps(plan.phase_times), trajectory=encode_trajectory(plan.waypoints),
+               n_waypoints=len(plan.waypoints), dt=plan.dt)
+    return row
