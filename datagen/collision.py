@@ -1,4 +1,5 @@
-"""The planning collision checker: robot spheres against a world SDF, fast and differentiable.
+"""The planning collision checker: robot spheres against a world SDF, fast and differentiable, with a
+precise tier for validity near contact.
 
 Against a :class:`~datagen.scene.Scene` everything runs in one fused numba kernel per batch
 (forward kinematics, a per-link broad phase that skips far primitives, the analytic SDF, the
@@ -12,13 +13,22 @@ self-collision sphere pairs; ``h`` is a quadratic-then-linear hinge (C¹): ``p²
 ``p - η/2`` beyond, with ``η`` the activation distance. A trajectory's cost sums its waypoints and,
 when swept, the joint-space midpoints between consecutive waypoints (so a sphere cannot jump
 through a thin obstacle between two waypoints unnoticed as easily).
+
+The spheres cover the links, so they never call a colliding configuration free, but they bulge
+1–2.5 cm out of them. Validity (``config_free`` / ``config_valid`` / ``path_valid``) therefore has two
+tiers against a Scene: what the spheres call clear is clear; what they flag is decided by the links'
+convex hulls against the exact primitives (:class:`~datagen.hullcheck.HullChecker`). The cost stays
+on the spheres.
 """
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 
+from datagen.hullcheck import TOLERANCE, HullChecker
 from datagen.robot import Robot, check_q, default_robot
 from datagen.scene import Scene
 from datagen.sdf import Primitives, WorldSDF, check_points, primitive_point_sdf
@@ -28,13 +38,15 @@ DOF = 7
 
 
 class PlanningChecker:
-    """Sphere-model collision checks and costs in one world.
+    """Sphere-model collision checks and costs in one world, with the precise validity tier.
 
     ``world``: a :class:`Scene` (analytic, fused path) or any :class:`WorldSDF`; ``robot`` and
-    ``spheres`` default to the shared Panda and its fitted model.
+    ``spheres`` default to the shared Panda and its fitted model; ``precise=False`` leaves validity to
+    the spheres alone (a WorldSDF has no precise tier).
     """
 
-    def __init__(self, world: Scene | WorldSDF, robot: Robot | None = None, spheres: SphereModel | None = None):
+    def __init__(self, world: Scene | WorldSDF, robot: Robot | None = None, spheres: SphereModel | None = None,
+                 precise: bool = True):
         self.robot = robot or default_robot()
         self.spheres = spheres or load_spheres(self.robot)
         if isinstance(world, Scene):
@@ -43,6 +55,7 @@ class PlanningChecker:
             self.world, self.primitives = world, None
         else:
             raise TypeError(f"expected a Scene or an object with .sdf(points), got {type(world).__name__}")
+        self._has_precise = bool(precise) and self.primitives is not None
         self._chain = _chain_arrays(self.robot, self.spheres)
         self._empty_ext = (np.zeros((0, 0)), np.zeros((0, 0, 3)))
         # spheres on the fixed base touch the mount (MπNet's tabletop plate): world checks skip them
@@ -59,16 +72,69 @@ class PlanningChecker:
         ``inf`` when there is nothing to collide with."""
         return self._clearance(check_q(q, batch=True), -np.inf)
 
+    def config_free(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """``q (N, 7)`` -> ``(N,)`` bool: every clearance ``> margin`` [m] (joint limits not checked).
+
+        The spheres decide where they are clear (they cover the links); configurations they flag go to
+        the precise tier when there is one, which applies at least its own margin."""
+        q = check_q(q, batch=True)
+        ok = self._clearance(q, float(margin)) > margin
+        near = np.flatnonzero(~ok)
+        if len(near) and self.precise is not None:
+            ok[near] = self.precise.config_free(q[near], max(float(margin), self.precise.margin))
+        return ok
+
     def config_valid(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
-        """``q (N, 7)`` -> ``(N,)`` bool: inside the joint limits and every clearance ``> margin`` [m]."""
+        """``q (N, 7)`` -> ``(N,)`` bool: inside the joint limits and :meth:`config_free`."""
         q = check_q(q, batch=True)
         ok = self.robot.limits.within(q)
-        ok[ok] = self._clearance(q[ok], float(margin)) > margin
+        ok[ok] = self.config_free(q[ok], margin)
         return ok
+
+    def path_valid(self, q: np.ndarray, max_depth: int = 6) -> bool:
+        """Is the polyline through ``q (K, 7)`` valid, its segments taken as straight joint-space lines?
+
+        Waypoints must pass :meth:`config_valid`. A segment with both ends clear for the spheres is
+        valid (their bulge covers the motion between checks, as for the sphere model alone). A segment
+        with an end decided by the precise tier must be certified: no link point moves farther than
+        ``δ = max_l (|Δq| @ lever)[l]`` along it, so it is free when the two ends' world distances sum
+        to more than ``δ`` and their self distances to more than ``2δ``; otherwise it is halved, at
+        most ``max_depth`` times."""
+        q = check_q(q, batch=True)
+        ok = self.config_valid(q)
+        if not ok.all():
+            return False
+        if self.precise is None or len(q) < 2:
+            return True
+        flagged = ~(self._clearance(q, 0.0) > 0)
+        seg = np.flatnonzero(flagged[:-1] | flagged[1:])
+        return all(self._certified(q[i], q[i + 1], max_depth) for i in seg)
+
+    def _certified(self, a: np.ndarray, b: np.ndarray, depth: int) -> bool:
+        world, own = (d - TOLERANCE for d in self.precise.distances(np.stack([a, b])))
+        step = float(np.max(np.abs(b - a) @ self._lever))
+        if world.sum() > step and own.sum() > 2 * step:
+            return True
+        mid = 0.5 * (a + b)
+        if depth == 0 or not self.config_valid(mid[None])[0]:
+            return False
+        return self._certified(a, mid, depth - 1) and self._certified(mid, b, depth - 1)
+
+    @functools.cached_property
+    def precise(self) -> HullChecker | None:
+        """The precise tier (link hulls against the primitives), built on first use; None for a WorldSDF
+        or when turned off."""
+        return HullChecker(self.world, self.robot) if self._has_precise else None
+
+    @functools.cached_property
+    def _lever(self) -> np.ndarray:
+        from datagen.groundtruth import robot_geometry
+
+        return robot_geometry(self.robot).lever
 
     def motion_valid(self, q0: np.ndarray, q1: np.ndarray, resolution: float = 0.01) -> bool:
         """Is the joint-space segment ``q0 (7,)`` -> ``q1 (7,)`` valid, checked at steps of at most
-        ``resolution`` [rad] in every joint (both ends included)?"""
+        ``resolution`` [rad] in every joint (both ends included), as :meth:`path_valid` takes them?"""
         q0, q1 = check_q(q0), check_q(q1)
         if q0.shape != (DOF,) or q1.shape != (DOF,):
             raise ValueError(f"expected two configurations of shape (7,), got {q0.shape} and {q1.shape}")
@@ -76,7 +142,7 @@ class PlanningChecker:
             raise ValueError(f"resolution must be positive, got {resolution}")
         n = max(1, int(np.ceil(np.max(np.abs(q1 - q0)) / resolution)))
         s = np.linspace(0.0, 1.0, n + 1)[:, None]
-        return bool(np.all(self.config_valid(q0 + s * (q1 - q0))))
+        return self.path_valid(q0 + s * (q1 - q0))
 
     # ------------------------------------------------------------------ trajectories
     def trajectory_cost(self, Q: np.ndarray, activation: float = 0.02, swept: bool = True,

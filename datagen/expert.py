@@ -218,7 +218,7 @@ def _pick(res: OptimizeResult, checker: PlanningChecker, robot: Robot, config: E
                                  config.position_tol, rot_tol))]
     rejected = Counter()
     for i in order:
-        if not checker.config_valid(densify(res.q[i], config.check_step)).all():
+        if not checker.path_valid(densify(res.q[i], config.check_step)):
             rejected["planning collision"] += 1
             continue
         traj = Trajectory(q=res.q[i].copy(), dt=float(res.dt[i]), graph_planner=graph)

@@ -310,7 +310,7 @@ class GroundTruthChecker:
                                                  -1).reshape(-1, 3)]).reshape(-1, 3)
 
     # ------------------------------------------------------------------ configurations
-    def config_collision_free(self, q: np.ndarray) -> np.ndarray:
+    def config_free(self, q: np.ndarray) -> np.ndarray:
         """``q (N, 7)`` -> ``(N,)`` bool: no link touches an obstacle or a checked link. Limits not checked."""
         q = check_q(q, batch=True)
         return self._first_contacts(q) < 0

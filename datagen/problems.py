@@ -126,7 +126,7 @@ class ProblemChecks:
         """``(N, 7)`` -> ``(N,)``: collision-free for the planning spheres and for the exact meshes."""
         ok = self.planning.config_valid(q)
         if ok.any():
-            ok[ok] = self.truth.config_collision_free(q[ok])
+            ok[ok] = self.truth.config_free(q[ok])
         return ok
 
     def gripper_free(self, poses: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Analytic signed distance to a scene's cuboids and cylinders, and the ``WorldSDF`` protocol.
+"""Analytic signed distance to a scene's cuboids and cylinders, and the ``WorldSDF`` and ``Checker`` protocols.
 
 Distances are exact (Euclidean) outside every primitive; inside, each primitive gives the exact
 depth to its own surface, and the scene's value is the minimum over primitives (the union). The
@@ -8,13 +8,16 @@ point kernels are numba functions so the planning checker's fused kernel calls t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numba
 import numpy as np
 
 from datagen.scene import Scene
 from datagen.transforms import quat_to_matrix
+
+if TYPE_CHECKING:
+    from datagen.robot import Robot
 
 BOX, CYLINDER = 0, 1
 
@@ -25,6 +28,18 @@ class WorldSDF(Protocol):
     metres, negative inside, ``grad`` the unit gradient of ``d``. An ESDF from depth is one."""
 
     def sdf(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@runtime_checkable
+class Checker(Protocol):
+    """A collision model of one world: ``config_free(q (N, 7)) -> (N,)`` bool, True where no checked
+    pair of bodies (link–obstacle, link–link) touches; joint limits are not its business. The planning
+    checker (spheres, then its precise tier), the precise tier alone (:class:`~datagen.hullcheck.HullChecker`,
+    pybullet) and the ground truth (:class:`~datagen.groundtruth.GroundTruthChecker`, FCL) are each one."""
+
+    robot: Robot
+
+    def config_free(self, q: np.ndarray) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)

@@ -84,12 +84,12 @@ def gt_check_trajectory():
             "ratio": med_base / med}
 
 
-@bench("gt_config_collision_free_1000")
-def gt_config_collision_free_1000():
+@bench("gt_config_free_1000")
+def gt_config_free_1000():
     """1000 random configurations in a cubby scene (world + self collision)."""
     gt = GroundTruthChecker(make_scene("cubby", 0, 0, check_reach=False))
     lim = default_robot().limits
     q = np.random.default_rng(8).uniform(lim.lower, lim.upper, (1000, 7))
-    med, _ = median_time(lambda: gt.config_collision_free(q), n=9)
-    cpu, _ = median_time(lambda: gt.config_collision_free(q), n=9, clock=time.process_time)
+    med, _ = median_time(lambda: gt.config_free(q), n=9)
+    cpu, _ = median_time(lambda: gt.config_free(q), n=9, clock=time.process_time)
     return {"median_s": med, "n": 9, "configs": 1000, "per_config_s": med / 1000, "cpu_median_s": cpu}

@@ -107,7 +107,7 @@ def fill_goal_ik(data: ImportedSet, seed: int, robot=None) -> ImportedSet:
             continue
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_IK_KEY, j)))
         ik = solve_ik(robot, p.goal_pose, rng, valid=GroundTruthChecker(data.scenes[p.scene], robot)
-                      .config_collision_free)
+                      .config_free)
         if not len(ik):
             ik = solve_ik(robot, p.goal_pose, rng)
         if not len(ik):
@@ -130,7 +130,7 @@ def end_collisions(data: ImportedSet, robot=None) -> np.ndarray:
         mine = np.flatnonzero(scene_of == s)
         q = np.stack([[data.problems[j].start_q, data.problems[j].goal_q] for j in mine])  # (n, 2, 7)
         checker = GroundTruthChecker(data.scenes[s], robot)
-        collides[mine] = ~checker.config_collision_free(q.reshape(-1, 7)).reshape(-1, 2)
+        collides[mine] = ~checker.config_free(q.reshape(-1, 7)).reshape(-1, 2)
     return collides
 
 

@@ -110,7 +110,7 @@ def scene():
 
 @pytest.fixture(scope="module")
 def checker(scene):
-    return PlanningChecker(scene)
+    return PlanningChecker(scene, precise=False)  # the sphere tier itself
 
 
 def test_kernel_fk_matches_robot_fk(checker):
@@ -231,9 +231,9 @@ def test_bad_input_messages(checker):
 
 
 # ---------------------------------------------------------------------- conservativeness
-def test_spheres_are_conservative_against_the_mesh_ground_truth():
-    """20 000 random configurations in 100 random box/cylinder scenes: every collision the FCL mesh
-    checker sees (world or self) is seen by the spheres; the false-positive rate stays bounded."""
+def _against_ground_truth(precise: bool) -> tuple[int, int, int, int]:
+    """``(missed, false, free, colliding)`` over 20 000 random configurations in 100 random box/cylinder
+    scenes, the FCL mesh checker as truth (world and self)."""
     from datagen.groundtruth import GroundTruthChecker
 
     robot = default_robot()
@@ -243,15 +243,30 @@ def test_spheres_are_conservative_against_the_mesh_ground_truth():
     for _ in range(100):
         scene = _random_scene(rng)
         q = rng.uniform(robot.limits.lower, robot.limits.upper, (200, 7))
-        truth = GroundTruthChecker(scene, robot).config_collision_free(q)
-        mine = PlanningChecker(scene, robot, spheres).config_valid(q)
+        truth = GroundTruthChecker(scene, robot).config_free(q)
+        mine = PlanningChecker(scene, robot, spheres, precise=precise).config_valid(q)
         missed += int(np.sum(mine & ~truth))
         false += int(np.sum(~mine & truth))
         free += int(truth.sum())
         colliding += int((~truth).sum())
+    return missed, false, free, colliding
+
+
+def test_spheres_are_conservative_against_the_mesh_ground_truth():
+    """Every collision the FCL mesh checker sees is seen by the spheres; the false-positive rate stays bounded."""
+    missed, false, free, colliding = _against_ground_truth(precise=False)
     assert colliding > 5000  # the scenes do collide
     assert missed == 0
     assert false / free < 0.25  # measured 16.6 % here (8.5 points of it self-collision), see docs/collision.md
+
+
+def test_two_tier_validity_is_right_against_the_mesh_ground_truth():
+    """With the precise tier the spheres' false positives go (only the 0.5 mm margin is left) and
+    nothing colliding is called free."""
+    missed, false, free, colliding = _against_ground_truth(precise=True)
+    assert colliding > 5000
+    assert missed == 0
+    assert false / free < 0.01
 
 
 def test_fixed_base_may_rest_on_its_mount_in_both_paths():

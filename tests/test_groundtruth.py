@@ -103,7 +103,7 @@ def test_agrees_with_pybullet_on_5000_configurations(bullet):
         gt = GroundTruthChecker(scene)
         bullet.set_scene(scene)
         q = rng.uniform(LIM.lower, LIM.upper, (500, 7))
-        mine = gt.config_collision_free(q)
+        mine = gt.config_free(q)
         for qi, free in zip(q, mine):
             if bullet.collision_free(qi, pairs) != free:
                 disagreements.append(gt.signed_distance(qi))
@@ -129,7 +129,7 @@ def test_broad_phase_misses_nothing_that_brute_force_fcl_sees():
         tests = [(objs[s], b) for s in geom.world_slots for b in gt.obstacles]
         tests += [(objs[a], objs[b]) for a, b in gt.pairs]
         brute[n] = not any(fcl.collide(a, b, req, fcl.CollisionResult()) for a, b in tests)
-    np.testing.assert_array_equal(gt.config_collision_free(q), brute)
+    np.testing.assert_array_equal(gt.config_free(q), brute)
     # and the signed distance agrees in sign with the verdict
     d = np.array([gt.signed_distance(qi) for qi in q[:60]])
     np.testing.assert_array_equal(d > 0, brute[:60])
@@ -138,27 +138,27 @@ def test_broad_phase_misses_nothing_that_brute_force_fcl_sees():
 def test_the_fixed_base_may_touch_the_mount_but_moving_links_may_not():
     # MπNet's tabletop plate: top face at z = 0 under the base (link0's mesh reaches 3e-5 m below it)
     plate = Cuboid(np.array([0.0, 0.0, -0.01]), np.array([0.3, 0.3, 0.02]))
-    assert GroundTruthChecker(Scene.from_primitives("plate", [plate])).config_collision_free(NEUTRAL_Q[None])[0]
+    assert GroundTruthChecker(Scene.from_primitives("plate", [plate])).config_free(NEUTRAL_Q[None])[0]
     # a block through the base column at link1's height is still a collision
     block = Cuboid(np.array([0.0, 0.0, 0.3]), np.array([0.3, 0.3, 0.05]))
     gt = GroundTruthChecker(Scene.from_primitives("block", [block]))
-    assert not gt.config_collision_free(NEUTRAL_Q[None])[0]
+    assert not gt.config_free(NEUTRAL_Q[None])[0]
     assert all(a != "panda_link0" for a, _ in gt.contacts(NEUTRAL_Q)[0])
 
 
 def test_hand_built_cases():
     hand = ROBOT.ee_matrix(NEUTRAL_Q)[:3, 3]
     far = Scene.from_primitives("far", [Cuboid(np.array([-2.0, 0, 0]), np.array([0.1, 0.1, 0.1]))])
-    assert GroundTruthChecker(far).config_collision_free(NEUTRAL_Q[None]).tolist() == [True]
+    assert GroundTruthChecker(far).config_free(NEUTRAL_Q[None]).tolist() == [True]
     # a 1 cm cube deep inside the hand: a solid check sees it, a surface (BVH) test would not
     inside = Scene.from_primitives("inside", [Cuboid(hand + ROBOT.ee_matrix(NEUTRAL_Q)[:3, 2] * 0.02,
                                                      np.array([0.01, 0.01, 0.01]))])
     gt = GroundTruthChecker(inside)
-    assert gt.config_collision_free(NEUTRAL_Q[None]).tolist() == [False]
+    assert gt.config_free(NEUTRAL_Q[None]).tolist() == [False]
     bodies, depth = gt.contacts(NEUTRAL_Q)
     assert ("panda_hand", "cuboid 0") in bodies and depth > 0.005
     cyl = Scene.from_primitives("cyl", cylinders=[Cylinder(hand, 0.01, 0.01)])
-    assert GroundTruthChecker(cyl).config_collision_free(NEUTRAL_Q[None]).tolist() == [False]
+    assert GroundTruthChecker(cyl).config_free(NEUTRAL_Q[None]).tolist() == [False]
 
 
 def test_lever_arms_bound_the_motion_of_every_mesh_vertex():
@@ -181,7 +181,7 @@ def test_dense_check_finds_a_thin_board_between_free_waypoints():
     qa, qb = q_mid + [-0.6, 0, 0, 0, 0, 0, 0], q_mid + [0.6, 0, 0, 0, 0, 0, 0]
     gt = GroundTruthChecker(board_scene(q_mid))
     traj = np.stack([qa - [0.1, 0, 0, 0, 0, 0, 0], qa, qb])  # waypoints straddle the board
-    assert gt.config_collision_free(traj).all()
+    assert gt.config_free(traj).all()
     res = gt.check_trajectory(traj)
     assert not res.ok and res.reason == "collision"
     assert 1.0 < res.waypoint < 2.0
@@ -205,7 +205,7 @@ def test_self_collision_is_reported_with_link_names():
     rng = np.random.default_rng(5)
     gt = GroundTruthChecker(Scene.from_primitives("empty"))
     q = rng.uniform(LIM.lower, LIM.upper, (400, 7))
-    free = gt.config_collision_free(q)
+    free = gt.config_free(q)
     assert 0 < (~free).sum() < len(q)
     q_bad, q_ok = q[~free][0], q[free][0]
     res = gt.check_trajectory(np.stack([q_ok, q_bad]))
@@ -310,9 +310,9 @@ def test_self_collision_pairs_file_is_what_the_script_makes():
 def test_bad_input_raises_clear_errors(monkeypatch, tmp_path):
     gt = GroundTruthChecker(Scene.from_primitives("empty"))
     with pytest.raises(ValueError, match=r"\(N, 7\)"):
-        gt.config_collision_free(NEUTRAL_Q)
+        gt.config_free(NEUTRAL_Q)
     with pytest.raises(ValueError, match="NaN"):
-        gt.config_collision_free(np.full((2, 7), np.nan))
+        gt.config_free(np.full((2, 7), np.nan))
     with pytest.raises(ValueError, match=r"\(T>=2, 7\)"):
         gt.check_trajectory(np.zeros((32, 6)))
     with pytest.raises(ValueError, match=r"shape \(7,\)"):

@@ -53,7 +53,7 @@ def test_every_kept_problem_is_valid(generated, kind):
         assert p.origin in ORIGINS and p.scene == 3
         assert np.array_equal(p.goal_ik[0], p.goal_q)
         qs = np.concatenate([p.start_q[None], p.goal_ik])
-        assert truth.config_collision_free(qs).all()
+        assert truth.config_free(qs).all()
         assert robot.limits.within(qs).all()
         reached = robot.ee_pose(p.goal_ik)
         assert np.all(np.linalg.norm(reached[:, :3] - p.goal_pose[:3], axis=1) <= 1e-4)
