@@ -54,11 +54,18 @@ class Plan:
 
 
 class PlanError(ValueError):
-    """A planner output the benchmark cannot score; ``reason`` is the failure code."""
+    """A planner output the benchmark cannot score, or a query the planner declines; ``reason`` is the
+    failure code, the message its detail."""
 
     def __init__(self, reason: str, detail: str):
         super().__init__(detail)
         self.reason = reason
+
+
+def no_solution(detail: str) -> PlanError:
+    """What a planner raises when it finds nothing, saying why: recorded as ``no_solution`` with ``detail``
+    (returning None records it with an empty detail)."""
+    return PlanError("no_solution", detail)
 
 
 def as_plan(out) -> Plan | None:

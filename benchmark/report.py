@@ -10,6 +10,7 @@ from __future__ import annotations
 import html
 import json
 import os
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -190,13 +191,22 @@ def tables(cols: list[Column], reference: str = "expert") -> list[tuple[str, lis
     if any(h is not None for h in hard):
         out[-1][2].append(["straight line collides (linear's collision)"] +
                           [cell(c, None if h is None else np.isin(c.runs["problem"], h)) for c, h in zip(cols, hard)])
-    reasons = sorted({f for c in cols for f in c.runs["failure"] if f},
-                     key=lambda f: -sum(int(np.sum(c.runs["failure"] == f)) for c in cols))
+    why = [np.array([failure_reason(f, d) for f, d in zip(c.runs["failure"], c.runs["failure_detail"])], object)
+           for c in cols]
+    reasons = sorted({r for w in why for r in w if r}, key=lambda r: -sum(int(np.sum(w == r)) for w in why))
     out.append(("Failure reasons: problems (share of all)", ["reason"] + header[1:],
-                [[r] + [f"{int(np.sum(c.runs['failure'] == r))} "
-                        f"({100.0 * np.mean(c.runs['failure'] == r) if len(c.runs['failure']) else 0:.1f} %)"
-                        for c in cols] for r in reasons]))
+                [[r] + [f"{int(np.sum(w == r))} ({100.0 * np.mean(w == r) if len(w) else 0:.1f} %)" for w in why]
+                 for r in reasons]))
     return out
+
+
+def failure_reason(failure: str, detail: str) -> str:
+    """The row of the failure table a run falls in: its code, and for ``no_solution`` the kind of reason
+    the planner gave (its detail before the first parenthesis or semicolon, numbers as N)."""
+    if failure != "no_solution" or not detail:
+        return failure
+    kind = re.split(r"[(;]", detail, maxsplit=1)[0].strip()
+    return failure + ": " + re.sub(r"[0-9]+(\.[0-9]+)?", "N", kind)
 
 
 def markdown(title_tables, images: list[str], notes: list[str]) -> str:

@@ -91,6 +91,26 @@ class PlanningChecker:
         ok[ok] = self.config_free(q[ok], margin)
         return ok
 
+    def explain(self, q: np.ndarray) -> str:
+        """Why ``q (7,)`` is invalid for the planning model, '' if it is valid: the first joint outside its
+        limits, or the collision (world or self) and its depth as the deciding tier measures it."""
+        q = check_q(q)
+        lim = self.robot.limits
+        bad = np.flatnonzero((q < lim.lower) | (q > lim.upper))
+        if len(bad):
+            j = int(bad[0])
+            return (f"outside the joint limits (joint {j + 1} at {q[j]:.4f} rad, range "
+                    f"[{lim.lower[j]:.4f}, {lim.upper[j]:.4f}])")
+        if self.config_free(q[None])[0]:
+            return ""
+        if self.precise is not None:
+            world, own = (float(d[0]) for d in self.precise.distances(q[None]))
+            which, d = ("world", world) if world <= own else ("self", own)
+            depth = f"penetration {-d * 1000:.1f} mm" if d < 0 else f"clearance {d * 1000:.2f} mm < margin"
+            return f"in collision for the planning model ({which}, link hulls: {depth})"
+        d = self.config_distance(q[None])[0]
+        return f"in collision for the planning model (spheres: clearance {d * 1000:.1f} mm)"
+
     def path_valid(self, q: np.ndarray, max_depth: int = 6) -> bool:
         """Is the polyline through ``q (K, 7)`` valid, its segments taken as straight joint-space lines?
 

@@ -93,10 +93,9 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
         return SolveResult(traj, bool(traj is not None and traj.graph_planner), time.perf_counter() - t0,
                            iterations, reason)
 
-    if not robot.limits.within(start):
-        return done(None, "unsolved: start outside the joint limits")
-    if not checker.config_valid(start[None])[0]:
-        return done(None, "unsolved: start in collision")
+    start_invalid = checker.explain(start)
+    if start_invalid:
+        return done(None, f"unsolved: start {start_invalid}")
     if np.linalg.norm(goal_pose[:3] - _shoulder(robot)) > _reach(robot):
         return done(None, "unsolved: goal out of reach")
     goals = np.asarray(problem.goal_ik, dtype=np.float64).reshape(-1, 7)
@@ -105,7 +104,9 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     if len(goals) < config.n_goals:
         goals = _more_goals(robot, goal_pose, goals, checker, rng, config.n_goals)
     if len(goals) == 0:
-        return done(None, "unsolved: no collision-free IK solution for the goal")
+        from datagen.ik import no_goal_reason
+
+        return done(None, f"unsolved: {no_goal_reason(robot, goal_pose, checker, rng)}")
     why = "no straight-line attempts"
     for attempt in range(config.attempts):
         if attempt > 0:
@@ -132,7 +133,7 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
 
 
 def refine(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, checker: PlanningChecker, robot: Robot,
-           config: ExpertConfig, *, early_stop: bool) -> Trajectory | None:
+           config: ExpertConfig, *, early_stop: bool) -> tuple[Trajectory | None, str]:
     """Refine given seeds as the expert refines its own: optimize, then keep the best that passes the
     expert's checks (pose tolerance, limits, dense planning-collision check, then :func:`score`).
 
@@ -140,14 +141,14 @@ def refine(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, checke
     in the base frame, ``checker`` the planning model of the world. ``early_stop``: look for an acceptable
     seed every ``config.check_every`` iterations and stop at the first (``config.optimizer.iterations`` is
     then a budget); otherwise run them all and pick once. No acceptance test (a planner never sees ground
-    truth); the trajectory is not labelled ``graph_planner``. None if no seed passes.
+    truth); the trajectory is not labelled ``graph_planner``. Returns ``(trajectory, '')``, or
+    ``(None, why no seed passed)``.
     """
     if early_stop:
-        traj, _, _ = _optimize_and_pick(seeds, start_q, goal_pose, checker, robot, config, accept=None, graph=False)
-    else:
-        res = optimize(seeds, start_q, goal_pose, checker, config.optimizer, robot=robot)
-        traj, _ = _pick(res, checker, robot, config, accept=None, graph=False)
-    return traj
+        traj, why, _ = _optimize_and_pick(seeds, start_q, goal_pose, checker, robot, config, accept=None, graph=False)
+        return traj, why
+    res = optimize(seeds, start_q, goal_pose, checker, config.optimizer, robot=robot)
+    return _pick(res, checker, robot, config, accept=None, graph=False)
 
 
 def approach_seeds(robot: Robot, start: np.ndarray, goals: np.ndarray, distance: float) -> np.ndarray:

@@ -62,6 +62,16 @@ def goal_solutions(robot: Robot, goal_pose: np.ndarray, checker: PlanningChecker
                     valid=checker.config_valid)
 
 
+def no_goal_reason(robot: Robot, goal_pose: np.ndarray, checker: PlanningChecker, rng: np.random.Generator,
+                   n_starts: int = 32) -> str:
+    """Why :func:`goal_solutions` found nothing for ``goal_pose (7,)``: how many IK solutions the pose has
+    (from ``n_starts`` fresh starts) and why the planning model rejects the first of them."""
+    found = solve_ik(robot, goal_pose, rng, n_starts=n_starts)
+    if len(found) == 0:
+        return f"no IK solution for the goal pose ({n_starts} starts)"
+    return f"no valid goal IK ({len(found)} solutions, 0 valid; the first is {checker.explain(found[0])})"
+
+
 def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_starts: int = 32,
                    max_solutions: int = 8, valid: Callable[[np.ndarray], np.ndarray] | None = None,
                    seeds: np.ndarray | None = None, pos_tol: float = POS_TOL, rot_tol: float = ROT_TOL,

@@ -43,3 +43,29 @@ def test_linear_plans_from_depth_with_perception_timed_apart(tmp_path):
     # the ESDF build is perception: inside total time, outside plan time
     perception = json.loads(phases)["perception"]
     assert perception > 0 and t == pytest.approx(total - perception)
+
+
+@pytest.mark.parametrize("planner, detail", [
+    ("expert", r"start in collision for the planning model \(world, link hulls: penetration [0-9.]+ mm\)"),
+    ("bitstar", r"start in collision for the planning model \(world, link hulls: penetration [0-9.]+ mm\)"),
+    ("linear", r"no valid goal IK \([0-9]+ solutions, 0 valid; the first is in collision for the planning model .*"),
+])
+def test_failures_say_why(tmp_path, planner, detail):
+    import re
+
+    robot = default_robot()
+    c = case()
+    if planner == "linear":  # the goal inside the table: every IK solution collides
+        pose = robot.ee_pose(c.problem.goal_q).copy()
+        pose[:3] = [0.7, 0.0, 0.12]
+        c = Case(0, Problem(0, NEUTRAL_Q.copy(), pose, c.problem.goal_q, c.problem.goal_ik, "base"), SCENE,
+                 c.views, "tabletop", False)
+    else:  # the start reaches into the table
+        start = np.array([0.0, 0.9, 0.0, -1.2, 0.0, 2.1, 0.7])
+        c = Case(0, Problem(0, start, c.problem.goal_pose, c.problem.goal_q, c.problem.goal_ik, "base"), SCENE,
+                 c.views, "tabletop", False)
+    run(RunSpec(planner, observation="mesh", timeout=60.0), [c], str(tmp_path))
+    conn = sqlite3.connect(os.path.join(tmp_path, DB_NAME))
+    failure, why = conn.execute("SELECT failure, failure_detail FROM runs").fetchone()
+    assert failure == "no_solution"
+    assert re.fullmatch(detail, why), why

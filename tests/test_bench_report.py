@@ -124,3 +124,15 @@ def test_report_tables_plots_and_merged_database(tmp_path):
 def test_report_needs_results(tmp_path):
     with pytest.raises(FileNotFoundError, match="no results.sqlite"):
         write_report([str(tmp_path)], str(tmp_path / "out"))
+
+
+def test_failure_table_groups_no_solution_by_the_planners_reason():
+    from benchmark.report import failure_reason
+
+    a = failure_reason("no_solution", "start in collision for the planning model (world, link hulls: penetration 2.1 mm)")
+    b = failure_reason("no_solution", "start in collision for the planning model (self, link hulls: penetration 9 mm)")
+    assert a == b == "no_solution: start in collision for the planning model"
+    assert failure_reason("no_solution", "rejected planning collision ×3; BIT* found no path in 5 s") == \
+        "no_solution: rejected planning collision ×N"
+    assert failure_reason("no_solution", "") == "no_solution"
+    assert failure_reason("collision", "panda_hand vs cuboid 3") == "collision"

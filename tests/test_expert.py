@@ -1,6 +1,7 @@
 """The expert solver end to end on hand-built scenes: accepted trajectories re-checked independently,
 the graph-planner label, infeasible problems ending as "unsolved: ..." quickly, bad input."""
 
+import re
 import time
 
 import numpy as np
@@ -78,14 +79,16 @@ def test_infeasible_problems_end_unsolved_quickly():
     inside = np.array([0.0, 0.5, 0.0, -1.2, 0.0, 1.8, 0.7])  # the arm reaches into the wall
     t0 = time.perf_counter()
     res = solve(_problem(start=inside), WALL, rng)
-    assert res.trajectory is None and res.reason == "unsolved: start in collision"
+    assert res.trajectory is None
+    assert re.fullmatch(r"unsolved: start in collision for the planning model \(world, link hulls: penetration "
+                        r"[0-9.]+ mm\)", res.reason), res.reason
     far = ROBOT.ee_pose(GOAL).copy()
     far[:3] = [2.0, 0.0, 0.5]
     res = solve(_problem(pose=far), WALL, rng)
     assert res.reason == "unsolved: goal out of reach"
     beyond = START.copy()
     beyond[3] = 0.5
-    assert solve(_problem(start=beyond), WALL, rng).reason == "unsolved: start outside the joint limits"
+    assert solve(_problem(start=beyond), WALL, rng).reason.startswith("unsolved: start outside the joint limits (joint ")
     assert time.perf_counter() - t0 < 2.0
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from benchmark.observation import planning_world
-from benchmark.protocol import Plan, Query
+from benchmark.protocol import Plan, Query, no_solution
 from datagen.types import T_WAYPOINTS, Problem
 
 
@@ -20,12 +20,13 @@ class _Classical:
     def __init__(self, voxel: float | None = None):
         self.voxel = voxel
 
-    def plan(self, query: Query) -> Plan | None:
+    def plan(self, query: Query) -> Plan:
         world, t_perception = planning_world(query, self.voxel)
-        out = self._solve(query, world, np.random.default_rng(query.seed))
-        return None if out is None else Plan(out[0], out[1], {"perception": t_perception})
+        q, dt = self._solve(query, world, np.random.default_rng(query.seed))
+        return Plan(q, dt, {"perception": t_perception})
 
-    def _solve(self, query: Query, world, rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
+    def _solve(self, query: Query, world, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """``(waypoints (T, 7), dt)``; raises :func:`~benchmark.protocol.no_solution` saying why when it finds none."""
         raise NotImplementedError
 
 
@@ -38,13 +39,15 @@ class _IKFirst(_Classical):
 
     def _solve(self, query, world, rng):
         from datagen.collision import PlanningChecker
-        from datagen.ik import goal_solutions
+        from datagen.ik import goal_solutions, no_goal_reason
 
         checker = PlanningChecker(world, query.robot)
         goals = goal_solutions(query.robot, query.goal_pose, checker, rng, self.ik_starts, self.ik_solutions)
-        return self._from_goals(query, goals, checker, rng) if len(goals) else None
+        if len(goals) == 0:
+            raise no_solution(no_goal_reason(query.robot, query.goal_pose, checker, rng, self.ik_starts))
+        return self._from_goals(query, goals, checker, rng)
 
-    def _from_goals(self, query, goals, checker, rng) -> tuple[np.ndarray, float] | None:
+    def _from_goals(self, query, goals, checker, rng) -> tuple[np.ndarray, float]:
         raise NotImplementedError
 
 
@@ -70,8 +73,13 @@ class _BITstar(_IKFirst):
         from datagen.bitstar import plan_bitstar
         from datagen.timing import retime
 
+        start_invalid = checker.explain(query.start_q)
+        if start_invalid:
+            raise no_solution(f"start {start_invalid}")
         path = plan_bitstar(query.start_q, goals, checker, self.time_limit, rng=rng, robot=query.robot)
-        return None if path is None else retime(path, query.robot.limits, n=T_WAYPOINTS)
+        if path is None:
+            raise no_solution(f"BIT* found no path in {self.time_limit:g} s ({len(goals)} goal IK states)")
+        return retime(path, query.robot.limits, n=T_WAYPOINTS)
 
 
 class _Expert(_Classical):
@@ -94,7 +102,9 @@ class _Expert(_Classical):
         problem = Problem(scene=-1, start_q=query.start_q, goal_pose=query.goal_pose, goal_q=np.full(7, np.nan),
                           goal_ik=np.zeros((0, 7)), origin="base")
         result = solve(problem, world, rng, config=self.config, use_graph=self.use_graph, robot=query.robot)
-        return None if result.trajectory is None else (result.trajectory.q, result.trajectory.dt)
+        if result.trajectory is None:
+            raise no_solution(result.reason.removeprefix("unsolved: "))
+        return result.trajectory.q, result.trajectory.dt
 
 
 def linear(**args):

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from benchmark.observation import planning_checker
-from benchmark.protocol import Plan, PlanError, Query
+from benchmark.protocol import Plan, PlanError, Query, no_solution
 
 DEFAULT_CHECKPOINT = "models/diffusion.pt"
 
@@ -49,26 +49,33 @@ class _Seeded(_Diffusion):
         self.iters, self.voxel = int(iters), float(voxel)
         self.goal_ik, self.early_stop = bool(goal_ik), bool(early_stop)
 
-    def plan(self, query: Query) -> Plan | None:
+    def plan(self, query: Query) -> Plan:
         from datagen.expert import ExpertConfig, refine
-        from datagen.ik import goal_solutions
+        from datagen.ik import goal_solutions, no_goal_reason
         from datagen.optimizer import OptimizerConfig
 
         checker, t_perception = planning_checker(query, self.voxel)
         phases = {"perception": t_perception}
+        start_invalid = checker.explain(query.start_q)
+        if start_invalid:
+            raise no_solution(f"start {start_invalid}")
         goal_q = None
         if self.goal_ik:
             t0 = time.perf_counter()
-            goal_q = goal_solutions(query.robot, query.goal_pose, checker, np.random.default_rng(query.seed))
+            rng = np.random.default_rng(query.seed)
+            goal_q = goal_solutions(query.robot, query.goal_pose, checker, rng)
             phases["ik"] = time.perf_counter() - t0
             if len(goal_q) == 0:
-                return None
+                raise no_solution(no_goal_reason(query.robot, query.goal_pose, checker, rng))
         seeds, t_sample = self._samples(query, goal_q)
         t0 = time.perf_counter()
         config = ExpertConfig(optimizer=OptimizerConfig(iterations=self.iters))
-        traj = refine(seeds, query.start_q, query.goal_pose, checker, query.robot, config, early_stop=self.early_stop)
+        traj, why = refine(seeds, query.start_q, query.goal_pose, checker, query.robot, config,
+                           early_stop=self.early_stop)
         phases.update(encode_sample=t_sample, optimize=time.perf_counter() - t0)
-        return None if traj is None else Plan(traj.q, traj.dt, phases)
+        if traj is None:
+            raise no_solution(f"from {len(seeds)} seeds: {why}")
+        return Plan(traj.q, traj.dt, phases)
 
 
 class _SamplesOnly(_Diffusion):
