@@ -269,10 +269,11 @@ def _reach(robot: Robot) -> float:
 
 def _more_goals(robot: Robot, goal_pose: np.ndarray, goals: np.ndarray, checker: PlanningChecker,
                 rng: np.random.Generator, n: int) -> np.ndarray:
-    """``goals (G, 7)`` plus fresh collision-free IK solutions, distinct ones first -> ``(G', 7)``."""
-    from datagen.ik import solve_ik
+    """``goals (G, 7)`` plus fresh collision-free IK solutions, distinct ones first -> ``(G', 7)``; with no
+    goals yet, more rounds of fresh starts until one is found (:func:`~datagen.ik.goal_solutions`)."""
+    from datagen.ik import GOAL_IK_ROUNDS, goal_solutions
 
-    fresh = solve_ik(robot, goal_pose, rng, max_solutions=n, valid=checker.config_valid)
+    fresh = goal_solutions(robot, goal_pose, checker, rng, max_solutions=n, rounds=1 if len(goals) else GOAL_IK_ROUNDS)
     both = np.concatenate([goals, np.asarray(fresh, dtype=np.float64).reshape(-1, 7)])
     # keep configurations that differ by more than 0.05 rad somewhere
     keep: list[np.ndarray] = []

@@ -60,6 +60,10 @@ class HullChecker:
         box = [pb.getAABB(o, physicsClientId=c) for o in obstacles]
         self._obstacle_box = np.array(box, float).reshape(-1, 2, 3)
         self._links = links
+        # a ball around each hull (link frame) for the vectorised broad phase
+        hulls = [np.asarray(self.robot.collision_meshes[int(i)].convex_hull.vertices) for i in self.links]
+        self._ball_c = np.array([0.5 * (v.min(0) + v.max(0)) for v in hulls]).reshape(-1, 3)
+        self._ball_r = np.array([np.linalg.norm(v - m, axis=1).max() for v, m in zip(hulls, self._ball_c)])
 
     def _body(self, shape: int, center=(0.0, 0.0, 0.0), quat_wxyz=(1.0, 0.0, 0.0, 0.0)) -> int:
         w, x, y, z = (float(v) for v in quat_wxyz)
@@ -83,33 +87,61 @@ class HullChecker:
 
     def distances(self, q: np.ndarray, limit: float = REACH) -> tuple[np.ndarray, np.ndarray]:
         """Smallest distance [m] of the world pairs and of the self pairs (negative: penetration), each
-        capped at ``limit``: ``q (N, 7)`` -> ``(N,)``, ``(N,)``.
+        capped at ``limit``: ``q (N, 7)`` -> ``(N,)``, ``(N,)``."""
+        return self._scan(check_q(q, batch=True), float(limit), stop_at=None)
 
-        Pairs whose bounding boxes are farther apart than ``limit`` are skipped; the rest get pybullet's
-        exact closest points (``getClosestPoints``; contact points of ``performCollisionDetection`` miss
-        pairs a few mm apart)."""
-        q = check_q(q, batch=True)
-        pb, c = self._pb, self._client
-        out = np.full((2, len(q)), float(limit))
-        frames = self.robot.fk(q)[:, self.links]
-        quats = matrix_to_quat(frames[..., :3, :3])[..., [1, 2, 3, 0]]
+    def _gaps(self, frames: np.ndarray) -> np.ndarray:
+        """Lower bounds of every checked pair's distance from the links' balls: ``frames (N, L, 4, 4)`` ->
+        ``(N, P)`` [m]."""
+        c = (frames[..., :3, :3] @ self._ball_c[:, :, None])[..., 0] + frames[..., :3, 3]  # (N, L, 3)
         a, b = self._pairs.T
-        for n, (T, xyzw) in enumerate(zip(frames, quats)):
-            for body, pos, quat in zip(self._links, T[:, :3, 3].tolist(), xyzw.tolist()):
-                pb.resetBasePositionAndOrientation(body, pos, quat, physicsClientId=c)
-            boxes = np.concatenate([np.array([pb.getAABB(k, physicsClientId=c) for k in self._links]),
-                                    self._obstacle_box])
-            gap = np.maximum(boxes[a, 0] - boxes[b, 1], boxes[b, 0] - boxes[a, 1]).max(axis=1)
-            for i in np.flatnonzero(gap < limit):
-                pts = pb.getClosestPoints(self._bodies[a[i]], self._bodies[b[i]], distance=float(limit),
-                                          physicsClientId=c)
+        gap = np.empty((len(frames), len(a)))
+        own, world = self._is_self, ~self._is_self
+        gap[:, own] = (np.linalg.norm(c[:, a[own]] - c[:, b[own]], axis=-1)
+                       - self._ball_r[a[own]] - self._ball_r[b[own]])
+        box = self._obstacle_box[b[world] - len(self._links)]  # (Pw, 2, 3)
+        ca = c[:, a[world]]
+        outside = np.maximum(0.0, np.maximum(box[:, 0] - ca, ca - box[:, 1]))
+        gap[:, world] = np.linalg.norm(outside, axis=-1) - self._ball_r[a[world]]
+        return gap
+
+    def _scan(self, q: np.ndarray, limit: float, stop_at: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`distances`; with ``stop_at``, a configuration's scan ends at its first pair that close
+        (enough to decide :meth:`config_free`; the other kind's value may then be too high).
+
+        Pairs whose bounding balls are farther apart than ``limit`` are skipped; the rest get pybullet's
+        exact closest points, nearest candidates first (``getClosestPoints``: the contact points of
+        ``performCollisionDetection`` miss pairs a few mm apart)."""
+        pb, c, bodies, n_links = self._pb, self._client, self._bodies, len(self._links)
+        out = np.full((2, len(q)), limit)
+        frames = self.robot.fk(q)[:, self.links]
+        gaps = self._gaps(frames)
+        near = gaps < limit
+        todo = np.flatnonzero(near.any(axis=1))
+        # per configuration: candidate pairs nearest first, as Python lists (the loop below is per call)
+        order = np.argsort(np.where(near[todo], gaps[todo], np.inf), axis=1).tolist()
+        count = near[todo].sum(axis=1).tolist()
+        pos = frames[todo][..., :3, 3].tolist()
+        quat = matrix_to_quat(frames[todo][..., :3, :3])[..., [1, 2, 3, 0]].tolist()
+        pairs, kinds = self._pairs.tolist(), self._is_self.astype(int).tolist()
+        for k, n in enumerate(todo.tolist()):
+            placed = set()
+            for i in order[k][: count[k]]:
+                for s in pairs[i]:
+                    if s < n_links and s not in placed:
+                        pb.resetBasePositionAndOrientation(bodies[s], pos[k][s], quat[k][s], physicsClientId=c)
+                        placed.add(s)
+                pts = pb.getClosestPoints(bodies[pairs[i][0]], bodies[pairs[i][1]], distance=limit, physicsClientId=c)
                 d = min((p[8] for p in pts), default=limit)
-                k = int(self._is_self[i])
-                out[k, n] = min(out[k, n], d)
+                if d < out[kinds[i], n]:
+                    out[kinds[i], n] = d
+                if stop_at is not None and d <= stop_at:
+                    break
         return out[0], out[1]
 
     def config_free(self, q: np.ndarray, margin: float | None = None) -> np.ndarray:
         """``q (N, 7)`` -> ``(N,)`` bool: every checked pair farther apart than ``margin`` [m] (default
         ``self.margin``). Joint limits are not checked."""
         margin = self.margin if margin is None else float(margin)
-        return np.minimum(*self.distances(q, limit=2 * margin + 1e-4)) > margin
+        world, own = self._scan(check_q(q, batch=True), 2 * margin + 1e-4, stop_at=margin)
+        return np.minimum(world, own) > margin

@@ -29,6 +29,7 @@ POS_TOL = 1e-4  # m
 ROT_TOL = np.radians(0.05)  # rad
 MAX_STEP = 0.5  # rad: the largest joint change of one iteration, against overshoot far from the goal
 RESTART_AFTER = 20  # iterations
+GOAL_IK_ROUNDS = 4  # rounds of fresh starts before a goal is declared without a valid IK solution
 
 
 def solve_ik(robot: Robot, pose: np.ndarray, rng: np.random.Generator, n_starts: int = 32,
@@ -55,11 +56,17 @@ def solve_ik(robot: Robot, pose: np.ndarray, rng: np.random.Generator, n_starts:
 
 
 def goal_solutions(robot: Robot, goal_pose: np.ndarray, checker: PlanningChecker, rng: np.random.Generator,
-                   n_starts: int = 32, max_solutions: int = 8) -> np.ndarray:
+                   n_starts: int = 32, max_solutions: int = 8, rounds: int = GOAL_IK_ROUNDS) -> np.ndarray:
     """IK solutions of ``goal_pose (7,)`` (xyz [m] + wxyz of ``panda_hand``) that ``checker`` finds
-    collision-free -> ``(S, 7)`` [rad], ``S <= max_solutions``; options as :func:`solve_ik`."""
-    return solve_ik(robot, goal_pose, rng, n_starts=n_starts, max_solutions=max_solutions,
-                    valid=checker.config_valid)
+    collision-free -> ``(S, 7)`` [rad], ``S <= max_solutions``; options as :func:`solve_ik`. While none is
+    found, up to ``rounds`` rounds of ``n_starts`` fresh starts: a hand deep in a drawer or a box has few
+    collision-free solutions among many."""
+    for _ in range(rounds):
+        found = solve_ik(robot, goal_pose, rng, n_starts=n_starts, max_solutions=max_solutions,
+                         valid=checker.config_valid)
+        if len(found):
+            break
+    return found
 
 
 def no_goal_reason(robot: Robot, goal_pose: np.ndarray, checker: PlanningChecker, rng: np.random.Generator,

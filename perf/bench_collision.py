@@ -111,11 +111,16 @@ def cpu_time(fn, n: int) -> float:
 
 @bench("config_valid_1000")
 def config_valid_1000():
+    """Random configurations in a dense scene: two-tier validity (spheres, then link hulls where they flag)
+    against the spheres alone in the same run."""
     robot = default_robot()
     rng = np.random.default_rng(1)
-    checker = PlanningChecker(bench_scene(rng))
+    scene = bench_scene(rng)
+    checker, spheres = PlanningChecker(scene), PlanningChecker(scene, precise=False)
     q = rng.uniform(robot.limits.lower, robot.limits.upper, (1000, 7))
-    med, _ = median_time(lambda: checker.config_valid(q), n=30)
-    return {"median_s": med, "n": 30, "cpu_s": cpu_time(lambda: checker.config_valid(q), 30), "configs": 1000,
-            "configs_per_s": 1000 / med,
-            "valid_fraction": float(checker.config_valid(q).mean())}
+    med, _ = median_time(lambda: checker.config_valid(q), n=10)
+    base, _ = median_time(lambda: spheres.config_valid(q), n=30)
+    return {"median_s": med, "n": 10, "cpu_s": cpu_time(lambda: checker.config_valid(q), 10), "configs": 1000,
+            "configs_per_s": 1000 / med, "valid_fraction": float(checker.config_valid(q).mean()),
+            "spheres_only_s": base, "spheres_valid_fraction": float(spheres.config_valid(q).mean()),
+            "ratio_to_spheres_only": med / base}
