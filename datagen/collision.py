@@ -16,9 +16,10 @@ through a thin obstacle between two waypoints unnoticed as easily).
 
 The spheres cover the links, so they never call a colliding configuration free, but they bulge
 1–2.5 cm out of them. Validity (``config_free`` / ``config_valid`` / ``path_valid``) therefore has two
-tiers against a Scene: what the spheres call clear is clear; what they flag is decided by the links'
-convex hulls against the exact primitives (:class:`~datagen.hullcheck.HullChecker`). The cost stays
-on the spheres.
+tiers: what the spheres call clear is clear; what they flag is decided by the links' convex hulls
+against the exact primitives of a Scene (:class:`~datagen.hullcheck.HullChecker`), or by points on
+those hulls against any other world's SDF (:class:`~datagen.hullcheck.SurfaceChecker`). The cost
+stays on the spheres.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import functools
 import numba
 import numpy as np
 
-from datagen.hullcheck import TOLERANCE, HullChecker
+from datagen.hullcheck import TOLERANCE, HullChecker, SurfaceChecker
 from datagen.robot import Robot, check_q, default_robot
 from datagen.scene import Scene
 from datagen.sdf import Primitives, WorldSDF, check_points, primitive_point_sdf
@@ -42,7 +43,7 @@ class PlanningChecker:
 
     ``world``: a :class:`Scene` (analytic, fused path) or any :class:`WorldSDF`; ``robot`` and
     ``spheres`` default to the shared Panda and its fitted model; ``precise=False`` leaves validity to
-    the spheres alone (a WorldSDF has no precise tier).
+    the spheres alone.
     """
 
     def __init__(self, world: Scene | WorldSDF, robot: Robot | None = None, spheres: SphereModel | None = None,
@@ -55,7 +56,7 @@ class PlanningChecker:
             self.world, self.primitives = world, None
         else:
             raise TypeError(f"expected a Scene or an object with .sdf(points), got {type(world).__name__}")
-        self._has_precise = bool(precise) and self.primitives is not None
+        self._has_precise = bool(precise)
         self._chain = _chain_arrays(self.robot, self.spheres)
         self._empty_ext = (np.zeros((0, 0)), np.zeros((0, 0, 3)))
         # spheres on the fixed base touch the mount (MπNet's tabletop plate): world checks skip them
@@ -107,7 +108,7 @@ class PlanningChecker:
             world, own = (float(d[0]) for d in self.precise.distances(q[None]))
             which, d = ("world", world) if world <= own else ("self", own)
             depth = f"penetration {-d * 1000:.1f} mm" if d < 0 else f"clearance {d * 1000:.2f} mm < margin"
-            return f"in collision for the planning model ({which}, link hulls: {depth})"
+            return f"in collision for the planning model ({which}, {self.precise.name}: {depth})"
         d = self.config_distance(q[None])[0]
         return f"in collision for the planning model (spheres: clearance {d * 1000:.1f} mm)"
 
@@ -141,10 +142,13 @@ class PlanningChecker:
         return self._certified(a, mid, depth - 1) and self._certified(mid, b, depth - 1)
 
     @functools.cached_property
-    def precise(self) -> HullChecker | None:
-        """The precise tier (link hulls against the primitives), built on first use; None for a WorldSDF
-        or when turned off."""
-        return HullChecker(self.world, self.robot) if self._has_precise else None
+    def precise(self) -> HullChecker | SurfaceChecker | None:
+        """The precise tier, built on first use: link hulls against the primitives of a Scene, hull surface
+        points against any other world's SDF; None when turned off."""
+        if not self._has_precise:
+            return None
+        tier = HullChecker if self.primitives is not None else SurfaceChecker
+        return tier(self.world, self.robot)
 
     @functools.cached_property
     def _lever(self) -> np.ndarray:

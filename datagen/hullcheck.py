@@ -1,5 +1,6 @@
 """The precise tier of the planning model: each link's convex hull against the scene's exact primitives
-and the checked self pairs, in pybullet.
+and the checked self pairs, in pybullet; for a world known only as an SDF (an ESDF from depth), points
+on the hulls against that SDF.
 
 The spheres of :mod:`datagen.collision` bulge 1–2.5 cm out of the links, so near contact they call free
 configurations colliding. This checker decides validity there (the planning checker asks it only about
@@ -9,6 +10,9 @@ from the ground truth's FCL, so the benchmark never scores a planner with its ow
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
+
 import numpy as np
 
 from datagen.robot import Robot, check_q, default_robot
@@ -16,6 +20,7 @@ from datagen.scene import Scene
 from datagen.transforms import matrix_to_quat
 
 MARGIN = 5e-4  # m: a configuration closer than this to contact counts as colliding
+SPACING = 0.02  # m: surface points against an SDF, at the ESDF's own resolution (voxel 1.5 cm)
 TOLERANCE = 1e-4  # m: GJK/EPA distances here and FCL's differ by up to 0.04 mm (tests/test_hullcheck.py)
 REACH = 0.02  # m: distances are capped here by default (farther pairs are not looked at)
 
@@ -29,6 +34,7 @@ class HullChecker:
     """
 
     robot: Robot
+    name = "link hulls"
 
     def __init__(self, scene: Scene, robot: Robot | None = None, margin: float = MARGIN):
         import pybullet as pb
@@ -145,3 +151,110 @@ class HullChecker:
         margin = self.margin if margin is None else float(margin)
         world, own = self._scan(check_q(q, batch=True), 2 * margin + 1e-4, stop_at=margin)
         return np.minimum(world, own) > margin
+
+
+class SurfaceChecker:
+    """The precise tier in a world known only through ``sdf`` (:class:`~datagen.sdf.WorldSDF`, e.g. an ESDF):
+    points on every moving link's convex hull, at most ``spacing`` [m] apart, against the world's signed
+    distance, at its own resolution; self pairs as :class:`HullChecker` in an empty scene.
+
+    ``distances`` bounds the world distance from below by the points' smallest value minus ``spacing / 2``
+    (every hull point lies that close to a sample and the SDF is 1-Lipschitz); ``config_free`` takes the
+    samples themselves.
+    """
+
+    robot: Robot
+    name = "hull points against the SDF"
+
+    def __init__(self, world, robot: Robot | None = None, margin: float = MARGIN, spacing: float = SPACING):
+        self.world, self.robot = world, robot or default_robot()
+        self.margin, self.spacing = float(margin), float(spacing)
+        self._self = HullChecker(Scene.from_primitives("empty"), self.robot, margin)
+        self._points = surface_points(self.robot, self.spacing)
+
+    def _world(self, q: np.ndarray, limit: float) -> np.ndarray:
+        """Smallest SDF value [m] over the surface points, capped at ``limit``: ``q (N, 7)`` -> ``(N,)``.
+        Patches whose bounding ball is farther than ``limit`` are not looked into."""
+        sp = self._points
+        frames = self.robot.fk(q)  # (N, F, 4, 4)
+        T = frames[:, sp.patch_frame]
+        centers = (T[..., :3, :3] @ sp.patch_center[:, :, None])[..., 0] + T[..., :3, 3]
+        d, _ = self.world.sdf(centers.reshape(-1, 3))
+        n, p = np.nonzero(np.asarray(d, float).reshape(len(q), -1) - sp.patch_radius < limit)
+        out = np.full(len(q), float(limit))
+        if len(n):
+            size = sp.patch_start[p + 1] - sp.patch_start[p]
+            idx = np.repeat(sp.patch_start[p] - np.cumsum(size) + size, size) + np.arange(size.sum())
+            rows = np.repeat(n, size)
+            T = frames[rows, sp.frame[idx]]
+            pts = (T[:, :3, :3] @ sp.local[idx, :, None])[..., 0] + T[:, :3, 3]
+            d, _ = self.world.sdf(pts)
+            np.minimum.at(out, rows, np.asarray(d, float))
+        return out
+
+    def distances(self, q: np.ndarray, limit: float = REACH) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`HullChecker.distances`: world ``(N,)`` (a lower bound, see the class) and self ``(N,)`` [m]."""
+        q = check_q(q, batch=True)
+        world = np.minimum(self._world(q, limit + 0.5 * self.spacing) - 0.5 * self.spacing, limit)
+        return world, self._self.distances(q, limit)[1]
+
+    def config_free(self, q: np.ndarray, margin: float | None = None) -> np.ndarray:
+        """``q (N, 7)`` -> ``(N,)`` bool: every surface point farther than ``margin`` [m] from the world and
+        the self pairs apart (joint limits not checked)."""
+        q = check_q(q, batch=True)
+        margin = self.margin if margin is None else float(margin)
+        ok = self._world(q, margin + 1e-4) > margin
+        ok[ok] = self._self.config_free(q[ok], margin)
+        return ok
+
+
+@dataclass(frozen=True)
+class SurfacePoints:
+    """Points on the convex hulls of the links a joint moves, grouped in patches for a broad phase.
+
+    ``frame (S,)`` the link frame of each point, ``local (S, 3)`` [m] the point in it, sorted by patch;
+    patch k holds points ``patch_start[k]:patch_start[k + 1]``, all on link ``patch_frame[k]`` within
+    ``patch_radius[k]`` of ``patch_center[k]`` (link frame)."""
+
+    frame: np.ndarray
+    local: np.ndarray
+    patch_frame: np.ndarray
+    patch_center: np.ndarray
+    patch_radius: np.ndarray
+    patch_start: np.ndarray
+
+
+PATCH = 0.05  # m: side of the link-frame cells that group surface points
+
+
+@functools.lru_cache(maxsize=4)
+def surface_points(robot: Robot, spacing: float) -> SurfacePoints:
+    """The :class:`SurfacePoints` of ``robot``: no hull point is farther than ``spacing / 2`` [m] from one."""
+    moving = [int(i) for i in robot.collision_links() if robot.moved_by[i].any()]
+    points = [_grid_points(robot.collision_meshes[i].convex_hull, spacing) for i in moving]
+    frame = np.concatenate([np.full(len(p), i) for i, p in zip(moving, points)])
+    local = np.concatenate(points)
+    cell = np.floor(local / PATCH).astype(np.int64)
+    _, patch = np.unique(np.column_stack([frame, cell]), axis=0, return_inverse=True)
+    patch = patch.reshape(-1)
+    order = np.argsort(patch, kind="stable")
+    frame, local, patch = frame[order], local[order], patch[order]
+    start = np.searchsorted(patch, np.arange(patch.max() + 2))
+    center = np.array([0.5 * (local[a:b].min(0) + local[a:b].max(0)) for a, b in zip(start[:-1], start[1:])])
+    radius = np.array([np.linalg.norm(local[a:b] - c, axis=1).max() for a, b, c in zip(start[:-1], start[1:], center)])
+    return SurfacePoints(frame, local, frame[start[:-1]], center, radius, start)
+
+
+def _grid_points(hull, spacing: float) -> np.ndarray:
+    """A barycentric grid on every face with sub-triangle edges of at most ``e = spacing · √3 / 2`` (a triangle
+    whose edges are at most ``e`` lies within ``e / √3`` of its corners) -> ``(S, 3)``, duplicates merged."""
+    e = 0.5 * np.sqrt(3.0) * spacing
+    tri = np.asarray(hull.vertices, float)[np.asarray(hull.faces)]  # (F, 3, 3)
+    steps = np.maximum(1, np.ceil(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=-1).max(axis=1) / e)).astype(int)
+    out = []
+    for n in np.unique(steps):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        w = np.stack([i[keep], j[keep], n - i[keep] - j[keep]], -1) / n  # (W, 3) barycentric weights
+        out.append(np.einsum("wk,fkd->fwd", w, tri[steps == n]).reshape(-1, 3))
+    return np.unique(np.round(np.concatenate(out), 7), axis=0)

@@ -109,3 +109,55 @@ def test_path_beside_a_post_is_certified():
     path = np.stack([a, away])
     assert GroundTruthChecker(scene).check_trajectory(path).ok
     assert PlanningChecker(scene).path_valid(path)
+
+
+def test_surface_points_cover_every_hull_within_half_the_spacing():
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from datagen.hullcheck import SPACING, surface_points
+
+    robot = default_robot()
+    sp = surface_points(robot, SPACING)
+    for link in np.unique(sp.frame):
+        hull = robot.collision_meshes[int(link)].convex_hull
+        probe, _ = trimesh.sample.sample_surface(hull, 3000, seed=0)
+        gap, _ = cKDTree(sp.local[sp.frame == link]).query(probe)
+        assert gap.max() <= SPACING / 2, robot.names[int(link)]
+    # patches hold their points
+    for k in range(len(sp.patch_radius)):
+        a, b = sp.patch_start[k], sp.patch_start[k + 1]
+        assert np.all(sp.frame[a:b] == sp.patch_frame[k])
+        assert np.linalg.norm(sp.local[a:b] - sp.patch_center[k], axis=1).max() <= sp.patch_radius[k] + 1e-12
+
+
+def test_surface_tier_bounds_the_exact_distance_from_below(clutter):
+    from datagen.hullcheck import SPACING, SurfaceChecker
+    from datagen.sdf import SceneSDF
+
+    rng = np.random.default_rng(1)
+    robot = default_robot()
+    q = np.array([0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.8]) + rng.uniform(-0.4, 0.4, (200, 7))
+    q = q[robot.limits.within(q)]
+    exact, _ = HullChecker(clutter, margin=0.0).distances(q, limit=0.5)
+    bound, _ = SurfaceChecker(SceneSDF(clutter)).distances(q, limit=0.5)
+    free = exact > 0
+    assert free.sum() > 20
+    assert np.all(bound[free] <= exact[free] + TOLERANCE)  # a lower bound where the robot is outside
+    assert np.all(exact[free] - bound[free] <= SPACING + TOLERANCE)  # and a tight one
+    # validity from the samples: nothing penetrating deeper than the sample gap is called free
+    ok = SurfaceChecker(SceneSDF(clutter)).config_free(q)
+    assert not np.any(ok & (exact < -SPACING / 2))
+    assert np.mean(ok[exact > 0.002]) > 0.9
+
+
+def test_depth_worlds_get_the_surface_tier():
+    from datagen.hullcheck import SurfaceChecker
+    from datagen.sdf import SceneSDF
+
+    scene = _board_before_hand(0.006)  # 6 mm: inside the spheres' bulge
+    pc = PlanningChecker(SceneSDF(scene))
+    assert isinstance(pc.precise, SurfaceChecker)
+    assert not PlanningChecker(SceneSDF(scene), precise=False).config_valid(NEUTRAL_Q[None])[0]
+    assert pc.config_valid(NEUTRAL_Q[None])[0]
+    assert not PlanningChecker(SceneSDF(_board_before_hand(-0.005))).config_valid(NEUTRAL_Q[None])[0]
