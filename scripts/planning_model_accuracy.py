@@ -1,7 +1,7 @@
 """How right is the planning model near contact? False positives and misses against the ground truth.
 
-Configurations that matter: the starts and goals of problem stores (imported MπNet / MotionBenchMaker
-sets, or a generated dataset), the same jittered by up to ±0.08 rad per joint, and, for stores with
+Configurations that matter (inside the joint limits): the starts and goals of problem stores (imported
+MπNet / MotionBenchMaker sets, or a generated dataset), the same jittered by up to ±0.08 rad per joint, and, for stores with
 expert trajectories, points along them (densified) that the ground truth puts within 2 cm of contact;
 plus random configurations in an empty world for self-collision. Truth is the ground-truth checker
 (FCL, link hulls against the exact primitives). Each model is the planning checker's
@@ -39,9 +39,13 @@ def truth(gt: GroundTruthChecker, q: np.ndarray) -> np.ndarray:
 
 
 def tally(rows: list, store: str, name: str, world, q: np.ndarray, d: np.ndarray) -> None:
+    """Add a row per model; configurations outside the joint limits are left out (a collision model's
+    business is collisions: ``config_free``)."""
+    within = default_robot().limits.within(q)
+    q, d = q[within], d[within]
     free, deep = d > 0, d <= -MISS
     for model, precise in MODELS.items():
-        valid = PlanningChecker(world, precise=precise).config_valid(q)
+        valid = PlanningChecker(world, precise=precise).config_free(q)
         rows.append({"store": store, "set": name, "model": model, "n": int(len(q)), "free": int(free.sum()),
                      "false_positive": int((free & ~valid).sum()), "penetrating_1mm": int(deep.sum()),
                      "missed": int((deep & valid).sum())})
