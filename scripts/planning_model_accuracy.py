@@ -1,11 +1,11 @@
 """How right is the planning model near contact? False positives and misses against the ground truth.
 
-Configurations that matter (inside the joint limits): the starts and goals of problem stores (imported
-MπNet / MotionBenchMaker sets, or a generated dataset), the same jittered by up to ±0.08 rad per joint, and, for stores with
-expert trajectories, points along them (densified) that the ground truth puts within 2 cm of contact;
-plus random configurations in an empty world for self-collision. Truth is the ground-truth checker
-(FCL, link hulls against the exact primitives). Each model is the planning checker's
-``config_valid``: the spheres alone, and the spheres with the precise tier.
+Configurations that matter (inside the joint limits): the starts and goals of problem stores
+(imported MπNet / MotionBenchMaker sets, or a generated dataset), the same jittered by up to
+±0.08 rad per joint, and, for stores with expert trajectories, points along them (densified) that
+the ground truth puts within 2 cm of contact; plus random configurations in an empty world for
+self-collision. Truth is the ground-truth checker (FCL, link hulls against the exact primitives).
+Each model is the planning checker's ``config_free``: the spheres alone, and the two tiers.
 
     .venv/bin/python scripts/planning_model_accuracy.py STORE.zarr [STORE.zarr ...] [--problems N] [--json F]
 
