@@ -122,24 +122,28 @@ class PlanningChecker:
         to more than ``δ`` and their self distances to more than ``2δ``; otherwise it is halved, at
         most ``max_depth`` times."""
         q = check_q(q, batch=True)
-        ok = self.config_valid(q)
-        if not ok.all():
+        if not self.config_valid(q).all():
             return False
         if self.precise is None or len(q) < 2:
             return True
         flagged = ~(self._clearance(q, 0.0) > 0)
         seg = np.flatnonzero(flagged[:-1] | flagged[1:])
-        return all(self._certified(q[i], q[i + 1], max_depth) for i in seg)
-
-    def _certified(self, a: np.ndarray, b: np.ndarray, depth: int) -> bool:
-        world, own = (d - TOLERANCE for d in self.precise.distances(np.stack([a, b])))
-        step = float(np.max(np.abs(b - a) @ self._lever))
-        if world.sum() > step and own.sum() > 2 * step:
-            return True
-        mid = 0.5 * (a + b)
-        if depth == 0 or not self.config_valid(mid[None])[0]:
-            return False
-        return self._certified(a, mid, depth - 1) and self._certified(mid, b, depth - 1)
+        a, b = q[seg], q[seg + 1]
+        for depth in range(max_depth + 1):  # every open segment of one level in one call
+            if len(a) == 0:
+                return True
+            world, own = (d - TOLERANCE for d in self.precise.distances(np.concatenate([a, b])))
+            n = len(a)
+            step = (np.abs(b - a) @ self._lever).max(axis=1)
+            still = (world[:n] + world[n:] <= step) | (own[:n] + own[n:] <= 2 * step)
+            a, b = a[still], b[still]
+            if len(a) == 0:
+                return True
+            mid = 0.5 * (a + b)
+            if depth == max_depth or not self.config_valid(mid).all():
+                return False
+            a, b = np.concatenate([a, mid]), np.concatenate([mid, b])
+        return False
 
     @functools.cached_property
     def precise(self) -> HullChecker | SurfaceChecker | None:

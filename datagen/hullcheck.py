@@ -19,7 +19,7 @@ from datagen.robot import Robot, check_q, default_robot
 from datagen.scene import Scene
 from datagen.transforms import matrix_to_quat
 
-MARGIN = 5e-4  # m: a configuration closer than this to contact counts as colliding
+MARGIN = 2e-4  # m: a configuration closer than this to contact counts as colliding (twice TOLERANCE)
 SPACING = 0.02  # m: surface points against an SDF, at the ESDF's own resolution (voxel 1.5 cm)
 TOLERANCE = 1e-4  # m: GJK/EPA distances here and FCL's differ by up to 0.04 mm (tests/test_hullcheck.py)
 REACH = 0.02  # m: distances are capped here by default (farther pairs are not looked at)

@@ -261,7 +261,7 @@ def test_spheres_are_conservative_against_the_mesh_ground_truth():
 
 
 def test_two_tier_validity_is_right_against_the_mesh_ground_truth():
-    """With the precise tier the spheres' false positives go (only the 0.5 mm margin is left) and
+    """With the precise tier the spheres' false positives go (only the 0.2 mm margin is left) and
     nothing colliding is called free."""
     missed, false, free, colliding = _against_ground_truth(precise=True)
     assert colliding > 5000
