@@ -29,7 +29,7 @@ import functools
 import numba
 import numpy as np
 
-from datagen.hullcheck import TOLERANCE, HullChecker, SurfaceChecker
+from datagen.hullcheck import REACH, TOLERANCE, HullChecker, SurfaceChecker
 from datagen.robot import Robot, check_q, default_robot
 from datagen.scene import Scene
 from datagen.sdf import Primitives, WorldSDF, check_points, primitive_point_sdf
@@ -132,9 +132,11 @@ class PlanningChecker:
         for depth in range(max_depth + 1):  # every open segment of one level in one call
             if len(a) == 0:
                 return True
-            world, own = (d - TOLERANCE for d in self.precise.distances(np.concatenate([a, b])))
             n = len(a)
             step = (np.abs(b - a) @ self._lever).max(axis=1)
+            # distances beyond 2δ decide nothing more: cap them there (fewer pairs to look at)
+            limit = min(REACH, 2.0 * float(step.max()) + 2 * TOLERANCE)
+            world, own = (d - TOLERANCE for d in self.precise.distances(np.concatenate([a, b]), limit))
             still = (world[:n] + world[n:] <= step) | (own[:n] + own[n:] <= 2 * step)
             a, b = a[still], b[still]
             if len(a) == 0:

@@ -37,9 +37,10 @@ class HullChecker:
     name = "link hulls"
 
     def __init__(self, scene: Scene, robot: Robot | None = None, margin: float = MARGIN):
-        import pybullet as pb
-
         from datagen.groundtruth import self_collision_pairs
+        from datagen.quiet import pybullet
+
+        pb = pybullet()
 
         if not isinstance(scene, Scene):
             raise TypeError(f"expected a datagen.scene.Scene, got {type(scene).__name__}")
@@ -158,9 +159,9 @@ class SurfaceChecker:
     points on every moving link's convex hull, at most ``spacing`` [m] apart, against the world's signed
     distance, at its own resolution; self pairs as :class:`HullChecker` in an empty scene.
 
-    ``distances`` bounds the world distance from below by the points' smallest value minus ``spacing / 2``
-    (every hull point lies that close to a sample and the SDF is 1-Lipschitz); ``config_free`` takes the
-    samples themselves.
+    Distances and validity are the samples' (no hull point is farther than ``spacing / 2`` from one, so the
+    true world distance is at most that much smaller): against a 1.5 cm-voxel ESDF of a partial view, a
+    bound that does not shrink as a path is subdivided would refuse every motion near a surface.
     """
 
     robot: Robot
@@ -193,10 +194,9 @@ class SurfaceChecker:
         return out
 
     def distances(self, q: np.ndarray, limit: float = REACH) -> tuple[np.ndarray, np.ndarray]:
-        """As :meth:`HullChecker.distances`: world ``(N,)`` (a lower bound, see the class) and self ``(N,)`` [m]."""
+        """As :meth:`HullChecker.distances`: world ``(N,)`` (the samples', see the class) and self ``(N,)`` [m]."""
         q = check_q(q, batch=True)
-        world = np.minimum(self._world(q, limit + 0.5 * self.spacing) - 0.5 * self.spacing, limit)
-        return world, self._self.distances(q, limit)[1]
+        return self._world(q, limit), self._self.distances(q, limit)[1]
 
     def config_free(self, q: np.ndarray, margin: float | None = None) -> np.ndarray:
         """``q (N, 7)`` -> ``(N,)`` bool: every surface point farther than ``margin`` [m] from the world and

@@ -131,7 +131,7 @@ def test_surface_points_cover_every_hull_within_half_the_spacing():
         assert np.linalg.norm(sp.local[a:b] - sp.patch_center[k], axis=1).max() <= sp.patch_radius[k] + 1e-12
 
 
-def test_surface_tier_bounds_the_exact_distance_from_below(clutter):
+def test_surface_tier_is_within_the_sample_gap_of_the_exact_distance(clutter):
     from datagen.hullcheck import SPACING, SurfaceChecker
     from datagen.sdf import SceneSDF
 
@@ -143,8 +143,9 @@ def test_surface_tier_bounds_the_exact_distance_from_below(clutter):
     bound, _ = SurfaceChecker(SceneSDF(clutter)).distances(q, limit=0.5)
     free = exact > 0
     assert free.sum() > 20
-    assert np.all(bound[free] <= exact[free] + TOLERANCE)  # a lower bound where the robot is outside
-    assert np.all(exact[free] - bound[free] <= SPACING + TOLERANCE)  # and a tight one
+    # samples lie on the hulls: never closer than the hulls, and at most half the spacing farther
+    assert np.all(bound[free] >= exact[free] - TOLERANCE)
+    assert np.all(bound[free] - exact[free] <= SPACING / 2 + TOLERANCE)
     # validity from the samples: nothing penetrating deeper than the sample gap is called free
     ok = SurfaceChecker(SceneSDF(clutter)).config_free(q)
     assert not np.any(ok & (exact < -SPACING / 2))
