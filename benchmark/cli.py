@@ -6,31 +6,80 @@ import os
 
 import typer
 
-from datagen.cli_errors import fail
+from datagen.cli_errors import fail, version_callback
 from datagen.splits import SPLIT_OR_ALL
 from datagen.threads import one_thread_per_process
 
 app = typer.Typer(
     name="seeder-bench",
-    help="Benchmark motion planners against ground truth.\n\n"
+    help="Benchmark motion planners against ground truth.\n\n\b\n"
          "Example: seeder-bench run --planner optimizer --planner-arg attempts=10 --dataset data/dataset.zarr "
          "--out results/",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # click's plain help: flags shown as flags, docstring line breaks re-flowed
 )
+
+
+@app.callback()
+def _options(version: bool = typer.Option(False, "--version", callback=version_callback, is_eager=True,
+                                          help="print the version and exit")) -> None:
+    pass
 
 
 @app.command()
 def planners() -> None:
-    """List the installed planners, a line each.
+    """List the installed planners, a line each, and under it the planner's arguments with their defaults.
 
+    \b
     Example: seeder-bench planners
     """
-    from benchmark.registry import describe, installed
+    import textwrap
+
+    from benchmark.registry import argument_text, describe, installed
 
     for name, target in installed().items():
         typer.echo(f"{name:16s} {describe(name)}  [{target}]")
+        typer.echo(textwrap.fill(argument_text(name), width=110, initial_indent=" " * 17,
+                                 subsequent_indent=" " * 17, break_on_hyphens=False))
+
+
+def _recorded(out: str, spec) -> list[dict]:
+    """Every row ``out``'s results hold for ``spec`` (its planner configuration in its experiment), from
+    this invocation and earlier ones."""
+    import json
+
+    from benchmark.results import DB_NAME, read_entries
+
+    def key(d: dict) -> str:
+        return json.dumps(d, sort_keys=True, default=str)
+
+    path = os.path.join(out, DB_NAME)
+    return [r for e in (read_entries(path) if os.path.exists(path) else [])
+            if key(e["settings"]) == key(spec.settings()) and key(e["experiment"]["setup"]) == key(spec.setup())
+            for r in e["rows"]]
+
+
+def _tally(rows: list[dict], note: str = "") -> str:
+    """``S/N succeeded<note>; failures: reason n, ...`` over result rows."""
+    fails: dict[str, int] = {}
+    for r in rows:
+        if r["failure"]:
+            fails[r["failure"]] = fails.get(r["failure"], 0) + 1
+    listed = ", ".join(f"{k} {v}" for k, v in sorted(fails.items(), key=lambda kv: -kv[1])) or "none"
+    return f"{sum(bool(r['success']) for r in rows)}/{len(rows)} succeeded{note}; failures: {listed}"
+
+
+def _empty_split(cases, dataset: str, split: str) -> str:
+    """Why a run has nothing to do: the split has no problems, and what each split holds."""
+    from datagen.splits import SPLITS
+
+    ds = cases.dataset
+    sizes = ", ".join(f"{s} {len(ds.problems_in_split(s))}" for s in SPLITS)
+    return (f"the {split} split of {dataset} has no problems (problems per split: {sizes}); scenes are split "
+            f"8/1/1 per block of 10, so a dataset of fewer than 10 scenes may have no val or test scene: make "
+            f"more scenes, or pick --split")
 
 
 def _thresholds(translation_mm: float, orientation_deg: float):
@@ -55,27 +104,38 @@ def run(
     translation_mm: float = typer.Option(5.0, help="success threshold δt [mm]"),
     orientation_deg: float = typer.Option(2.86, help="success threshold δr [deg]"),
     overwrite: bool = typer.Option(False, help="drop this configuration's earlier results instead of resuming"),
+    name: str = typer.Option(None, help="the configuration's name in results and reports (default: the planner "
+                                        "and its arguments, absolute paths cut to file names)"),
 ) -> None:
     """Plan and score every problem of a split; rerunning the same command resumes.
 
+    \b
     Example: seeder-bench run --planner linear --dataset data/dataset.zarr --observation mesh --limit 20 --out results/
     """
     from rich.progress import Progress
 
     from benchmark.cases import DatasetCases
     from benchmark.recording import RunSpec
-    from benchmark.registry import load_factory, parse_args
+    from benchmark.registry import check_args, parse_args
     from benchmark.runner import RunError
     from benchmark.runner import run as run_benchmark
 
     try:
+        for flag, value, ok, want in (("--workers", workers, workers >= 1, ">= 1"), ("--seed", seed, seed >= 0, ">= 0"),
+                                      ("--timeout", timeout, 0 < timeout < float("inf"), "a finite number > 0"),
+                                      ("--limit", limit, limit is None or limit >= 1, ">= 1")):
+            if not ok:
+                raise ValueError(f"{flag} must be {want}, got {value}")
         args = parse_args(planner_arg)
-        load_factory(planner)  # fail here, in one line, rather than in a worker
+        check_args(planner, args)  # fail here, in one line, rather than in a worker
         spec = RunSpec(planner, args, observation=observation, views=views, timeout=timeout, seed=seed,
-                       thresholds=_thresholds(translation_mm, orientation_deg), dataset=dataset, split=split)
+                       thresholds=_thresholds(translation_mm, orientation_deg), dataset=dataset, split=split,
+                       label=name or "")
         cases = DatasetCases(dataset, split)
     except (ValueError, FileNotFoundError, ImportError, OSError) as e:
         fail(str(e))
+    if len(cases) == 0:
+        fail(_empty_split(cases, dataset, split))
     n = len(cases) if limit is None else min(limit, len(cases))
     with Progress(transient=True) as bar:
         task = bar.add_task(spec.name, total=n)
@@ -84,20 +144,21 @@ def run(
                               on_result=lambda row: bar.advance(task))
         except RunError as e:
             fail(str(e))
-    fails = ", ".join(f"{k} {v}" for k, v in sorted(s.failures.items(), key=lambda kv: -kv[1])) or "none"
-    typer.echo(f"{spec.name}: {s.success}/{s.done} succeeded ({s.skipped} already done); failures: {fails}; "
+    chosen = {int(j) for j in cases.indices[:limit]}  # totals over the problems asked for, earlier runs included
+    earlier = f" ({s.skipped} of them from an earlier run)" if s.skipped else ""
+    typer.echo(f"{spec.name}: {_tally([r for r in _recorded(out, spec) if r['problem'] in chosen], earlier)}; "
                f"results in {os.path.join(out, 'results.sqlite')}")
 
 
-def _read_runs(path: str) -> list[tuple[str, list[str], bool]]:
-    """A runs file -> its entries in order, ``(planner, ["key=value", ...], takes the checkpoint)``.
+def _read_runs(path: str) -> list[tuple[str, list[str], bool, str | None]]:
+    """A runs file -> its entries in order, ``(planner, ["key=value", ...], takes the checkpoint, name)``.
 
-    The file is a YAML list of ``{planner: NAME, args: {key: value}, checkpoint: true}``; ``args`` and
-    ``checkpoint`` (default false) are optional. Every entry is checked before any runs: a ValueError
-    names the first bad one."""
+    The file is a YAML list of ``{planner: NAME, args: {key: value}, checkpoint: true, name: LABEL}``;
+    ``args``, ``checkpoint`` (default false) and ``name`` (as `run --name`) are optional. Every entry is
+    checked before any runs: a ValueError names the first bad one."""
     import yaml
 
-    from benchmark.registry import load_factory, parse_args
+    from benchmark.registry import check_args, parse_args
 
     if not os.path.isfile(path):
         raise ValueError(f"no runs file at {path}")
@@ -113,18 +174,19 @@ def _read_runs(path: str) -> list[tuple[str, list[str], bool]]:
     runs = []
     for i, entry in enumerate(doc, 1):
         where = f"{path}: entry {i}"
-        ok = isinstance(entry, dict) and set(entry) <= {"planner", "args", "checkpoint"}
+        ok = isinstance(entry, dict) and set(entry) <= {"planner", "args", "checkpoint", "name"}
         ok = ok and isinstance(entry.get("planner"), str) and isinstance(entry.get("args") or {}, dict)
+        ok = ok and isinstance(entry.get("name", ""), str)
         if not ok or not isinstance(entry.get("checkpoint", False), bool):
             raise ValueError(f"{where}: expected keys planner (a name), args (a mapping), checkpoint (true | false), "
-                             f"got {entry!r}")
+                             f"name (text), got {entry!r}")
         pairs = [f"{k}={v!r}" for k, v in (entry.get("args") or {}).items()]  # repr: `run` parses literals back
         try:
-            parse_args(pairs)
-            load_factory(entry["planner"])
+            args = parse_args(pairs)
+            check_args(entry["planner"], {**args, **({"checkpoint": ""} if entry.get("checkpoint") else {})})
         except (ValueError, OSError, ImportError) as e:
             raise ValueError(f"{where}: {e}") from None
-        runs.append((entry["planner"], pairs, entry.get("checkpoint", False)))
+        runs.append((entry["planner"], pairs, entry.get("checkpoint", False), entry.get("name")))
     return runs
 
 
@@ -142,6 +204,7 @@ def run_all(
 ) -> None:
     """Run each entry of a runs file in order, as `run` runs one; rerunning resumes.
 
+    \b
     Example: seeder-bench run-all --runs runs/paper.yaml --dataset data/dataset.zarr --observation depth
     --out results/depth --checkpoint models/diffusion.pt
     """
@@ -152,16 +215,17 @@ def run_all(
     except ValueError as e:
         fail(str(e))
     run_command = ctx.parent.command.get_command(ctx.parent, "run")
-    for planner, pairs, takes_checkpoint in entries:
+    for planner, pairs, takes_checkpoint, name in entries:
         if takes_checkpoint:
             if not checkpoint or not os.path.isfile(checkpoint):
                 why = f"no checkpoint at {checkpoint}" if checkpoint else "no --checkpoint given"
-                typer.echo(f"skipping {config_name(planner, parse_args(pairs))}: {why}")
+                typer.echo(f"skipping {name or config_name(planner, parse_args(pairs))}: {why}")
                 continue
             pairs = [f"checkpoint={checkpoint!r}", *pairs]
         # the `run` command itself, on the command line the entry stands for (its defaults for the rest)
         argv = ["--planner", planner, *(a for p in pairs for a in ("--planner-arg", p)), "--dataset", dataset,
                 "--out", out, "--observation", observation, "--workers", str(workers)]
+        argv += ["--name", name] if name else []
         with run_command.make_context("run", argv + ([] if limit is None else ["--limit", str(limit)]),
                                       parent=ctx) as sub:
             run_command.invoke(sub)
@@ -180,6 +244,7 @@ def score(
 ) -> None:
     """Score trajectories planned elsewhere, exactly as `run` scores its own.
 
+    \b
     Example: seeder-bench score --trajectories mine.npz --dataset data/dataset.zarr --out results/
     """
     from benchmark.cases import DatasetCases
@@ -188,13 +253,15 @@ def score(
 
     try:
         load_trajectories(trajectories)  # the file's problems before the dataset's
-        spec = RunSpec(name or os.path.splitext(os.path.basename(trajectories))[0],
-                       {"trajectories": os.path.abspath(trajectories)}, observation=observation,
-                       thresholds=_thresholds(translation_mm, orientation_deg), dataset=dataset, split="all")
+        label = name or os.path.splitext(os.path.basename(trajectories))[0]
+        spec = RunSpec(label, {"trajectories": os.path.abspath(trajectories)}, observation=observation,
+                       thresholds=_thresholds(translation_mm, orientation_deg), dataset=dataset, split="all",
+                       label=label)
         added = score_file(trajectories, DatasetCases(dataset, "all"), out, spec)
     except (ValueError, FileNotFoundError, OSError) as e:
         fail(str(e))
-    typer.echo(f"{spec.name}: scored {added} trajectories into {os.path.join(out, 'results.sqlite')}")
+    typer.echo(f"{spec.name}: scored {added} trajectories now; {_tally(_recorded(out, spec))}; "
+               f"results in {os.path.join(out, 'results.sqlite')}")
 
 
 @app.command()
@@ -206,17 +273,22 @@ def report(
 ) -> None:
     """Write the paper's table, plan-time ratios, splits, failure reasons and plots for result folders.
 
+    \b
     Example: seeder-bench report results/depth results/mesh --out report/
     """
-    from benchmark.report import write_report
+    from benchmark.report import load_columns, write_report
 
     if os.path.exists(os.path.join(out, "report.md")) and not overwrite:
         fail(f"{out} already holds a report (use --overwrite)")
     try:
         paths = write_report(folders, out, reference)
+        planners = {c.setup.get("planner"): not c.setup.get("planner_args") for c in load_columns(folders)}
     except (ValueError, FileNotFoundError) as e:
         fail(str(e))
     typer.echo("wrote " + ", ".join(paths))
+    if not planners.get(reference):  # the ratio table compares against the reference's plain configuration
+        typer.echo(f"note: no run of --reference {reference} without planner arguments in {', '.join(folders)}, "
+                   f"so the report has no plan-time ratio table; planners there: {', '.join(sorted(planners))}")
 
 
 def main() -> None:

@@ -49,7 +49,7 @@ def score_file(path: str, cases, out: str, spec: RunSpec) -> int:
     added = 0
     with ResultsDB(out) as db:
         record = Recorder(db, spec)
-        done = db.done(record.experiment_id)
+        done = record.recorded()
         for i, j in enumerate(data["problem"].astype(int)):
             if j in done:
                 continue
@@ -66,4 +66,5 @@ def score_file(path: str, cases, out: str, spec: RunSpec) -> int:
                 outcome = Outcome(None, e.reason, str(e), wall)
             record(cases[j], [], outcome, time=t_plan, total_time=wall)
             added += 1
+        record.finish(0.0, None)
     return added

@@ -1,5 +1,6 @@
-"""What a benchmark run records: the spec naming an experiment, each problem's outcome, and that outcome
-scored against ground truth into a ``runs`` row of the results database.
+"""What a benchmark run records: the spec naming an experiment (the problem set) and a planner
+configuration in it, each problem's outcome, and that outcome scored against ground truth into a
+``runs`` row of the results database.
 
 The runner (:mod:`benchmark.runner`) and the scoring of trajectory files (:mod:`benchmark.offline`)
 record through the same :class:`Recorder`, so a plan is scored the same wherever it was made.
@@ -7,6 +8,7 @@ record through the same :class:`Recorder`, so a plan is scored the same wherever
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections.abc import Callable
@@ -14,17 +16,31 @@ from dataclasses import asdict, dataclass, field
 
 from benchmark.cases import Case
 from benchmark.protocol import Plan, split_times
-from benchmark.registry import config_name
-from benchmark.results import ResultsDB, encode_trajectory
+from benchmark.registry import default_label
+from benchmark.results import ResultsDB, encode_trajectory, experiment_name
 from benchmark.scoring import DELTA, DELTA_LOOSE, Thresholds, score_plan
 
 OBSERVATIONS = ("depth", "mesh")
 
 
+def dataset_hash(path: str) -> str:
+    """A cheap fingerprint of the store at ``path``: 16 hex digits of the sha256 of its root attributes
+    (generation config, seed, counts) and every array's name, shape and dtype."""
+    import zarr
+
+    root = zarr.open_group(path, mode="r")
+    arrays = sorted((name, list(a.shape), str(a.dtype)) for name, a in root.members(max_depth=None)
+                    if isinstance(a, zarr.Array))
+    text = json.dumps({"attrs": dict(root.attrs), "arrays": arrays}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 @dataclass(frozen=True)
 class RunSpec:
-    """What identifies an experiment: rerunning the same spec resumes it. ``workers`` and ``limit``
-    are how it runs, not what it measures, and are not part of its identity."""
+    """A planner configuration (``planner``, ``planner_args``) on an experiment (the rest): rerunning
+    the same spec resumes it. ``workers`` and ``limit`` are how it runs, not what it measures, and are
+    not part of its identity; nor is ``label``, the configuration's name in results and reports
+    (default :func:`~benchmark.registry.default_label`)."""
 
     planner: str
     planner_args: dict = field(default_factory=dict)
@@ -36,6 +52,7 @@ class RunSpec:
     loose: Thresholds = DELTA_LOOSE
     dataset: str = ""
     split: str = "test"
+    label: str = ""
 
     def __post_init__(self):
         if self.observation not in OBSERVATIONS:
@@ -46,11 +63,25 @@ class RunSpec:
             raise ValueError(f"timeout must be positive, got {self.timeout}")
 
     @property
+    def planner_name(self) -> str:
+        return self.label or default_label(self.planner, self.planner_args)
+
+    @property
     def name(self) -> str:
-        return f"{config_name(self.planner, self.planner_args)} [{self.observation}]"
+        return f"{self.planner_name} [{self.observation}]"
+
+    def settings(self) -> dict:
+        """The planner configuration's identity (``plannerConfigs.settings``)."""
+        return {"planner": self.planner, "planner_args": self.planner_args}
 
     def setup(self) -> dict:
-        return {**asdict(self), "dataset": os.path.abspath(self.dataset) if self.dataset else ""}
+        """The experiment's identity (``experiments.setup``): everything but the planner."""
+        own = {k: v for k, v in asdict(self).items() if k not in ("planner", "planner_args", "label")}
+        return {**own, "dataset": os.path.abspath(self.dataset) if self.dataset else ""}
+
+    @property
+    def experiment_name(self) -> str:
+        return experiment_name(self.setup())
 
 
 @dataclass(frozen=True)
@@ -64,18 +95,43 @@ class Outcome:
 
 
 class Recorder:
-    """Scores outcomes against ground truth and appends their rows to one experiment of ``db``,
-    counting as it goes; keeps the last scene's checker (a scene's problems are consecutive)."""
+    """Scores outcomes against ground truth and appends their rows to ``db`` as one planner's runs in
+    one experiment, counting as it goes; keeps the last scene's checker (a scene's problems are
+    consecutive). The experiment and planner rows are made with the first run recorded, so a run that
+    records nothing (a planner that cannot be built) leaves none behind."""
 
     def __init__(self, db: ResultsDB, spec: RunSpec, on_result: Callable[[dict], None] | None = None):
         from datagen.robot import default_robot
 
         self.db, self.spec, self.on_result = db, spec, on_result
         self.robot = default_robot()
-        self.planner_id = db.planner_id(config_name(spec.planner, spec.planner_args), spec.planner_args)
-        self.experiment_id = db.experiment_id(spec.name, spec.setup(), spec.timeout, spec.seed)
+        self.setup = spec.setup()
+        self.experiment_id = db.experiment_id(spec.experiment_name, self.setup, spec.timeout, spec.seed,
+                                              spec.observation, create=False)
+        self.planner_id = db.planner_id(spec.planner_name, spec.settings(), create=False)
+        self.dataset_hash = dataset_hash(spec.dataset) if spec.dataset else ""
+        seen = db.dataset_hashes(self.experiment_id)
+        if seen and self.dataset_hash and self.dataset_hash not in seen:
+            raise ValueError(f"{spec.dataset} is not the dataset this folder's experiment {spec.experiment_name!r} "
+                             f"was run on (hash {self.dataset_hash}, recorded {', '.join(sorted(seen))}): "
+                             "write to another --out")
         self.done, self.success, self.failures = 0, 0, {}
         self._checker: tuple[int, object] | None = None
+
+    def recorded(self) -> set[int]:
+        """Problems this planner already has in this experiment."""
+        return self.db.done(self.experiment_id, self.planner_id)
+
+    def drop(self) -> None:
+        """Forget them (``--overwrite``)."""
+        if self.experiment_id is not None and self.planner_id is not None:
+            self.db.drop_runs(self.experiment_id, self.planner_id)
+
+    def finish(self, seconds: float, limit: int | None) -> None:
+        """Close this invocation: where it recorded anything, its wall time and its session."""
+        if self.done:
+            self.db.add_time(self.experiment_id, seconds)
+            self.db.add_session(self.experiment_id, self.planner_id, self.done, limit, self.dataset_hash)
 
     def checker(self, case: Case):
         from datagen.groundtruth import GroundTruthChecker
@@ -88,6 +144,12 @@ class Recorder:
         """Score and append one problem; ``override`` replaces columns (e.g. times from a file)."""
         checker = self.checker(case) if outcome.plan is not None else None
         row = {**score_row(case, views, outcome, checker, self.robot, self.spec), **override}
+        if self.experiment_id is None:
+            s = self.spec
+            self.experiment_id = self.db.experiment_id(s.experiment_name, self.setup, s.timeout, s.seed, s.observation)
+        if self.done == 0:  # made, or renamed by an explicit label, once something is recorded
+            self.planner_id = self.db.planner_id(self.spec.planner_name, self.spec.settings(),
+                                                 rename=bool(self.spec.label))
         self.db.add_run(self.experiment_id, self.planner_id, row)
         self.done += 1
         self.success += bool(row["success"])
@@ -112,7 +174,10 @@ def score_row(case: Case, views: list[int], outcome: Outcome, checker, robot, sp
     row.update(success=s.success, success_loose=s.success_loose, collision=s.collision, failure=s.failure,
                collision_waypoint=s.waypoint, penetration=s.penetration,
                translation_error_mm=s.translation_error_mm, orientation_error_deg=s.orientation_error_deg,
-               max_jerk=s.max_jerk, motion_time=s.motion_time, optimal_time=s.optimal_time,
+               max_jerk=s.max_jerk, max_jerk_interior=s.max_jerk_interior,
+               path_length_joint_rad=s.path_length_joint_rad, path_length_position_m=s.path_length_position_m,
+               path_length_orientation_rad=s.path_length_orientation_rad,
+               motion_time=s.motion_time, optimal_time=s.optimal_time,
                phase_times=json.dumps(plan.phase_times), trajectory=encode_trajectory(plan.waypoints),
                n_waypoints=len(plan.waypoints), dt=plan.dt)
     return row

@@ -1,17 +1,25 @@
 """Finding planners by name: entry points of group ``seeder.planners``, or ``module:factory`` /
 ``path/to/file.py:factory`` for code that is not installed. A factory takes keyword arguments
-(``--planner-arg key=value``) and returns an object with ``plan(query)``."""
+(``--planner-arg key=value``) and returns an object with ``plan(query)``.
+
+A factory's arguments are read from its signature; one that passes ``**args`` on says where with
+:func:`forwards`, and a class's ``**kw`` go up its ``__init__`` chain, so the listing shows every
+argument with its default and a wrong key is named with the valid ones before anything is built.
+"""
 
 from __future__ import annotations
 
 import ast
+import dataclasses
 import importlib
 import importlib.util
+import inspect
 import os
 from collections.abc import Callable
 from importlib.metadata import entry_points
 
 GROUP = "seeder.planners"
+REQUIRED = inspect.Parameter.empty  # the default of an argument that has none
 
 
 def installed() -> dict[str, str]:
@@ -41,9 +49,94 @@ def load_factory(spec: str) -> Callable[..., object]:
     return factory
 
 
+def forwards(*targets: Callable | str):
+    """Mark a factory (or an ``__init__``) whose ``**args`` go on to ``targets`` — callables, or
+    ``"module:attr"`` names resolved when asked — so their keyword arguments count as its own."""
+    def mark(fn):
+        fn.forwards_to = targets
+        return fn
+    return mark
+
+
+def _resolve(target: Callable | str) -> Callable:
+    if isinstance(target, str):
+        module, attr = target.split(":")
+        return getattr(importlib.import_module(module), attr)
+    return target
+
+
+def arguments(target: Callable, top: bool = True) -> dict[str, object] | None:
+    """The keyword arguments a factory or class takes, name -> default (:data:`REQUIRED` for none),
+    following ``**args`` into what :func:`forwards` declares and a class's ``**kw`` up its ``__init__``
+    chain. Parameters without a default of a callable forwarded to are the forwarder's to fill, not
+    listed. None where some ``**args`` go on undeclared (any key may be right)."""
+    if isinstance(target, type) and dataclasses.is_dataclass(target):
+        return {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+                for f in dataclasses.fields(target)
+                if f.init and (f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING)}
+    chain = [vars(c)["__init__"] for c in target.__mro__ if "__init__" in vars(c)] if isinstance(target, type) \
+        else [target]
+    out: dict[str, object] = {}
+    for fn in chain:
+        if fn is object.__init__:
+            return out
+        try:
+            params = list(inspect.signature(fn).parameters.values())
+        except (TypeError, ValueError):  # a builtin without a signature
+            return None
+        for p in params:
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self" and \
+                    (top or p.default is not p.empty):
+                out.setdefault(p.name, p.default)
+        top = False
+        if not any(p.kind == p.VAR_KEYWORD for p in params):
+            return out
+        declared = getattr(fn, "forwards_to", ())
+        for t in declared:
+            more = arguments(_resolve(t), top=False)
+            if more is None:
+                return None
+            for k, v in more.items():
+                out.setdefault(k, v)
+        if declared:
+            return out
+        if not isinstance(target, type):  # a function passing **args on to somewhere unsaid
+            return None
+    return out
+
+
+def check_args(spec: str, args: dict, factory: Callable | None = None) -> None:
+    """Raise a one-line ValueError when ``args`` holds a key planner ``spec`` does not take, naming the
+    ones it does (nothing is checked where :func:`arguments` cannot tell)."""
+    known = arguments(factory or load_factory(spec))
+    bad = [] if known is None else sorted(set(args) - set(known))
+    if bad:
+        raise ValueError(f"planner {spec!r} takes no argument {', '.join(map(repr, bad))}; "
+                         f"its arguments: {', '.join(known) or 'none'}")
+
+
+def argument_text(name: str) -> str:
+    """An installed planner's arguments with their defaults, for the listing (or why it cannot say)."""
+    try:
+        known = arguments(load_factory(name))
+    except Exception as e:  # a broken plugin is listed, not fatal
+        return f"(cannot load: {type(e).__name__}: {e})"
+    if known is None:
+        return "(keyword arguments not declared)"
+
+    def value(v):
+        if v is REQUIRED:
+            return " (required)"
+        return f"={type(v).__name__}(...)" if dataclasses.is_dataclass(v) else f"={v!r}"
+
+    return ", ".join(f"{k}{value(v)}" for k, v in known.items()) or "(no arguments)"
+
+
 def make_planner(spec: str, args: dict | None = None):
     """Build a planner; it must have a ``plan`` method."""
-    planner = load_factory(spec)(**(args or {}))
+    factory = load_factory(spec)
+    check_args(spec, args or {}, factory)
+    planner = factory(**(args or {}))
     if not callable(getattr(planner, "plan", None)):
         raise TypeError(f"planner {spec!r} built a {type(planner).__name__} without a plan(query) method")
     return planner
@@ -68,6 +161,15 @@ def config_name(spec: str, args: dict) -> str:
     if not args:
         return spec
     return f"{spec}({', '.join(f'{k}={args[k]!r}' for k in sorted(args))})"
+
+
+def default_label(spec: str, args: dict) -> str:
+    """A configuration's name in results when none is given: :func:`config_name` with absolute paths
+    (a planner file, a checkpoint) cut to their file names, so a label carries no home folder."""
+    def short(v):
+        return os.path.basename(v) if isinstance(v, str) and os.path.isabs(v) else v
+
+    return config_name(short(spec), {k: short(v) for k, v in args.items()})
 
 
 def describe(name: str) -> str:

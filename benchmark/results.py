@@ -1,17 +1,27 @@
-"""The results database: one SQLite file per output folder in Planner Arena's layout.
+"""The results database: one SQLite file per output folder in OMPL's benchmark layout, so Planner Arena
+opens it.
 
-Tables ``experiments`` and ``plannerConfigs`` are Planner Arena's own; ``runs`` keeps its
-``experimentid`` / ``plannerid`` keys and adds one row per (experiment, problem) with our metrics,
-declared as BOOLEAN / REAL / INTEGER / ENUM so Planner Arena plots them; ``enums`` names the
-``status`` codes. A unique index on (experimentid, problem) makes resuming append-only.
+As in OMPL, an *experiment* is a problem set — here (dataset, split, observation, and the settings that
+make runs comparable: views, timeout, seed, thresholds) — and its runs are those of many planners, one
+``plannerConfigs`` row per configuration. Planner Arena plots every ``runs`` column after its three keys,
+so ``runs`` holds numbers only (BOOLEAN / REAL / INTEGER / ENUM); each run's text and bytes (failure
+reason, trajectory, phases) are in ``run_details``, keyed by the run's id. ``enums`` names the
+``status`` codes; ``sessions`` records each invocation that added runs (versions, machine, ``--limit``,
+the dataset's hash). A unique index on (experimentid, plannerid, problem) makes resuming append-only.
+
+Files of the older layout (one experiment per configuration, text columns in ``runs``) are read as
+they are and migrated in place when opened for writing (:class:`ResultsDB`), so they resume.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
 import sqlite3
+import subprocess
+from collections.abc import Iterator
 from datetime import datetime, timezone
 
 import numpy as np
@@ -21,40 +31,58 @@ DB_NAME = "results.sqlite"
 # Every failure code a run can end with, in ENUM order ('' = success).
 FAILURES = ("", "no_solution", "exception", "timeout", "crash", "wrong_shape", "nan", "bad_dt", "no_view",
             "collision", "self_collision", "joint_limits", "velocity", "acceleration", "jerk",
-            "goal_translation", "goal_orientation")
+            "goal_translation", "goal_orientation", "too_long")  # new codes last: stored indices stay
 
+# ``runs``: what Planner Arena plots, the headline first.
 RUN_COLUMNS = {
-    "problem": "INTEGER",  # index in the dataset's problems
-    "solved": "BOOLEAN",  # the planner returned a scorable trajectory
-    "success": "BOOLEAN",  # collision-free, within limits, goal within δ
+    "success": "BOOLEAN",  # collision-free, within limits from rest to rest, goal within δ
     "success_loose": "BOOLEAN",  # same with δ'
+    "solved": "BOOLEAN",  # OMPL's meaning: a solution by the planner's own account (a scorable trajectory)
     "time": "REAL",  # plan time [s] = wall time of plan() minus perception phases
     "total_time": "REAL",  # wall time of plan() [s]
     "translation_error_mm": "REAL",
     "orientation_error_deg": "REAL",
-    "max_jerk": "REAL",  # rad/s³ at the planner's timing
+    "max_jerk": "REAL",  # rad/s³ as executed: at the planner's timing, from rest to rest
+    "max_jerk_interior": "REAL",  # rad/s³ between the waypoints only
+    "path_length_joint_rad": "REAL",  # sum of joint-space step norms
+    "path_length_position_m": "REAL",  # panda_hand position path
+    "path_length_orientation_rad": "REAL",  # sum of panda_hand rotation angles per step
     "motion_time": "REAL",  # (T - 1) · dt [s]
     "optimal_time": "REAL",  # toppra time-optimal duration [s] (velocity + acceleration limits)
     "collision": "BOOLEAN",  # ground truth found a world or self contact
     "collision_waypoint": "REAL",  # first failing (fractional) waypoint of the ground-truth check
     "penetration": "REAL",  # m, as the ground-truth checker reports it
-    "failure": "VARCHAR(32)",  # reason code, '' on success
-    "failure_detail": "TEXT",  # exception text, exit signal, ...
     "status": "ENUM",  # FAILURES index of `failure`
-    "scene_kind": "VARCHAR(32)",
     "graph_planner": "BOOLEAN",  # difficulty: the expert needed the graph planner for this problem
-    "views": "VARCHAR(64)",  # JSON list of view indices given to the planner
-    "phase_times": "TEXT",  # JSON of the planner's phases [s]
-    "trajectory": "BLOB",  # float32, row-major n_waypoints × 7
+    "problem": "INTEGER",  # index in the dataset's problems
     "n_waypoints": "INTEGER",
     "dt": "REAL",
 }
+# ``run_details``: a run's text and bytes, kept out of what Planner Arena plots.
+DETAIL_COLUMNS = {
+    "failure": "VARCHAR(32)",  # reason code, '' on success
+    "failure_detail": "TEXT",  # exception text, exit signal, ...
+    "scene_kind": "VARCHAR(32)",
+    "views": "VARCHAR(64)",  # JSON list of view indices given to the planner
+    "phase_times": "TEXT",  # JSON of the planner's phases [s]
+    "trajectory": "BLOB",  # float32, row-major n_waypoints × 7
+}
+COLUMNS = {**RUN_COLUMNS, **DETAIL_COLUMNS}  # a run's row
+SESSION_COLUMNS = {"date": "DATETIME", "version": "VARCHAR(128)", "git_commit": "VARCHAR(64)",
+                   "hostname": "VARCHAR(1024)", "cpuinfo": "TEXT", "problem_limit": "INTEGER",
+                   "added": "INTEGER", "dataset_hash": "VARCHAR(64)"}
+# OMPL's experiment columns; Planner Arena shows the ones after them as experiment parameters.
+EXPERIMENT_COLUMNS = ("name", "totaltime", "timelimit", "memorylimit", "runcount", "version", "hostname",
+                      "cpuinfo", "date", "seed", "setup")
+EXPERIMENT_EXTRA = {"observation": "VARCHAR(16)"}
+# keys of an older layout's experiment setup that named its one planner
+LEGACY_PLANNER_KEYS = ("planner", "planner_args")
 
-_SCHEMA = f"""
+_TABLES = f"""
 CREATE TABLE IF NOT EXISTS experiments
   (id INTEGER PRIMARY KEY AUTOINCREMENT, name VARCHAR(512), totaltime REAL, timelimit REAL,
    memorylimit REAL, runcount INTEGER, version VARCHAR(128), hostname VARCHAR(1024), cpuinfo TEXT,
-   date DATETIME, seed INTEGER, setup TEXT);
+   date DATETIME, seed INTEGER, setup TEXT, {", ".join(f"{k} {v}" for k, v in EXPERIMENT_EXTRA.items())});
 CREATE TABLE IF NOT EXISTS plannerConfigs
   (id INTEGER PRIMARY KEY AUTOINCREMENT, name VARCHAR(512) NOT NULL, settings TEXT);
 CREATE TABLE IF NOT EXISTS enums
@@ -64,11 +92,22 @@ CREATE TABLE IF NOT EXISTS runs
    {", ".join(f"{k} {v}" for k, v in RUN_COLUMNS.items())},
    FOREIGN KEY (experimentid) REFERENCES experiments(id) ON DELETE CASCADE,
    FOREIGN KEY (plannerid) REFERENCES plannerConfigs(id) ON DELETE CASCADE);
-CREATE UNIQUE INDEX IF NOT EXISTS runs_problem ON runs (experimentid, problem);
+CREATE TABLE IF NOT EXISTS run_details
+  (runid INTEGER PRIMARY KEY, {", ".join(f"{k} {v}" for k, v in DETAIL_COLUMNS.items())},
+   FOREIGN KEY (runid) REFERENCES runs(id) ON DELETE CASCADE);
 CREATE TABLE IF NOT EXISTS progress
   (runid INTEGER, time REAL, PRIMARY KEY (runid, time),
    FOREIGN KEY (runid) REFERENCES runs(id) ON DELETE CASCADE);
+CREATE TABLE IF NOT EXISTS sessions
+  (id INTEGER PRIMARY KEY AUTOINCREMENT, experimentid INTEGER, plannerid INTEGER,
+   {", ".join(f"{k} {v}" for k, v in SESSION_COLUMNS.items())},
+   FOREIGN KEY (experimentid) REFERENCES experiments(id) ON DELETE CASCADE,
+   FOREIGN KEY (plannerid) REFERENCES plannerConfigs(id) ON DELETE CASCADE);
 """
+# One row per key, whoever writes: two `seeder-bench run` on one folder share experiments, planners and runs.
+_INDEXES = ("CREATE UNIQUE INDEX IF NOT EXISTS runs_planner_problem ON runs (experimentid, plannerid, problem)",
+            "CREATE UNIQUE INDEX IF NOT EXISTS experiments_setup ON experiments (setup)",
+            "CREATE UNIQUE INDEX IF NOT EXISTS planner_settings ON plannerConfigs (settings)")
 
 
 def encode_trajectory(q: np.ndarray) -> bytes:
@@ -81,25 +120,212 @@ def decode_trajectory(blob: bytes, n_waypoints: int) -> np.ndarray:
     return np.frombuffer(blob, dtype=np.float32).reshape(n_waypoints, 7)
 
 
-class ResultsDB:
-    """The results file of one output folder (created on first use)."""
+def experiment_name(setup: dict) -> str:
+    """An experiment's name from its setup: dataset file name, split and observation."""
+    path = setup.get("dataset") or ""
+    dataset = os.path.basename(os.path.normpath(path)) if path else "(no dataset)"
+    return f"{dataset} {setup.get('split', '')} [{setup.get('observation', '')}]"
 
-    def __init__(self, folder: str):
+
+def experiment_setup(setup: dict) -> dict:
+    """The experiment part of a setup (an older layout's setup also named its planner)."""
+    return {k: v for k, v in setup.items() if k not in LEGACY_PLANNER_KEYS}
+
+
+def machine() -> str:
+    """CPU model and core count of this machine."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), model)
+    except OSError:
+        pass
+    return f"{model} ×{os.cpu_count()}"
+
+
+def git_commit() -> str:
+    """The commit of the code that runs (``+dirty`` with local changes), '' outside a git checkout."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        head = subprocess.run(["git", "-C", here, "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                              text=True, timeout=10)
+        if head.returncode != 0:
+            return ""
+        dirty = subprocess.run(["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return head.stdout.strip() + ("+dirty" if dirty else "")
+
+
+def now() -> str:
+    """The date and time, UTC, to the second."""
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def code_version() -> str:
+    """This code's version as OMPL's ``version`` column has it: ``seeder X.Y.Z``."""
+    from datagen import package_version
+
+    return f"seeder {package_version()}"
+
+
+def _columns(conn: sqlite3.Connection, table: str) -> list[str]:
+    return [r[1] for r in conn.execute(f"PRAGMA table_info({table})")]
+
+
+def read_entries(path: str) -> list[dict]:
+    """Every (experiment, planner) of the results file ``path``, read without writing, in the current
+    layout whatever the file's: dicts with ``experiment`` (its row; ``setup`` the experiment's own part),
+    ``name`` (the planner's), ``settings`` (``{"planner", "planner_args"}``), ``rows`` (the runs, dicts
+    keyed by :data:`COLUMNS`, None where the file has no such column, by problem) and ``sessions``."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no results file at {path}")
+    # query_only, not mode=ro: a read-only connection cannot remove the -wal / -shm files it makes
+    conn = sqlite3.connect(path)
+    conn.execute("PRAGMA query_only = ON")
+    conn.row_factory = sqlite3.Row
+    try:
+        in_runs, in_details = set(_columns(conn, "runs")), set(_columns(conn, "run_details"))
+        select = [f"r.{c}" if c in in_runs else f"d.{c}" if c in in_details else f"NULL AS {c}" for c in COLUMNS]
+        join = " LEFT JOIN run_details d ON d.runid = r.id" if in_details else ""
+        rows: dict[tuple[int, int], list[dict]] = {}
+        for r in conn.execute(f"SELECT r.experimentid, r.plannerid, {', '.join(select)} FROM runs r{join} "
+                              "ORDER BY r.experimentid, r.plannerid, r.problem"):
+            rows.setdefault((r[0], r[1]), []).append({c: r[i + 2] for i, c in enumerate(COLUMNS)})
+        sessions: dict[tuple[int, int], list[dict]] = {}
+        if _columns(conn, "sessions"):
+            for s in conn.execute("SELECT * FROM sessions ORDER BY id"):
+                sessions.setdefault((s["experimentid"], s["plannerid"]), []).append(dict(s))
+        planners = {p["id"]: (p["name"], p["settings"])
+                    for p in conn.execute("SELECT id, name, settings FROM plannerConfigs")}
+        out = []
+        for e in conn.execute("SELECT * FROM experiments ORDER BY id"):
+            setup = json.loads(e["setup"] or "{}")
+            for (eid, pid), runs in rows.items():
+                if eid != e["id"]:
+                    continue
+                name, settings = planners[pid]
+                if "planner" in setup:  # older layout: the experiment named its planner
+                    settings = {"planner": setup["planner"], "planner_args": setup.get("planner_args", {})}
+                else:
+                    settings = json.loads(settings or "{}")
+                experiment = {**dict(e), "setup": experiment_setup(setup)}
+                experiment["observation"] = experiment.get("observation") or setup.get("observation", "")
+                out.append({"experiment": experiment, "name": name, "settings": settings, "rows": runs,
+                            "sessions": sessions.get((eid, pid), [])})
+        return out
+    finally:
+        conn.close()
+
+
+class ResultsDB:
+    """The results file ``name`` of one output folder, opened for writing (created on first use; an
+    older layout is migrated; ``wal``: see the journal mode below). Closed without an experiment in
+    it, a file it created is removed again, with the folder if it made that too: a run that records
+    nothing leaves nothing behind."""
+
+    def __init__(self, folder: str, name: str = DB_NAME, wal: bool = True):
+        self.made_folder = not os.path.isdir(folder)
         os.makedirs(folder, exist_ok=True)
-        self.path = os.path.join(folder, DB_NAME)
+        self.folder, self.path = folder, os.path.join(folder, name)
+        self.made_file = not os.path.exists(self.path)
         self.conn = sqlite3.connect(self.path)
         self.conn.execute("PRAGMA foreign_keys = ON")
         # WAL + NORMAL: a commit per row survives a crash of this process without an fsync per row
-        # (18 ms each on a slow disk); closing checkpoints the log back into the one file.
-        self.conn.execute("PRAGMA journal_mode = WAL")
+        # (18 ms each on a slow disk); closing checkpoints the log back into the one file. A file to hand
+        # over (``wal=False``) stays in the rollback journal: no -wal / -shm beside it whoever opens it.
+        self.conn.execute(f"PRAGMA journal_mode = {'WAL' if wal else 'DELETE'}")
         self.conn.execute("PRAGMA synchronous = NORMAL")
-        self.conn.executescript(_SCHEMA)
-        self.conn.executemany("INSERT OR IGNORE INTO enums VALUES ('status', ?, ?)",
-                              [(i, f or "success") for i, f in enumerate(FAILURES)])
+        self.conn.executescript(_TABLES)
+        with self._writing():  # a second process opening the same old file waits, then finds it migrated
+            self._migrate()
+            for index in _INDEXES:
+                self.conn.execute(index)
+            self.conn.executemany("INSERT OR IGNORE INTO enums VALUES ('status', ?, ?)",
+                                  [(i, f or "success") for i, f in enumerate(FAILURES)])
+
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[None]:
+        """One write transaction that holds the file's write lock from its start, so a look-up and the
+        insert it decides on see every other process's commits and none slips in between (nested: the
+        outer one's)."""
+        if self.conn.in_transaction:
+            yield
+            return
+        self.conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield
+        except BaseException:
+            self.conn.rollback()
+            raise
         self.conn.commit()
 
+    def _migrate(self) -> None:
+        """Bring a file of the older layout to this one: new columns added, text columns moved to
+        ``run_details``, one experiment per problem set instead of one per planner."""
+        c = self.conn
+        for table, wanted in (("runs", RUN_COLUMNS), ("experiments", EXPERIMENT_EXTRA)):
+            have = set(_columns(c, table))
+            for col, sql_type in wanted.items():
+                if col not in have:
+                    c.execute(f"ALTER TABLE {table} ADD COLUMN {col} {sql_type}")
+        moved = [col for col in DETAIL_COLUMNS if col in _columns(c, "runs")]
+        if moved:
+            c.execute(f"INSERT OR IGNORE INTO run_details (runid, {', '.join(moved)}) "
+                      f"SELECT id, {', '.join(moved)} FROM runs")
+            for col in moved:
+                c.execute(f"ALTER TABLE runs DROP COLUMN {col}")
+        c.execute("DROP INDEX IF EXISTS runs_problem")  # the older (experimentid, problem) index
+        c.row_factory = sqlite3.Row
+        legacy = [dict(e) for e in c.execute("SELECT * FROM experiments ORDER BY id")
+                  if "planner" in json.loads(e["setup"] or "{}")]
+        c.row_factory = None
+        for e in legacy:
+            setup = json.loads(e["setup"])
+            settings = {"planner": setup["planner"], "planner_args": setup.get("planner_args", {})}
+            pids = c.execute("SELECT DISTINCT plannerid FROM runs WHERE experimentid = ?", (e["id"],)).fetchall()
+            for (pid,) in pids:
+                c.execute("UPDATE plannerConfigs SET settings = ? WHERE id = ?", (_settings_text(settings), pid))
+            own = experiment_setup(setup)
+            target = self.experiment_id(experiment_name(own), own, e["timelimit"], e["seed"],
+                                        own.get("observation", ""), origin=e)
+            c.execute("UPDATE runs SET experimentid = ? WHERE experimentid = ?", (target, e["id"]))
+            c.execute("UPDATE sessions SET experimentid = ? WHERE experimentid = ?", (target, e["id"]))
+            c.execute("UPDATE experiments SET totaltime = totaltime + ?, runcount = runcount + ? WHERE id = ?",
+                      (e["totaltime"] or 0, e["runcount"] or 0, target))
+            c.execute("DELETE FROM experiments WHERE id = ?", (e["id"],))
+        self._merge_duplicates()
+
+    def _merge_duplicates(self) -> None:
+        """Experiments of one setup, or planners of one configuration, written twice (by concurrent runs,
+        before the unique indexes existed): each merged into its first row, a problem's first run kept."""
+        c, merged = self.conn, False
+        for table, key, ref in (("experiments", "setup", "experimentid"), ("plannerConfigs", "settings", "plannerid")):
+            for dup, keep in c.execute(f"SELECT id, (SELECT MIN(id) FROM {table} f WHERE f.{key} = t.{key}) "
+                                       f"FROM {table} t").fetchall():
+                if keep is None or dup == keep:
+                    continue
+                for child in ("runs", "sessions"):
+                    c.execute(f"UPDATE OR IGNORE {child} SET {ref} = ? WHERE {ref} = ?", (keep, dup))
+                if table == "experiments":
+                    c.execute("UPDATE experiments SET totaltime = totaltime + (SELECT totaltime FROM experiments "
+                              "WHERE id = ?) WHERE id = ?", (dup, keep))
+                c.execute(f"DELETE FROM {table} WHERE id = ?", (dup,))  # with the runs it duplicated
+                merged = True
+        if merged:
+            c.execute("UPDATE experiments SET runcount = "
+                      "(SELECT count(*) FROM runs WHERE experimentid = experiments.id)")
+
     def close(self) -> None:
+        empty = self.conn.execute("SELECT count(*) FROM experiments").fetchone()[0] == 0
         self.conn.close()
+        if empty and self.made_file:
+            for suffix in ("", "-wal", "-shm"):
+                if os.path.exists(self.path + suffix):
+                    os.remove(self.path + suffix)
+            if self.made_folder and not os.listdir(self.folder):
+                os.rmdir(self.folder)
 
     def __enter__(self):
         return self
@@ -107,79 +333,125 @@ class ResultsDB:
     def __exit__(self, *exc):
         self.close()
 
-    def planner_id(self, name: str, settings: dict) -> int:
-        """Id of the planner config ``name`` with ``settings``, added if new."""
-        text = json.dumps(settings, sort_keys=True, default=str)
-        row = self.conn.execute("SELECT id FROM plannerConfigs WHERE name = ? AND settings = ?",
-                                (name, text)).fetchone()
-        if row:
-            return row[0]
-        cur = self.conn.execute("INSERT INTO plannerConfigs (name, settings) VALUES (?, ?)", (name, text))
-        self.conn.commit()
-        return cur.lastrowid
+    def planner_id(self, name: str, settings: dict, create: bool = True, rename: bool = False) -> int | None:
+        """Id of the planner configuration ``settings`` (``{"planner", "planner_args"}``), added as
+        ``name`` if new (None when not there and not ``create``); ``rename`` gives an existing one ``name``."""
+        text = _settings_text(settings)
+        with self._writing():
+            row = self.conn.execute("SELECT id, name FROM plannerConfigs WHERE settings = ?", (text,)).fetchone()
+            if row:
+                if rename and row[1] != name:
+                    self.conn.execute("UPDATE plannerConfigs SET name = ? WHERE id = ?", (name, row[0]))
+                return row[0]
+            if not create:
+                return None
+            return self.conn.execute("INSERT INTO plannerConfigs (name, settings) VALUES (?, ?)",
+                                     (name, text)).lastrowid
 
-    def experiment_id(self, name: str, setup: dict, timelimit: float, seed: int, version: str = "") -> int:
-        """Id of the experiment with this ``name`` and ``setup``: the existing one when the same run is
-        repeated (resume), else a new row."""
+    def experiment_id(self, name: str, setup: dict, timelimit: float, seed: int, observation: str,
+                      create: bool = True, origin: dict | None = None) -> int | None:
+        """Id of the experiment with this ``setup``: the existing one when the same problem set is run
+        again (resume, or another planner), else a new row (None when not there and not ``create``) with
+        this code's version, this machine and now — or those of ``origin``, an experiments row copied.
+        A new experiment whose name another setup already has is told apart by what differs."""
         text = json.dumps(setup, sort_keys=True, default=str)
-        row = self.conn.execute("SELECT id FROM experiments WHERE name = ? AND setup = ?", (name, text)).fetchone()
-        if row:
-            return row[0]
-        cur = self.conn.execute(
-            "INSERT INTO experiments (name, totaltime, timelimit, memorylimit, runcount, version, hostname,"
-            " cpuinfo, date, seed, setup) VALUES (?, 0, ?, 0, 0, ?, ?, ?, ?, ?, ?)",
-            (name, timelimit, version, platform.node(), f"{platform.processor()} x{os.cpu_count()}",
-             datetime.now(timezone.utc).isoformat(timespec="seconds"), seed, text))
+        made = {"version": code_version(), "hostname": platform.node(), "cpuinfo": machine(), "date": now(),
+                **{k: v for k, v in (origin or {}).items() if k in ("version", "hostname", "cpuinfo", "date")}}
+        with self._writing():
+            row = self.conn.execute("SELECT id FROM experiments WHERE setup = ?", (text,)).fetchone()
+            if row or not create:
+                return row[0] if row else None
+            clash = self.conn.execute("SELECT setup FROM experiments WHERE name = ?", (name,)).fetchone()
+            if clash:
+                theirs = json.loads(clash[0] or "{}")
+                name += " (" + ", ".join(f"{k}={setup[k]}" for k in sorted(setup) if theirs.get(k) != setup[k]) + ")"
+            return self.conn.execute(
+                f"INSERT INTO experiments ({', '.join(EXPERIMENT_COLUMNS)}, observation) "
+                f"VALUES (?, 0, ?, 0, 0, ?, ?, ?, ?, ?, ?, ?)",
+                (name, timelimit, made["version"], made["hostname"], made["cpuinfo"], made["date"], seed, text,
+                 observation)).lastrowid
+
+    def drop_runs(self, experiment_id: int, planner_id: int) -> None:
+        """Forget one planner's runs in an experiment (``run --overwrite``)."""
+        n = self.conn.execute("DELETE FROM runs WHERE experimentid = ? AND plannerid = ?",
+                              (experiment_id, planner_id)).rowcount
+        self.conn.execute("UPDATE experiments SET runcount = runcount - ? WHERE id = ?", (n, experiment_id))
         self.conn.commit()
-        return cur.lastrowid
 
-    def drop_runs(self, experiment_id: int) -> None:
-        """Forget every run of an experiment (``run --overwrite``)."""
-        self.conn.execute("DELETE FROM runs WHERE experimentid = ?", (experiment_id,))
-        self.conn.execute("UPDATE experiments SET runcount = 0, totaltime = 0 WHERE id = ?", (experiment_id,))
-        self.conn.commit()
+    def done(self, experiment_id: int | None, planner_id: int | None) -> set[int]:
+        """Problems already recorded for this planner in this experiment."""
+        return {r[0] for r in self.conn.execute("SELECT problem FROM runs WHERE experimentid = ? AND plannerid = ?",
+                                                (experiment_id, planner_id))}
 
-    def done(self, experiment_id: int) -> set[int]:
-        """Problems already recorded in this experiment."""
-        return {r[0] for r in self.conn.execute("SELECT problem FROM runs WHERE experimentid = ?",
-                                                (experiment_id,))}
+    def add_run(self, experiment_id: int, planner_id: int, row: dict) -> bool:
+        """Append one problem's row (keys from :data:`COLUMNS`; ``status`` is derived from ``failure``).
+        False, and nothing written, when the problem already has a row here (another process running
+        the same planner on the same folder recorded it first)."""
+        with self._writing():
+            added = self._insert(experiment_id, planner_id, {**row, "status": FAILURES.index(row.get("failure", ""))})
+            if added:
+                self.conn.execute("UPDATE experiments SET runcount = runcount + 1 WHERE id = ?", (experiment_id,))
+        return added
 
-    def add_run(self, experiment_id: int, planner_id: int, row: dict) -> None:
-        """Append one problem's row (keys from RUN_COLUMNS; ``status`` is derived from ``failure``)."""
-        unknown = set(row) - set(RUN_COLUMNS)
+    def _insert(self, experiment_id: int, planner_id: int, row: dict) -> bool:
+        """Insert one run and its details unless (experiment, planner, problem) has one; whether it did."""
+        unknown = set(row) - set(COLUMNS)
         if unknown:
             raise KeyError(f"unknown run columns: {sorted(unknown)}")
-        row = {**row, "status": FAILURES.index(row.get("failure", ""))}
-        cols = ["experimentid", "plannerid", *row]
-        self.conn.execute(f"INSERT INTO runs ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
-                          (experiment_id, planner_id, *row.values()))
-        self.conn.execute("UPDATE experiments SET runcount = runcount + 1 WHERE id = ?", (experiment_id,))
-        self.conn.commit()
+        runs = {k: v for k, v in row.items() if k in RUN_COLUMNS}
+        cols = ["experimentid", "plannerid", *runs]
+        cur = self.conn.execute(f"INSERT INTO runs ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))}) "
+                                f"ON CONFLICT (experimentid, plannerid, problem) DO NOTHING",
+                                (experiment_id, planner_id, *runs.values()))
+        if cur.rowcount == 0:
+            return False
+        details = {k: v for k, v in row.items() if k in DETAIL_COLUMNS}
+        self.conn.execute(f"INSERT INTO run_details (runid, {', '.join(details)}) "
+                          f"VALUES (?, {', '.join('?' * len(details))})", (cur.lastrowid, *details.values()))
+        return True
 
     def add_time(self, experiment_id: int, seconds: float) -> None:
         """Accumulate the experiment's wall time (Planner Arena's ``totaltime``)."""
         self.conn.execute("UPDATE experiments SET totaltime = totaltime + ? WHERE id = ?", (seconds, experiment_id))
         self.conn.commit()
 
-    def merge(self, other_path: str) -> None:
-        """Append every experiment of the results file ``other_path`` (ids remapped; planner configs shared)."""
-        src = sqlite3.connect(other_path)
-        try:
-            planners = {}
-            for pid, name, settings in src.execute("SELECT id, name, settings FROM plannerConfigs"):
-                planners[pid] = self.planner_id(name, json.loads(settings) if settings else {})
-            cols = list(RUN_COLUMNS)
-            exp_cols = ["name", "totaltime", "timelimit", "memorylimit", "runcount", "version", "hostname",
-                        "cpuinfo", "date", "seed", "setup"]
-            for eid, *values in src.execute(f"SELECT id, {', '.join(exp_cols)} FROM experiments"):
-                cur = self.conn.execute(f"INSERT INTO experiments ({', '.join(exp_cols)}) "
-                                        f"VALUES ({', '.join('?' * len(exp_cols))})", values)
-                new = cur.lastrowid
-                rows = src.execute(f"SELECT plannerid, {', '.join(cols)} FROM runs WHERE experimentid = ?", (eid,))
-                self.conn.executemany(
-                    f"INSERT INTO runs (experimentid, plannerid, {', '.join(cols)}) "
-                    f"VALUES (?, ?, {', '.join('?' * len(cols))})",
-                    [(new, planners[r[0]], *r[1:]) for r in rows])
-            self.conn.commit()
-        finally:
-            src.close()
+    def add_session(self, experiment_id: int, planner_id: int, added: int, problem_limit: int | None,
+                    dataset_hash: str) -> None:
+        """Record that this invocation added ``added`` runs: when, with which code, on which machine."""
+        self._session(experiment_id, planner_id, {
+            "date": now(), "version": code_version(), "git_commit": git_commit(), "hostname": platform.node(),
+            "cpuinfo": machine(), "problem_limit": problem_limit, "added": added, "dataset_hash": dataset_hash})
+        self.conn.commit()
+
+    def _session(self, experiment_id: int, planner_id: int, values: dict) -> None:
+        values = {k: values.get(k) for k in SESSION_COLUMNS}
+        self.conn.execute(f"INSERT INTO sessions (experimentid, plannerid, {', '.join(values)}) "
+                          f"VALUES (?, ?, {', '.join('?' * len(values))})",
+                          (experiment_id, planner_id, *values.values()))
+
+    def dataset_hashes(self, experiment_id: int | None) -> set[str]:
+        """The dataset hashes earlier sessions of an experiment recorded."""
+        return {h for (h,) in self.conn.execute("SELECT dataset_hash FROM sessions WHERE experimentid = ?",
+                                                (experiment_id,)) if h}
+
+    def merge(self, other_path: str, tag: str) -> None:
+        """Append every experiment of the results file ``other_path`` (any layout). A planner joins the
+        experiment of the same setup here unless it already has runs in it; then its runs form an
+        experiment of their own, its name marked with ``tag`` (e.g. the source folder)."""
+        for entry in read_entries(other_path):
+            e = entry["experiment"]
+            pid = self.planner_id(entry["name"], entry["settings"])
+            eid = self.experiment_id(e["name"], e["setup"], e["timelimit"], e["seed"], e["observation"], origin=e)
+            if self.done(eid, pid):  # the same planner on the same problems from another folder: kept apart
+                eid = self.experiment_id(f"{e['name']} ({tag})", {**e["setup"], "source": tag}, e["timelimit"],
+                                         e["seed"], e["observation"], origin=e)
+            added = sum(self._insert(eid, pid, row) for row in entry["rows"])
+            for s in entry["sessions"]:
+                self._session(eid, pid, s)
+            self.conn.execute("UPDATE experiments SET runcount = runcount + ?, totaltime = totaltime + ? WHERE id = ?",
+                              (added, e["totaltime"] or 0, eid))
+        self.conn.commit()
+
+
+def _settings_text(settings: dict) -> str:
+    return json.dumps(settings, sort_keys=True, default=str)

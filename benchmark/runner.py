@@ -165,24 +165,30 @@ def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit:
 
     Problems already recorded for the same spec are skipped, so rerunning resumes — unless
     ``overwrite``, which first drops the spec's earlier rows. Cases are loaded one at a time, as
-    they are dispatched.
+    they are dispatched. A run that records nothing (its planner cannot be built) leaves no
+    experiment behind, nor a results file it would have created.
     """
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     ids = problem_ids(cases)[:limit]
     t_start = time.perf_counter()
     with ResultsDB(out) as db:
-        record = Recorder(db, spec, on_result)
+        try:
+            record = Recorder(db, spec, on_result)
+        except ValueError as e:  # the folder's experiment was run on another dataset
+            raise RunError(str(e)) from None
         if overwrite:
-            db.drop_runs(record.experiment_id)
-        done = db.done(record.experiment_id)
+            record.drop()
+        done = record.recorded()
         todo = [i for i, j in enumerate(ids) if int(j) not in done]
-        if todo:
-            ctx = mp.get_context(start_method)
-            if start_method == "forkserver":  # workers (and their replacements) fork with these imported
-                ctx.set_forkserver_preload(["benchmark.runner", "datagen.robot"])
-            _drive(spec, cases, todo, workers, record, ctx)
-        db.add_time(record.experiment_id, time.perf_counter() - t_start)
+        try:
+            if todo:
+                ctx = mp.get_context(start_method)
+                if start_method == "forkserver":  # workers (and their replacements) fork with these imported
+                    ctx.set_forkserver_preload(["benchmark.runner", "datagen.robot"])
+                _drive(spec, cases, todo, workers, record, ctx)
+        finally:  # an interrupted run keeps its session too
+            record.finish(time.perf_counter() - t_start, limit)
     return RunSummary(record.experiment_id, len(ids), len(ids) - len(todo), record.done, record.success,
                       record.failures)
 

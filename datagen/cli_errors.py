@@ -1,4 +1,4 @@
-"""The command lines' error convention, shared by ``seeder-data`` and ``seeder-bench``.
+"""The command lines' conventions, shared by ``seeder-data`` and ``seeder-bench``: errors and ``--version``.
 
 An expected failure (bad input, a missing file, a run that cannot go on) is one line
 ``error: <message>`` on stderr and exit code :data:`EXIT_CODE`; a traceback means a bug. It lives in
@@ -29,3 +29,14 @@ def failing_on(*kinds: type[BaseException]) -> Iterator[None]:
         yield
     except kinds as e:
         fail(str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__)
+
+
+def version_callback(value: bool) -> None:
+    """The ``--version`` option of both command lines (eager): print ``seeder <version>`` and exit 0."""
+    import typer
+
+    from datagen import package_version
+
+    if value:
+        typer.echo(f"seeder {package_version()}")
+        raise typer.Exit()

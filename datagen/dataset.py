@@ -29,44 +29,67 @@ SCENE_KINDS = KINDS + ("external",)
 
 @dataclass(frozen=True)
 class Spec:
-    """One array: ``dtype`` and trailing shape; a str dimension is sized by the data (padding)."""
+    """One array: ``dtype`` and trailing shape; a str dimension is sized by the data (padding).
+
+    ``units`` and ``description`` are written as the array's attributes, so a store read with plain
+    zarr explains itself (``units`` is empty for codes, counts and row indices)."""
 
     dtype: str
     tail: tuple
     labels: tuple[str, ...] | None = None
+    units: str = ""
+    description: str = ""
 
 
+QUAT = "orientation quaternion w, x, y, z"
 # Rows: scenes/* have S rows, problems/* P rows, views/* V rows.
 ARRAYS: dict[str, Spec] = {
-    "scenes/kind": Spec("int8", (), SCENE_KINDS),
-    "scenes/split": Spec("int8", (), SPLITS),
-    "scenes/n_cuboids": Spec("int32", ()),
-    "scenes/n_cylinders": Spec("int32", ()),
-    "scenes/cuboid_centers": Spec("float32", ("K", 3)),
-    "scenes/cuboid_dims": Spec("float32", ("K", 3)),
-    "scenes/cuboid_quats": Spec("float32", ("K", 4)),
-    "scenes/cylinder_centers": Spec("float32", ("C", 3)),
-    "scenes/cylinder_radii": Spec("float32", ("C",)),
-    "scenes/cylinder_heights": Spec("float32", ("C",)),
-    "scenes/cylinder_quats": Spec("float32", ("C", 4)),
-    "problems/scene": Spec("int32", ()),
-    "problems/origin": Spec("int8", (), ORIGINS),
-    "problems/start_q": Spec("float64", (7,)),
-    "problems/goal_pose": Spec("float64", (7,)),
-    "problems/goal_q": Spec("float64", (7,)),
-    "problems/goal_ik": Spec("float64", ("G", 7)),
-    "problems/n_goal_ik": Spec("int32", ()),
-    "problems/trajectory": Spec("float32", (T_WAYPOINTS, 7)),
-    "problems/dt": Spec("float64", ()),
-    "problems/graph_planner": Spec("bool", ()),
-    "problems/solve_time": Spec("float32", ()),
-    "problems/iterations": Spec("int32", ()),
-    "problems/views": Spec("int32", ("M",)),
-    "views/scene": Spec("int32", ()),
-    "views/depth": Spec("uint16", ("H", "W")),
-    "views/K": Spec("float64", (3, 3)),
-    "views/T_base_cam": Spec("float64", (4, 4)),
+    "scenes/kind": Spec("int8", (), SCENE_KINDS, description="scene family code; names in attribute labels"),
+    "scenes/split": Spec("int8", (), SPLITS, description="split code from a hash of (seed, scene index), 8/1/1 "
+                         "train/val/test per block of 10 scenes; names in attribute labels"),
+    "scenes/n_cuboids": Spec("int32", (), description="real cuboid count (rows beyond it are zero padding)"),
+    "scenes/n_cylinders": Spec("int32", (), description="real cylinder count (rows beyond it are zero padding)"),
+    "scenes/cuboid_centers": Spec("float32", ("K", 3), units="m", description="box centre x, y, z, base frame "
+                                  "panda_link0"),
+    "scenes/cuboid_dims": Spec("float32", ("K", 3), units="m", description="box full side lengths"),
+    "scenes/cuboid_quats": Spec("float32", ("K", 4), description=f"box {QUAT}, base frame"),
+    "scenes/cylinder_centers": Spec("float32", ("C", 3), units="m", description="cylinder centre x, y, z, base "
+                                    "frame; its axis is its frame's z"),
+    "scenes/cylinder_radii": Spec("float32", ("C",), units="m", description="cylinder radius"),
+    "scenes/cylinder_heights": Spec("float32", ("C",), units="m", description="cylinder full height"),
+    "scenes/cylinder_quats": Spec("float32", ("C", 4), description=f"cylinder {QUAT}, base frame"),
+    "problems/scene": Spec("int32", (), description="row in scenes/"),
+    "problems/origin": Spec("int8", (), ORIGINS, description="how the problem was sampled (3N per scene); names "
+                            "in attribute labels"),
+    "problems/start_q": Spec("float64", (7,), units="rad", description="start configuration, joints 1-7"),
+    "problems/goal_pose": Spec("float64", (7,), units="m, 1", description=f"goal of panda_hand: x, y, z [m] then "
+                               f"{QUAT}, base frame"),
+    "problems/goal_q": Spec("float64", (7,), units="rad", description="the goal IK solution the problem was made "
+                            "with"),
+    "problems/goal_ik": Spec("float64", ("G", 7), units="rad", description="collision-free goal IK solutions, the "
+                             "first n_goal_ik rows valid (row 0 == goal_q)"),
+    "problems/n_goal_ik": Spec("int32", (), description="valid rows of goal_ik"),
+    "problems/trajectory": Spec("float32", (T_WAYPOINTS, 7), units="rad", description="expert waypoints at a "
+                                "uniform time step dt; waypoint 0 == start_q"),
+    "problems/dt": Spec("float64", (), units="s", description="time step between trajectory waypoints"),
+    "problems/graph_planner": Spec("bool", (), description="the optimizer needed BIT* seeds"),
+    "problems/solve_time": Spec("float32", (), units="s", description="expert wall time (a measurement: differs "
+                                "between runs)"),
+    "problems/iterations": Spec("int32", (), description="optimizer iterations spent"),
+    "problems/views": Spec("int32", ("M",), description="rows of views/ whose image shows this goal; -1 = none"),
+    "views/scene": Spec("int32", (), description="row in scenes/"),
+    "views/depth": Spec("uint16", ("H", "W"), units="mm", description="z-depth of the scene without the robot; "
+                        "0 = no return"),
+    "views/K": Spec("float64", (3, 3), units="px", description="pinhole intrinsics; pixel centres at integer "
+                    "coordinates"),
+    "views/T_base_cam": Spec("float64", (4, 4), units="m", description="camera-to-base transform (translation "
+                             "in m); OpenCV camera axes: x right, y down, z forward"),
 }
+# Root attribute ``conventions``: what every array shares, for a reader without the docs.
+CONVENTIONS = ("units metres, radians, seconds; quaternions w, x, y, z; poses x, y, z + quaternion; base frame "
+               "panda_link0; cameras OpenCV (x right, y down, z forward); rows sorted by scene; padding is zeros, "
+               "n_* arrays give real counts; integer codes name their values in attribute labels; "
+               "S scenes, P problems (solved only), V views; docs/dataset.md")
 # Arrays that measure the machine rather than the data: not part of the reproducibility contract.
 MEASURED = ("problems/solve_time",)
 CACHE_BYTES = 64 << 20  # per-array limit for the reader's whole-array cache
@@ -181,6 +204,64 @@ def local_path(path: str) -> str:
     return str(path)[len("file://"):] if str(path).startswith("file://") else str(path)
 
 
+def _protected(path: str) -> str | None:
+    """Why local ``path`` must never be replaced (the root, the home folder, the working folder or one
+    of its parents), or None."""
+    real, cwd = os.path.realpath(path), os.path.realpath(os.getcwd())
+    if real == os.path.realpath(os.sep):
+        return "the filesystem root"
+    if real == os.path.realpath(os.path.expanduser("~")):
+        return "the home folder"
+    if cwd == real or cwd.startswith(real.rstrip(os.sep) + os.sep):
+        return "the working folder or a parent of it"
+    return None
+
+
+def is_store(path: str) -> bool:
+    """Whether ``path`` (local or fsspec URL) is a zarr group whose root attribute ``schema`` is ours."""
+    import zarr
+
+    try:
+        return zarr.open_group(str(path), mode="r").attrs.get("schema") == SCHEMA
+    except Exception:  # noqa: BLE001 - whatever fails to open as a group is no store of ours
+        return False
+
+
+def check_target(path: str, overwrite: bool) -> bool:
+    """Raise a one-line FileExistsError unless a new store may be written at ``path``; returns whether
+    an old store is there to be replaced.
+
+    Something at ``path`` is replaced only with ``overwrite``, and only if it is a seeder store
+    (:func:`is_store`) that is not the root, the home folder or the working folder (or a parent of it):
+    ``--overwrite`` never deletes a user's files.
+    """
+    import zarr
+
+    local = is_local(path)
+    if local and not os.path.lexists(local_path(path)):
+        return False
+    if not local:
+        try:
+            zarr.open(str(path), mode="r")
+        except Exception:  # noqa: BLE001 - any failure to open means there is nothing there to protect
+            return False
+    if not overwrite:
+        raise FileExistsError(f"{path} exists; pass --overwrite to replace it")
+    if local and (why := _protected(local_path(path))):
+        raise FileExistsError(f"{path} is {why}; --overwrite never replaces it")
+    if not is_store(path):
+        raise FileExistsError(f"{path} is not a seeder dataset store (a zarr group with schema {SCHEMA!r}); "
+                              f"--overwrite replaces only those")
+    return True
+
+
+def array_attrs(spec: Spec) -> dict:
+    """An array's attributes: ``description``, ``units`` and ``labels`` where the spec has them."""
+    attrs = {"description": spec.description, "units": spec.units,
+             "labels": list(spec.labels) if spec.labels else None}
+    return {k: v for k, v in attrs.items() if v}
+
+
 class DatasetWriter:
     """Streams blocks of rows into a new store and flushes whole shards as they fill.
 
@@ -188,7 +269,9 @@ class DatasetWriter:
     C cylinders, G goal IK, M views per problem, H x W image);
     :meth:`append` takes ``{array name: block}`` with any number of rows. Local stores are built
     under a temporary name and renamed into place by :meth:`close`, so a store at ``path`` is
-    always complete; fsspec URLs are written in place. ``extra`` declares arrays beyond the schema
+    always complete; an old store there (``overwrite``, see :func:`check_target`) is renamed aside
+    first and deleted last, so a kill at any moment leaves the old or the new store (or both, one
+    under ``<path>.old-<pid>``). fsspec URLs are written in place. ``extra`` declares arrays beyond the schema
     (e.g. ``problems/label`` of imported sets), laid out and appended like the schema's own.
     """
 
@@ -198,24 +281,15 @@ class DatasetWriter:
         from zarr.codecs import BloscCodec
 
         self.path = str(path)
+        check_target(self.path, overwrite)
         if is_local(self.path):
-            final = local_path(self.path)
-            if os.path.exists(final) and not overwrite:
-                raise FileExistsError(f"{final} exists; pass --overwrite to replace it")
-            self._tmp = f"{final}.tmp-{os.getpid()}"
+            self._tmp = f"{os.path.abspath(local_path(self.path))}.tmp-{os.getpid()}"
             shutil.rmtree(self._tmp, ignore_errors=True)
             target = self._tmp
         else:
-            try:
-                zarr.open_group(self.path, mode="r")
-                exists = True
-            except Exception:  # noqa: BLE001 - any failure to open means there is no store to protect
-                exists = False
-            if exists and not overwrite:
-                raise FileExistsError(f"{self.path} exists; pass --overwrite to replace it")
             self._tmp, target = None, self.path
         self.root = zarr.open_group(target, mode="w", zarr_format=3)
-        self.root.attrs.update(attrs)
+        self.root.attrs.update({"conventions": CONVENTIONS, **attrs})
         self._arrays, self._pending, self._written = {}, {}, {}
         self._overwrite = overwrite
         extra = extra or {}
@@ -236,7 +310,7 @@ class DatasetWriter:
                 chunks=(chunk, *inner), shards=(shard, *inner), fill_value=0,
                 compressors=BloscCodec(cname="zstd", clevel=layout.clevel, shuffle="bitshuffle"
                                        if spec.dtype == "bool" else "shuffle"),
-                attributes={"labels": list(spec.labels)} if spec.labels else None,
+                attributes=array_attrs(spec),
             )
             self._arrays[name], self._pending[name], self._written[name] = arr, [], 0
 
@@ -270,11 +344,27 @@ class DatasetWriter:
             self._flush(name, final=True)
             if self._written[name] != arr.shape[0]:
                 raise DatasetError(f"{name}: {self._written[name]} rows written, {arr.shape[0]} declared")
+        import warnings
+
+        import zarr
+
+        # every array's metadata (units, descriptions) in the root zarr.json, read in one go. zarr-python
+        # warns that v3 has no such extension yet; readers that ignore it read each array's own zarr.json.
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "Consolidated metadata", UserWarning)
+            zarr.consolidate_metadata(self.root.store)
         if self._tmp is not None:
-            final = local_path(self.path)
-            if os.path.exists(final):
-                shutil.rmtree(final)
-            os.replace(self._tmp, final)
+            final = os.path.abspath(local_path(self.path))
+            if check_target(self.path, self._overwrite):  # again: the build may have taken hours
+                aside = f"{final}.old-{os.getpid()}"
+                os.replace(final, aside)
+                os.replace(self._tmp, final)
+                if os.path.islink(aside):  # a link to a store: drop the link, never delete through it
+                    os.remove(aside)
+                else:
+                    shutil.rmtree(aside)
+            else:
+                os.replace(self._tmp, final)
         return self.path
 
     def abort(self) -> None:
@@ -301,14 +391,38 @@ def normalization(trajectories: np.ndarray) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- reader
+def index_errors(cols: dict[str, np.ndarray]) -> list[str]:
+    """Checks of the codes and indices readers follow, over arrays keyed by name: each labelled array
+    in ``cols`` (codes in ``[0, len(labels))``), ``problems/scene`` and ``views/scene`` (into the
+    scenes, counted by ``scenes/kind``) and ``problems/views (P, M)`` (into the views, -1 = none).
+    One message per defect, naming its first row."""
+    S, V = len(cols["scenes/kind"]), len(cols["views/scene"])
+    pv = cols["problems/views"]
+    if pv.ndim != 2 or len(pv) != len(cols["problems/scene"]):
+        return [f"problems/views: shape {pv.shape}, expected ({len(cols['problems/scene'])}, M)"]
+    bounds = [(n, 0, len(ARRAYS[n].labels), "codes") for n in cols if n in ARRAYS and ARRAYS[n].labels]
+    bounds += [("problems/scene", 0, S, "scenes"), ("views/scene", 0, S, "scenes"), ("problems/views", -1, V, "views")]
+    errors = []
+    for name, lo, hi, what in bounds:
+        x = cols[name]
+        bad = (x < lo) | (x >= hi)
+        if bad.any():
+            row = np.argwhere(bad)[0]
+            errors.append(f"{name}: {int(bad.sum())} values outside the {what} [{lo}, {hi}) "
+                          f"(row {row[0]}: {x[tuple(row)]})")
+    return errors
+
+
 class Dataset:
     """Read access to a store. Small per-row arrays are held in memory; images are read per item.
 
     Random single-item reads from a sharded store cost milliseconds; to train, use
-    :class:`datagen.loader.ShardLoader`, which reads whole shards.
+    :class:`datagen.loader.ShardLoader`, which reads whole shards. Opening refuses a store whose
+    in-memory index arrays fail :func:`index_errors` (every later read would trust them), unless
+    ``check`` is False, as for the validator, which lists every defect.
     """
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, check: bool = True):
         import zarr
 
         self.path = str(path)
@@ -331,6 +445,14 @@ class Dataset:
         self.problem_scene = self._arrays["problems/scene"][...]
         self.problem_views = self._arrays["problems/views"][...]
         self.view_scene = self._arrays["views/scene"][...]
+        if check and (errors := index_errors(self._index_columns())):
+            raise DatasetError(f"{self.path} is broken: {errors[0]} (`seeder-data validate` lists every defect)")
+
+    def _index_columns(self) -> dict[str, np.ndarray]:
+        """The arrays :func:`index_errors` checks, as held in memory."""
+        return {"scenes/kind": self._scenes["kind"], "scenes/split": self._scenes["split"],
+                "problems/scene": self.problem_scene, "problems/views": self.problem_views,
+                "views/scene": self.view_scene}
 
     def __getitem__(self, name: str):
         """The zarr array ``name`` (e.g. ``"problems/trajectory"``)."""
@@ -413,9 +535,10 @@ class Dataset:
         return dict(self._scenes)
 
 
-def open_dataset(path: str) -> Dataset:
-    """Open a store written by the pipeline; raises a one-line error if it is not one."""
-    return Dataset(path)
+def open_dataset(path: str, check: bool = True) -> Dataset:
+    """Open a store written by the pipeline; raises a one-line error if it is not one (or, with
+    ``check``, if its index arrays are broken: see :class:`Dataset`)."""
+    return Dataset(path, check)
 
 
 # ------------------------------------------------------------------------------------- validator
@@ -462,16 +585,13 @@ def validate_structure(ds: Dataset, robot=None) -> list[str]:
             data[name] = x
             if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
                 errors.append(f"{name}: {int(np.sum(~np.isfinite(x)))} NaN/inf values")
-            if spec.labels and x.size and (x.min() < 0 or x.max() >= len(spec.labels)):
-                errors.append(f"{name}: codes outside [0, {len(spec.labels)})")
     if structural:
         return errors
     S, P, V = rows["scenes"], rows["problems"], rows["views"]
     for n, key in (("scenes/n_cuboids", "cuboid_centers"), ("scenes/n_cylinders", "cylinder_centers")):
         if np.any(data[n] < 0) or np.any(data[n] > data[f"scenes/{key}"].shape[1]):
             errors.append(f"{n}: counts outside [0, padding]")
-    if np.any((data["problems/scene"] < 0) | (data["problems/scene"] >= S)):
-        errors.append("problems/scene: index outside the scenes")
+    errors += index_errors(data)
     if np.any(np.diff(data["problems/scene"]) < 0) or np.any(np.diff(data["views/scene"]) < 0):
         errors.append("problems/scene or views/scene not sorted by scene")
     g = data["problems/n_goal_ik"]
@@ -496,9 +616,7 @@ def validate_structure(ds: Dataset, robot=None) -> list[str]:
     if np.any(data["problems/dt"] <= 0):
         errors.append("problems/dt: non-positive time steps")
     pv = data["problems/views"]
-    if np.any((pv < -1) | (pv >= V)):
-        errors.append("problems/views: index outside the views")
-    ok = pv >= 0
+    ok = (pv >= 0) & (pv < V)  # indices outside the views are reported by index_errors
     if np.any(data["views/scene"][pv[ok]] != np.broadcast_to(data["problems/scene"][:, None], pv.shape)[ok]):
         errors.append("problems/views: a view of another scene")
     if np.any(np.abs(data["views/T_base_cam"][:, 3] - [0, 0, 0, 1]) > 1e-9):

@@ -19,17 +19,21 @@ from __future__ import annotations
 import functools
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from datagen.derivatives import finite_differences
+from datagen.derivatives import REST_PAD, at_rest, finite_differences
 from datagen.robot import Robot, check_q, default_robot
 from datagen.scene import Scene
 from datagen.transforms import quat_to_matrix
 
 SELF_COLLISION_FILE = os.path.join(os.path.dirname(__file__), "data", "self_collision.json")
-REASONS = ("", "collision", "self_collision", "joint_limits", "velocity", "acceleration", "jerk")
+REASONS = ("", "collision", "self_collision", "joint_limits", "velocity", "acceleration", "jerk", "too_long")
+# Configurations one dense check may test (5x the 3204 that bound the worst of 5185 expert trajectories): a
+# trajectory needing more fails as ``too_long`` where the budget runs out, so a hostile one (every
+# waypoint a full-range swing) costs bounded time and memory.
+MAX_DENSE = 16384
 OBB_MARGIN = 1e-4  # m added to every link box so float rounding never lets the broad phase miss a contact
 POSITION_TOL = 1e-5  # rad: joint limits are met within float32 rounding of stored trajectories
 DERIVATIVE_TOL = 1e-3  # relative: finite differences of float32 waypoints at dt ~ 0.02 s err by ~1e-4
@@ -339,24 +343,38 @@ class GroundTruthChecker:
         check = self.check_trajectory(trajectory.q, trajectory.dt)
         return check.ok, check.reason
 
-    def check_trajectory(self, q: np.ndarray, dt: float | None = None, max_step: float = 0.005) -> TrajectoryCheck:
+    def check_trajectory(self, q: np.ndarray, dt: float | None = None, max_step: float = 0.005,
+                         rest_to_rest: bool = False) -> TrajectoryCheck:
         """Check waypoints ``q (T, 7)``: joint limits, velocity/acceleration/jerk (when ``dt`` [s] is
         given) and collisions, densely between waypoints so no robot point moves more than
-        ``max_step`` [m] between two checks. Reports the earliest failure along the trajectory."""
+        ``max_step`` [m] between two checks. Reports the earliest failure along the trajectory.
+        The cost is bounded: the dense check ends where the path first leaves the joint limits and
+        after :data:`MAX_DENSE` configurations (then ``too_long``). ``rest_to_rest``: the
+        derivatives include leaving rest at the start and coming to rest at the end
+        (:func:`datagen.derivatives.at_rest`), as a robot executes the trajectory."""
         q = np.asarray(q, dtype=np.float64)
         if q.ndim != 2 or q.shape[1] != 7 or len(q) < 2:
             raise ValueError(f"expected a trajectory of shape (T>=2, 7), got {q.shape}")
         check_q(q)
         if not max_step > 0:
             raise ValueError(f"max_step must be positive, got {max_step}")
-        failure = self._limit_failure(q, dt)
+        failure = self._limit_failure(q, dt, REST_PAD if rest_to_rest else 0)
         end = len(q) - 1 if failure is None else int(failure.waypoint)
-        hit = self._dense_collision(q[: end + 1], max_step)
+        path, s = q[: end + 1], 1.0
+        if failure is not None and failure.reason == "joint_limits" and end > 0:
+            # checked only up to where the last segment leaves the limits: a waypoint 1000 rad out
+            # costs no more than the boundary it crosses
+            lim = self.robot.limits
+            s = _exit_fraction(q[end - 1], q[end], lim.lower - POSITION_TOL, lim.upper + POSITION_TOL)
+            path = np.concatenate([q[:end], q[end - 1] + s * (q[end] - q[end - 1])[None]])
+        hit = self._dense_collision(path, max_step)
+        if hit is not None and s < 1.0 and hit.waypoint > end - 1:  # a fraction of the whole segment
+            hit = replace(hit, waypoint=end - 1 + (hit.waypoint - (end - 1)) * s)
         if hit is not None and (failure is None or hit.waypoint <= failure.waypoint):
             return hit
         return failure or TrajectoryCheck(ok=True)
 
-    def _limit_failure(self, q: np.ndarray, dt: float | None) -> TrajectoryCheck | None:
+    def _limit_failure(self, q: np.ndarray, dt: float | None, pad: int = 0) -> TrajectoryCheck | None:
         lim = self.robot.limits
         first = {}
         bad = ~lim.within(q, tol=POSITION_TOL)
@@ -365,12 +383,13 @@ class GroundTruthChecker:
         if dt is not None:
             if len(q) < 4:
                 raise ValueError(f"a limit check with dt needs T >= 4 waypoints, got {len(q)}")
-            derivs = finite_differences(q, dt)
+            derivs = finite_differences(at_rest(q, pad), dt)
             for k, (name, d, cap) in enumerate(zip(("velocity", "acceleration", "jerk"), derivs,
                                                    (lim.velocity, lim.acceleration, lim.jerk))):
                 bad = np.any(np.abs(d) > cap * (1 + DERIVATIVE_TOL), axis=1)
                 if bad.any():
-                    first[name] = float(np.argmax(bad) + k + 1)  # backward differences end at waypoint i+k+1
+                    # backward differences end at waypoint i+k+1 (of the padded q: a rest state counts as its end)
+                    first[name] = float(np.clip(np.argmax(bad) + k + 1 - pad, 0, len(q) - 1))
         if not first:
             return None
         reason = min(first, key=lambda r: (first[r], REASONS.index(r)))
@@ -381,11 +400,15 @@ class GroundTruthChecker:
 
         A link's swept volume over a segment lies inside its box at the segment start grown by the
         segment's motion bound, so only (segment, link, obstacle) triples whose grown boxes overlap
-        are sampled densely, at the step the links involved need.
+        are sampled densely, at the step the links involved need. Segments are checked in order
+        while their configurations (at least one each) fit :data:`MAX_DENSE`; if some do not and no
+        contact came first, the result is ``too_long`` at the first segment left unchecked.
         """
         geom = self.geometry
         if len(q) == 1:  # a failure at waypoint 0 still needs that waypoint checked
             q = np.repeat(q, 2, axis=0)
+        n_segments = len(q) - 1
+        q = q[: MAX_DENSE + 1]  # more segments than the budget cannot fit it
         lc, la = geom.link_boxes(self.robot.fk(q[:-1]))
         motion = np.abs(np.diff(q, axis=0)) @ geom.lever  # (T-1, L) bound on each link's point motion
         grown = geom.obb_half + motion[..., None]
@@ -398,8 +421,11 @@ class GroundTruthChecker:
         counts = np.zeros(len(q) - 1, int)
         involved = np.union1d(wk, sk)
         counts[involved] = n_sub[involved] + 1  # both segment ends included
+        fit = int(np.searchsorted(np.cumsum(np.maximum(counts, 1)), MAX_DENSE, side="right"))  # segments
+        counts[fit:] = 0
+        beyond = None if fit == n_segments else TrajectoryCheck(ok=False, reason="too_long", waypoint=float(fit))
         if counts.sum() == 0:
-            return None
+            return beyond
         seg = np.repeat(np.arange(len(q) - 1), counts)
         frac = _ranges(counts) / n_sub[seg]
         dense = q[seg] + frac[:, None] * (q[seg + 1] - q[seg])
@@ -418,7 +444,7 @@ class GroundTruthChecker:
         first = self._narrow(frames, (wn[keep], wl[keep], wb[keep]), own, stop_at_first=True)
         hit = np.flatnonzero(first >= 0)
         if len(hit) == 0:
-            return None
+            return beyond
         k = hit[0]
         bodies, depth = self._contacts_at(frames[k])
         world = any(b in self.obstacle_names for _, b in bodies)
@@ -520,6 +546,15 @@ def _self_candidates(lc: np.ndarray, la: np.ndarray, half: np.ndarray, pairs: np
     a, b = a[p], b[p]
     keep = obb_overlap(lc[n, a], la[n, a], half[n, a], lc[n, b], la[n, b], half[n, b])
     return n[keep], p[keep]
+
+
+def _exit_fraction(a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """Fraction in [0, 1] of the joint-space segment ``a (7,)`` -> ``b (7,)`` [rad] at which it first
+    leaves the box ``[lower, upper] (7,)`` (``a`` inside; 1.0 if it never does)."""
+    d = b - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(d > 0, (upper - a) / d, np.where(d < 0, (lower - a) / d, np.inf))
+    return float(np.clip(s.min(), 0.0, 1.0))
 
 
 def _one_config(q: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ from the ground truth's FCL, so the benchmark never scores a planner with its ow
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,9 +29,11 @@ REACH = 0.02  # m: distances are capped here by default (farther pairs are not l
 class HullChecker:
     """``config_free(q (N, 7)) -> (N,)`` bool and ``distances(q) -> (world (N,), self (N,))`` [m] for one scene.
 
-    Owns a pybullet DIRECT client with one body per collision link (its mesh's convex hull) and one
-    per primitive; links no joint moves are not tested against the world (the base rests on a mount);
-    link pairs are those of the ground truth's self-collision list.
+    The link hulls live in one pybullet DIRECT client per thread and robot (:func:`_robot_bodies`: making
+    the hull shapes is the expensive part); each checker adds a body per primitive and removes them on
+    :meth:`close`. Checkers sharing a client never see each other: every query names its pair. Links no
+    joint moves are not tested against the world (the base rests on a mount); link pairs are those of the
+    ground truth's self-collision list.
     """
 
     robot: Robot
@@ -38,26 +41,21 @@ class HullChecker:
 
     def __init__(self, scene: Scene, robot: Robot | None = None, margin: float = MARGIN):
         from datagen.groundtruth import self_collision_pairs
-        from datagen.quiet import pybullet
-
-        pb = pybullet()
 
         if not isinstance(scene, Scene):
             raise TypeError(f"expected a datagen.scene.Scene, got {type(scene).__name__}")
         self.robot = robot or default_robot()
         self.margin = float(margin)
-        self._pb = pb
-        self._client = c = pb.connect(pb.DIRECT)
+        self._pb, self._client, links, self._ball_c, self._ball_r = _robot_bodies(self.robot)
+        pb, c = self._pb, self._client
         self.links = np.array(self.robot.collision_links())
-        links = [self._body(pb.createCollisionShape(
-            pb.GEOM_MESH, vertices=np.asarray(self.robot.collision_meshes[int(i)].convex_hull.vertices).tolist(),
-            physicsClientId=c)) for i in self.links]
-        obstacles = [self._body(pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(0.5 * np.asarray(b.dims)).tolist(),
-                                                        physicsClientId=c), b.center, b.quat)
+        obstacles = [_body(pb, c, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(0.5 * np.asarray(b.dims)).tolist(),
+                                                          physicsClientId=c), b.center, b.quat)
                      for b in scene.cuboids()]
-        obstacles += [self._body(pb.createCollisionShape(pb.GEOM_CYLINDER, radius=float(b.radius),
-                                                         height=float(b.height), physicsClientId=c), b.center, b.quat)
+        obstacles += [_body(pb, c, pb.createCollisionShape(pb.GEOM_CYLINDER, radius=float(b.radius),
+                                                           height=float(b.height), physicsClientId=c), b.center, b.quat)
                       for b in scene.cylinders()]
+        self._obstacles = obstacles
         world = np.flatnonzero(self.robot.moved_by[self.links].any(axis=1))
         pairs = [(int(s), len(links) + k) for s in world for k in range(len(obstacles))]
         pairs += [(int(a), int(b)) for a, b in self_collision_pairs(self.robot)]
@@ -67,24 +65,13 @@ class HullChecker:
         box = [pb.getAABB(o, physicsClientId=c) for o in obstacles]
         self._obstacle_box = np.array(box, float).reshape(-1, 2, 3)
         self._links = links
-        # a ball around each hull (link frame) for the vectorised broad phase
-        hulls = [np.asarray(self.robot.collision_meshes[int(i)].convex_hull.vertices) for i in self.links]
-        self._ball_c = np.array([0.5 * (v.min(0) + v.max(0)) for v in hulls]).reshape(-1, 3)
-        self._ball_r = np.array([np.linalg.norm(v - m, axis=1).max() for v, m in zip(hulls, self._ball_c)])
-
-    def _body(self, shape: int, center=(0.0, 0.0, 0.0), quat_wxyz=(1.0, 0.0, 0.0, 0.0)) -> int:
-        w, x, y, z = (float(v) for v in quat_wxyz)
-        body = self._pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
-                                        basePosition=[float(v) for v in center], baseOrientation=[x, y, z, w],
-                                        physicsClientId=self._client)
-        # pybullet pads convex shapes with a margin by default: distances came out ~1 mm short of FCL's
-        self._pb.changeDynamics(body, -1, collisionMargin=0.0, physicsClientId=self._client)
-        return body
 
     def close(self) -> None:
-        if self._client is not None and self._pb.isConnected(self._client):
-            self._pb.disconnect(self._client)
-        self._client = None
+        """Remove this checker's primitives from the shared client."""
+        if self._obstacles and self._pb.isConnected(self._client):
+            for body in self._obstacles:
+                self._pb.removeBody(body, physicsClientId=self._client)
+        self._obstacles = []
 
     def __del__(self):
         try:
@@ -152,6 +139,38 @@ class HullChecker:
         margin = self.margin if margin is None else float(margin)
         world, own = self._scan(check_q(q, batch=True), 2 * margin + 1e-4, stop_at=margin)
         return np.minimum(world, own) > margin
+
+
+_THREAD = threading.local()
+
+
+def _robot_bodies(robot: Robot) -> tuple:
+    """``(pybullet, client, link bodies (L,), ball centres (L, 3), ball radii (L,))`` of ``robot`` in this
+    thread's shared client: one body per collision link, its mesh's convex hull, and a ball around each
+    hull (link frame) for the broad phase."""
+    from datagen.quiet import pybullet
+
+    cache = _THREAD.__dict__.setdefault("bodies", {})
+    key = (robot.urdf_hash, robot.finger_width)
+    if key not in cache or not cache[key][0].isConnected(cache[key][1]):
+        pb = pybullet()
+        c = pb.connect(pb.DIRECT)
+        hulls = [np.asarray(robot.collision_meshes[int(i)].convex_hull.vertices) for i in robot.collision_links()]
+        links = [_body(pb, c, pb.createCollisionShape(pb.GEOM_MESH, vertices=v.tolist(), physicsClientId=c))
+                 for v in hulls]
+        center = np.array([0.5 * (v.min(0) + v.max(0)) for v in hulls]).reshape(-1, 3)
+        radius = np.array([np.linalg.norm(v - m, axis=1).max() for v, m in zip(hulls, center)])
+        cache[key] = (pb, c, links, center, radius)
+    return cache[key]
+
+
+def _body(pb, client: int, shape: int, center=(0.0, 0.0, 0.0), quat_wxyz=(1.0, 0.0, 0.0, 0.0)) -> int:
+    w, x, y, z = (float(v) for v in quat_wxyz)
+    body = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, basePosition=[float(v) for v in center],
+                              baseOrientation=[x, y, z, w], physicsClientId=client)
+    # pybullet pads convex shapes with a margin by default: distances came out ~1 mm short of FCL's
+    pb.changeDynamics(body, -1, collisionMargin=0.0, physicsClientId=client)
+    return body
 
 
 class SurfaceChecker:

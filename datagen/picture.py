@@ -2,7 +2,8 @@
 
 Two panels of the same 3-D content — a perspective view and an orthographic top view — drawn with
 matplotlib's Agg canvas (no display, no pyplot state). Obstacles are grey, target regions dashed,
-the robot's collision hulls blue at the start and orange at the goal, the goal frame RGB = xyz.
+the robot's collision hulls blue at the start and orange at the goal, the goal frame RGB = xyz, and
+optionally a trajectory in green: its end-effector path and ghosts of the arm at a few of its waypoints.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ OBSTACLE_COLOUR = "#9a9a9a"
 AXIS_LENGTH = 0.1  # m, goal frame axes
 VIEWS = (("perspective", 30.0, -125.0, "persp"), ("top", 90.0, -90.0, "ortho"))
 CYLINDER_SECTIONS = 24  # sides of a drawn cylinder: fewer than Scene.meshes' default, enough at picture size
+N_GHOSTS = 3  # arm poses drawn along a trajectory, between its start and its end
 
 
 def robot_triangles(robot: Robot, q: np.ndarray) -> np.ndarray:
@@ -49,8 +51,8 @@ def draw_problem(scene: Scene, problem: Problem, path, robot: Robot | None = Non
                  extra: np.ndarray | None = None) -> str:
     """Write a PNG of ``problem`` in ``scene`` to ``path``; returns the path.
 
-    ``extra (T, 7)``: optional configurations (e.g. a trajectory) drawn as a green end-effector
-    path with faint robot ghosts at a few of them.
+    ``extra (T, 7)``: optional configurations (e.g. the expert trajectory) drawn as a green end-effector
+    path with faint ghosts of the arm at :data:`N_GHOSTS` of them, evenly spaced between the ends.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -64,13 +66,14 @@ def draw_problem(scene: Scene, problem: Problem, path, robot: Robot | None = Non
     obstacles = scene.meshes(CYLINDER_SECTIONS)
     obstacle_tris = obstacles.vertices[obstacles.faces]
     start_tris, goal_tris = robot_triangles(robot, problem.start_q), robot_triangles(robot, problem.goal_q)
-    ghosts = [] if extra is None else [robot_triangles(robot, q) for q in extra[1:-1:max(1, len(extra) // 4)]]
+    inner = [] if extra is None else np.unique(np.linspace(0, len(extra) - 1, N_GHOSTS + 2).round().astype(int))[1:-1]
+    ghosts = [robot_triangles(robot, extra[i]) for i in inner]
     T_goal = pose_to_matrix(problem.goal_pose)
 
-    everything = np.concatenate([obstacle_tris.reshape(-1, 3), start_tris.reshape(-1, 3), goal_tris.reshape(-1, 3)])
+    everything = np.concatenate([t.reshape(-1, 3) for t in (obstacle_tris, start_tris, goal_tris, *ghosts)])
     lo, hi = everything.min(0) - 0.05, everything.max(0) + 0.05
 
-    fig = Figure(figsize=(13, 6.5), dpi=110)
+    fig = Figure(figsize=(13, 6.5), dpi=110, layout="constrained")  # constrained: titles never overlap
     FigureCanvasAgg(fig)
     for k, (name, elev, azim, proj) in enumerate(VIEWS):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
@@ -80,7 +83,7 @@ def draw_problem(scene: Scene, problem: Problem, path, robot: Robot | None = Non
             ax.add_collection3d(Poly3DCollection(obstacle_tris, facecolor=OBSTACLE_COLOUR, edgecolor="none",
                                                  alpha=0.35))
         for tris in ghosts:
-            ax.add_collection3d(Poly3DCollection(tris, facecolor=EXTRA_COLOUR, edgecolor="none", alpha=0.08))
+            ax.add_collection3d(Poly3DCollection(tris, facecolor=EXTRA_COLOUR, edgecolor="none", alpha=0.12))
         for tris, colour in ((start_tris, START_COLOUR), (goal_tris, GOAL_COLOUR)):
             ax.add_collection3d(Poly3DCollection(tris, facecolor=colour, edgecolor="none", alpha=0.55))
         edges = _region_edges(scene)
@@ -102,10 +105,11 @@ def draw_problem(scene: Scene, problem: Problem, path, robot: Robot | None = Non
         if proj == "ortho":
             ax.set_zticks([])
         else:
-            ax.set_zlabel("z [m]")
-        ax.set_title(name)
-    fig.suptitle(f"{scene.kind} · scene {problem.scene} · {problem.origin} problem   "
-                 f"(start blue, goal orange, goal frame RGB = xyz)")
-    fig.tight_layout()
+            ax.zaxis.set_rotate_label(False)  # matplotlib's own angle reads the label upside down here
+            ax.set_zlabel("z [m]", rotation=90)
+        ax.set_title(name, pad=0)
+    path_note = ", trajectory green" if extra is not None else ""
+    fig.suptitle(f"{scene.kind} · scene {problem.scene} · {problem.origin} problem\n"
+                 f"start blue, goal orange{path_note}, goal frame RGB = xyz", fontsize=11)
     fig.savefig(path)
     return str(path)

@@ -1,7 +1,9 @@
 """Summaries of generated scenes and problems, per scene family (pure: numbers in, a table out).
 
 ``summarize`` returns ``{kind: row}`` with one flat row per family plus ``"all"``; every row has
-the same keys (see ``columns``), so a caller prints it as a table without knowing the families.
+the same keys (see ``columns``), so a caller prints it as a table without knowing the families. A
+cell is None where the input does not hold the number (a dataset store keeps no target regions,
+and its drops only as totals): "not known", never a zero.
 """
 
 from __future__ import annotations
@@ -26,12 +28,16 @@ def columns() -> list[str]:
 
 
 def summarize(scenes: Mapping[int, Scene] | Sequence[Scene], problems: Sequence[Problem] = (),
-              drops: Mapping[int, Mapping[str, int]] | None = None) -> dict[str, dict[str, float]]:
+              drops: Mapping[int, Mapping[str, int]] | None = None, *, drop_totals: Mapping[str, int] | None = None,
+              has_targets: bool = True) -> dict[str, dict[str, float | None]]:
     """Per-family table of obstacle counts, extents, problems by origin and drops by reason.
 
     ``scenes`` by scene index (a sequence is indexed from 0); ``problems`` refer to them through
-    ``Problem.scene``; ``drops`` maps a scene index to its ``make_problems`` drop counts.
-    Extents are the mean size [m] of the scenes' axis-aligned bounds.
+    ``Problem.scene``; ``drops`` maps a scene index to its ``make_problems`` drop counts. Where only
+    totals are known (a dataset store's ``counts.dropped``), ``drop_totals`` (reason -> count) fills
+    the ``all`` row and the families' drop cells are None; ``has_targets=False`` (scenes read back
+    from a store) makes the target cells None. Extents are the mean size [m] of the scenes'
+    axis-aligned bounds.
     """
     scenes = dict(enumerate(scenes)) if not isinstance(scenes, Mapping) else dict(scenes)
     kinds = sorted({s.kind for s in scenes.values()})
@@ -47,14 +53,14 @@ def summarize(scenes: Mapping[int, Scene] | Sequence[Scene], problems: Sequence[
     drops = drops or {}
     table = {}
     for kind, idx in groups.items():
-        row: dict[str, float] = {"scenes": len(idx)}
+        row: dict[str, float | None] = {"scenes": len(idx)}
         counts = {"cuboids": [scenes[i].n_cuboids for i in idx], "cylinders": [scenes[i].n_cylinders for i in idx],
                   "targets": [len(scenes[i].targets) for i in idx]}
         for name, values in counts.items():
             v = np.asarray(values, float)
-            row[f"{name}_min"] = float(v.min()) if len(v) else 0.0
-            row[f"{name}_mean"] = float(v.mean()) if len(v) else 0.0
-            row[f"{name}_max"] = float(v.max()) if len(v) else 0.0
+            for stat, f in (("min", np.min), ("mean", np.mean), ("max", np.max)):
+                row[f"{name}_{stat}"] = None if name == "targets" and not has_targets else \
+                    float(f(v)) if len(v) else 0.0
         sizes = np.array([np.subtract(*scenes[i].bounds()[::-1]) for i in idx]).reshape(-1, 3)
         for a, axis in zip(range(3), "xyz"):
             row[f"extent_{axis}_mean"] = float(sizes[:, a].mean()) if len(sizes) else 0.0
@@ -62,6 +68,9 @@ def summarize(scenes: Mapping[int, Scene] | Sequence[Scene], problems: Sequence[
         for o in ORIGINS:
             row[f"origin_{o}"] = sum(origin_of.get(i, Counter())[o] for i in idx)
         for r in DROP_REASONS:
-            row[f"drop_{r}"] = sum(drops.get(i, {}).get(r, 0) for i in idx)
+            if drop_totals is None:
+                row[f"drop_{r}"] = sum(drops.get(i, {}).get(r, 0) for i in idx)
+            else:
+                row[f"drop_{r}"] = int(drop_totals.get(r, 0)) if kind == "all" else None
         table[kind] = row
     return table

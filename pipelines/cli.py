@@ -12,6 +12,7 @@ import pkgutil
 import typer
 
 import pipelines.commands
+from datagen.cli_errors import version_callback
 
 app = typer.Typer(
     name="seeder-data",
@@ -20,7 +21,14 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # click's plain help: flags shown as flags, docstring line breaks re-flowed
 )
+
+
+@app.callback()
+def _options(version: bool = typer.Option(False, "--version", callback=version_callback, is_eager=True,
+                                          help="print the version and exit")) -> None:
+    pass
 
 for _mod in sorted(pkgutil.iter_modules(pipelines.commands.__path__), key=lambda m: m.name):
     importlib.import_module(f"pipelines.commands.{_mod.name}").register(app)

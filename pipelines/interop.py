@@ -1,9 +1,10 @@
 """Problem sets from other tools as seeder datasets, and seeder datasets as those tools' files.
 
-Import (MπNet HDF5, robometrics YAML, MoveIt scene / request YAML): the file's scenes and problems,
-ground-truth collision flags for each start and goal (kept and flagged, never dropped), depth views
-rendered by the pipeline's own :func:`render.scene_views.render_scene`, written by
-:class:`datagen.dataset.DatasetWriter` with four extra per-problem arrays (:data:`EXTRA`). Imported
+Import (MπNet HDF5, robometrics YAML, MoveIt scene / request YAML): the file's scenes and problems
+(broken input refused: :func:`datagen.interop.checked`), ground-truth collision and joint-limit flags
+for each start and goal (kept and flagged, never dropped), depth views rendered by the pipeline's own
+:func:`render.scene_views.render_scene`, written by :class:`datagen.dataset.DatasetWriter` with six
+extra per-problem arrays (:func:`extra_arrays`). Imported
 problems have no expert solution: their ``problems/trajectory`` is the file's own solution resampled
 to 32 waypoints (MπNet), or the straight joint-space line start → ``goal_q`` (robometrics, MoveIt),
 at the smallest uniform dt meeting the limits; the array's ``source`` attribute says which. Export
@@ -19,8 +20,17 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from datagen import package_version
-from datagen.dataset import SCHEMA, VERSION, DatasetWriter, Spec, depth_to_mm, normalization, robot_attrs
-from datagen.interop import ImportedSet
+from datagen.dataset import (
+    SCHEMA,
+    VERSION,
+    DatasetWriter,
+    Spec,
+    check_target,
+    depth_to_mm,
+    normalization,
+    robot_attrs,
+)
+from datagen.interop import LIMIT_SLACK, ImportedSet, checked
 from datagen.splits import SPLIT_OR_ALL, SPLITS
 from datagen.types import T_WAYPOINTS
 from pipelines.config import RenderConfig, to_dict
@@ -35,6 +45,8 @@ def extra_arrays(labels: list[str]) -> dict[str, Spec]:
     return {"problems/label": Spec("int32", (), tuple(labels)),
             "problems/start_collides": Spec("bool", ()),
             "problems/goal_collides": Spec("bool", ()),
+            "problems/start_outside_limits": Spec("bool", ()),
+            "problems/goal_outside_limits": Spec("bool", ()),
             "problems/source_row": Spec("int32", ())}
 
 
@@ -48,6 +60,8 @@ class ImportSummary:
     per_label: dict[str, int]
     start_collides: int
     goal_collides: int
+    start_outside: int
+    goal_outside: int
     views: int
     no_view: int
     trajectory_source: str
@@ -57,7 +71,8 @@ class ImportSummary:
         return [f"{self.problems} problems on {self.scenes} scenes -> {self.out}",
                 "per label: " + ", ".join(f"{k} {v}" for k, v in self.per_label.items()),
                 f"flagged (kept): start collides {self.start_collides}, goal collides {self.goal_collides} "
-                "(ground truth; the fixed base resting on a mount is not a collision)",
+                "(ground truth; the fixed base resting on a mount is not a collision); outside the joint "
+                f"limits by < {LIMIT_SLACK} rad: start {self.start_outside}, goal {self.goal_outside}",
                 f"views kept: {self.views} ({self.render_backend}); problems with no view showing the goal: "
                 f"{self.no_view}",
                 f"problems/trajectory: {self.trajectory_source}"]
@@ -66,7 +81,7 @@ class ImportSummary:
 # ------------------------------------------------------------------------------------ reading
 def read_set(fmt: str, path: str, solutions: str = "global_solutions") -> ImportedSet:
     """The scenes and problems of a file in ``fmt`` (one of FORMATS; ``moveit``: a folder or a
-    ``.tar.bz2``); FormatError if malformed."""
+    ``.tar.bz2``); FormatError if malformed or broken (:func:`datagen.interop.checked`)."""
     from datagen.interop.moveit import read_moveit
     from datagen.interop.mpinets import read_mpinets
     from datagen.interop.robometrics import read_robometrics
@@ -83,7 +98,7 @@ def read_set(fmt: str, path: str, solutions: str = "global_solutions") -> Import
         data = read_mpinets(path, solutions) if fmt == "mpinets" else read_robometrics(path)
     if not data.problems:
         raise ValueError(f"{path}: no problems in the file")
-    return data
+    return checked(data, path)
 
 
 def by_scene(data: ImportedSet) -> tuple[ImportedSet, np.ndarray]:
@@ -132,6 +147,17 @@ def end_collisions(data: ImportedSet, robot=None) -> np.ndarray:
         checker = GroundTruthChecker(data.scenes[s], robot)
         collides[mine] = ~checker.config_free(q.reshape(-1, 7)).reshape(-1, 2)
     return collides
+
+
+def outside_limits(data: ImportedSet, robot=None) -> np.ndarray:
+    """Each problem's start and goal (any ``goal_ik`` row) outside the joint limits (beyond the
+    validator's float32 tolerance): ``(P, 2)`` bool, columns (start, goal)."""
+    from datagen.groundtruth import POSITION_TOL
+    from datagen.robot import default_robot
+
+    lim = (robot or default_robot()).limits
+    return np.array([[not lim.within(p.start_q, POSITION_TOL), not lim.within(p.goal_ik, POSITION_TOL).all()]
+                     for p in data.problems], bool).reshape(-1, 2)
 
 
 def seed_trajectories(data: ImportedSet, robot=None) -> tuple[np.ndarray, np.ndarray]:
@@ -196,12 +222,11 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
 
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}: expected one of {', '.join(SPLITS)}")
-    if os.path.exists(out) and not overwrite:
-        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    check_target(out, overwrite)  # before reading and rendering, not only when writing
     data, rows = by_scene(fill_goal_ik(read_set(fmt, path, solutions), seed))
     source = f"file {solutions} resampled to {T_WAYPOINTS}" if data.trajectories is not None else \
         f"straight line start -> goal_q, {T_WAYPOINTS} waypoints"
-    collides = end_collisions(data)
+    collides, outside = end_collisions(data), outside_limits(data)
     traj, dt = seed_trajectories(data)
     S, P = len(data.scenes), len(data.problems)
     views = render_views(data, render, seed, progress)
@@ -214,6 +239,7 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
         goal_ik[j, : len(p.goal_ik)] = p.goal_ik
     summary = ImportSummary(out=out, problems=P, scenes=S, per_label=per_label,
                             start_collides=int(collides[:, 0].sum()), goal_collides=int(collides[:, 1].sum()),
+                            start_outside=int(outside[:, 0].sum()), goal_outside=int(outside[:, 1].sum()),
                             views=len(views["views/scene"]),
                             no_view=int(np.sum(views["problems/views"].max(axis=1) < 0)),
                             trajectory_source=source, render_backend=backend)
@@ -226,6 +252,7 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
              "seed": seed, "package_version": package_version(),
              "counts": {"scenes": S, "problems": P, "views": summary.views, "per_label": per_label,
                         "start_collides": summary.start_collides, "goal_collides": summary.goal_collides,
+                        "start_outside_limits": summary.start_outside, "goal_outside_limits": summary.goal_outside,
                         "no_view": summary.no_view},
              "render_backend": backend,
              "normalization": normalization(traj if split == "train" else np.zeros((0, T_WAYPOINTS, 7))),
@@ -249,6 +276,7 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
                        "problems/iterations": np.zeros(P, np.int32),
                        "problems/label": np.array([names.index(x) for x in data.labels], np.int32),
                        "problems/start_collides": collides[:, 0], "problems/goal_collides": collides[:, 1],
+                       "problems/start_outside_limits": outside[:, 0], "problems/goal_outside_limits": outside[:, 1],
                        "problems/source_row": rows.astype(np.int32)})
         writer.close()
     except BaseException:

@@ -54,7 +54,11 @@ def _resume_state(out: str, cfg: TrainConfig, dhash: str, robot: Robot, overwrit
     if ck["dataset_hash"] != dhash:
         raise CheckpointError(f"{out} was trained on another dataset (hash {ck['dataset_hash']} != {dhash}); "
                               f"pass --overwrite to start over")
-    theirs = dataclasses.replace(TrainConfig.from_dict(ck["train_config"]), steps=cfg.steps)
+    try:
+        theirs = dataclasses.replace(TrainConfig.from_dict(ck["train_config"]), steps=cfg.steps)
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{out}: its train_config does not read ({type(e).__name__}: {e}); "
+                              f"pass --overwrite to start over") from None
     if theirs != cfg:
         diff = [f.name for f in dataclasses.fields(cfg) if getattr(theirs, f.name) != getattr(cfg, f.name)]
         raise CheckpointError(f"{out} was trained with a different config ({', '.join(diff)} differ); "
@@ -103,7 +107,12 @@ def train(dataset: str, out: str, cfg: TrainConfig, overwrite: bool = False, dev
     trainer = Trainer(cfg, robot, device)
     history = {"loss": [], "val_step": [], "val_loss": []}
     if ck is not None:
-        trainer.load_state(ck["state"])
+        try:
+            trainer.load_state(ck["state"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:  # weights-only, but not what we wrote
+            why = f"{type(e).__name__}: {(str(e).splitlines() or [''])[0]}"
+            raise CheckpointError(f"{out}: its training state does not load ({why}); pass --overwrite to "
+                                  f"start over") from None
         history = ck["history"]
         log(f"resuming {out} at step {trainer.step} of {cfg.steps}")
     if trainer.step >= cfg.steps:

@@ -6,32 +6,16 @@ replaced (``resetSimulation``) only when a different scene comes in. The robot i
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import importlib.util
-import os
-import sys
 import weakref
 
 import numpy as np
 
+from datagen.quiet import c_output_silenced, pybullet
 from datagen.scene import Scene
 
 NEAR, FAR = 0.02, 5.0  # clip planes [m]; returns beyond FAR read as 0 (no return)
-
-
-@contextlib.contextmanager
-def _quiet_stdout():
-    """Silence C-level stdout (pybullet and its EGL plugin print banners there) for the block."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    with open(os.devnull, "wb") as null:
-        os.dup2(null.fileno(), 1)
-    try:
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
 
 
 def projection_matrix(K: np.ndarray, width: int, height: int, near: float = NEAR, far: float = FAR) -> np.ndarray:
@@ -85,10 +69,10 @@ class _Client:
     """A pybullet DIRECT client and the scene loaded into it (``loaded``: its key, or None)."""
 
     def __init__(self, egl: bool):
-        import pybullet as p
+        p = pybullet()
 
         self.p = p
-        with _quiet_stdout():  # pybullet and its EGL plugin print banners on C-level stdout
+        with c_output_silenced():  # pybullet and its EGL plugin print banners and the EGL device choice
             self.id = p.connect(p.DIRECT)
             spec = importlib.util.find_spec("eglRenderer") if egl else None
             self.egl = spec is not None and p.loadPlugin(spec.origin, "_eglRendererPlugin",
@@ -122,7 +106,7 @@ class _Client:
 
 
 def _disconnect(p, client: int) -> None:
-    with _quiet_stdout():  # the EGL plugin says goodbye on stdout
+    with c_output_silenced():  # the EGL plugin says goodbye
         p.disconnect(physicsClientId=client)
 
 
@@ -153,7 +137,7 @@ class DepthRenderer:
     """
 
     def __init__(self, resolution: int = 256, near: float = NEAR, far: float = FAR, backend: str = "auto"):
-        import pybullet as p
+        p = pybullet()
 
         if resolution < 1:
             raise ValueError(f"expected resolution >= 1, got {resolution}")
@@ -192,7 +176,7 @@ class DepthRenderer:
         self._client.load(scene)
         view = view_matrix(T_base_cam).T.reshape(-1).tolist()  # pybullet wants column-major
         proj = projection_matrix(K, n, n, self.near, self.far).T.reshape(-1).tolist()
-        with _quiet_stdout():  # the EGL plugin prints its GL vendor on the first image
+        with c_output_silenced((1,)):  # the EGL plugin prints its GL vendor on the first image (stdout)
             _, _, _, buf, _ = self._p.getCameraImage(
                 n, n, view, proj, renderer=self._renderer, shadow=0,
                 flags=self._p.ER_NO_SEGMENTATION_MASK, physicsClientId=self._client.id)

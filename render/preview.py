@@ -32,10 +32,11 @@ def depth_picture(view: View, goal_points: np.ndarray, path: str | Path, title: 
     uv, z = project(view.K, view.T_base_cam, goal_points)
     seen = goal_visible(view, goal_points)
     in_image = (z > 0) & np.all((uv >= -0.5) & (uv < [W - 0.5, H - 0.5]), axis=1)
-    ax.scatter(*uv[in_image & seen].T, s=90, facecolors="none", edgecolors="red", linewidths=2, label="goal visible")
-    ax.scatter(*uv[in_image & ~seen].T, s=90, marker="x", c="red", linewidths=2, label="goal occluded")
-    if in_image.any():
-        ax.legend(loc="lower right", fontsize=8)
+    shown = [ax.scatter(*uv[sel].T, s=90, linewidths=2, label=label, **style) for sel, label, style in (
+        (in_image & seen, "goal visible", {"facecolors": "none", "edgecolors": "red"}),
+        (in_image & ~seen, "goal occluded", {"marker": "x", "c": "red"})) if sel.any()]
+    if shown:  # below the image, where it covers no marker
+        ax.legend(handles=shown, loc="upper center", bbox_to_anchor=(0.5, -0.01), ncol=2, fontsize=8, frameon=False)
     ax.set_xlim(-0.5, W - 0.5)
     ax.set_ylim(H - 0.5, -0.5)
     ax.set_title(title or f"depth {W}×{H}", fontsize=10)

@@ -1,7 +1,6 @@
 """``seeder-bench run-all``: a runs file's entries run in order into one folder, as `run` runs each; entries
 that take a checkpoint are skipped without one; a bad runs file is a one-line error."""
 
-import re
 import sqlite3
 
 import numpy as np
@@ -49,21 +48,24 @@ def store(tmp_path_factory) -> str:
 def test_each_entry_runs_into_the_folder_as_run_would(store, tmp_path):
     runs = tmp_path / "runs.yaml"
     runs.write_text("- {planner: linear, args: {ik_starts: 8}}\n"
-                    "- {planner: linear, args: {ik_starts: 8, n_waypoints: 16}}\n")
+                    "- {planner: linear, args: {ik_starts: 8, n_waypoints: 16}, name: short line}\n")
     where = ["--dataset", store, "--observation", "mesh", "--out", str(tmp_path / "o")]
     first = CLI.invoke(app, ["run", "--planner", "linear", "--planner-arg", "ik_starts=8", *where])
     assert first.exit_code == 0, first.output
     r = CLI.invoke(app, ["run-all", "--runs", str(runs), *where])
     assert r.exit_code == 0, r.output
-    # the first entry is the experiment `run` made (resumed), the second a new one
-    assert re.findall(r"\((\d+) already done\)", r.output) == ["2", "0"], r.output
+    # the first entry is the configuration `run` ran (resumed), the second a new one
+    lines = [ln for ln in r.output.splitlines() if ln.startswith(("linear", "short line"))]
+    assert len(lines) == 2 and "2 of them from an earlier run" in lines[0] and "earlier" not in lines[1], r.output
     conn = sqlite3.connect(tmp_path / "o" / DB_NAME)
-    names = [n for (n,) in conn.execute("SELECT name FROM experiments ORDER BY id")]
-    per_experiment = dict(conn.execute("SELECT experimentid, COUNT(*) FROM runs GROUP BY experimentid"))
+    experiments = conn.execute("SELECT name FROM experiments").fetchall()
+    planners = dict(conn.execute("SELECT name, id FROM plannerConfigs"))
+    per_planner = dict(conn.execute("SELECT plannerid, COUNT(*) FROM runs GROUP BY plannerid"))
     conn.close()
-    # the names `run --planner linear --planner-arg ik_starts=8 [--planner-arg n_waypoints=16]` gives
-    assert names == ["linear(ik_starts=8) [mesh]", "linear(ik_starts=8, n_waypoints=16) [mesh]"]
-    assert sorted(per_experiment.values()) == [2, 2]
+    # one problem set; the name `run --planner linear --planner-arg ik_starts=8` gives, and the entry's own
+    assert experiments == [("ds.zarr test [mesh]",)]
+    assert sorted(planners) == ["linear(ik_starts=8)", "short line"]
+    assert sorted(per_planner.values()) == [2, 2]
 
 
 def test_entries_taking_a_checkpoint_are_skipped_without_one(store, tmp_path):
@@ -90,6 +92,10 @@ def test_entries_taking_a_checkpoint_are_skipped_without_one(store, tmp_path):
     ("- {planner: linear, checkpoint: yes please}\n", "entry 1: expected keys planner"),
     ("- {planner: linear}\n- {planner: nope}\n", "entry 2: unknown planner 'nope'"),
     ("- {planner: linear, args: {1: 2}}\n", "entry 1: planner argument '1=2'"),
+    ("- {planner: linear, args: {n_waypoint: 16}}\n", "entry 1: planner 'linear' takes no argument 'n_waypoint'; "
+                                                     "its arguments: n_waypoints, ik_starts"),
+    ("- {planner: linear, checkpoint: true}\n", "entry 1: planner 'linear' takes no argument 'checkpoint'"),
+    ("- {planner: linear, name: [a]}\n", "entry 1: expected keys planner"),
 ])
 def test_a_bad_runs_file_is_one_line_and_nonzero_before_anything_runs(store, tmp_path, text, message):
     runs = tmp_path / "runs.yaml"

@@ -37,8 +37,10 @@ def test_linear_plans_from_depth_with_perception_timed_apart(tmp_path):
     run(RunSpec("linear", observation="depth", timeout=60.0), [c], str(tmp_path))
     conn = sqlite3.connect(os.path.join(tmp_path, DB_NAME))
     success, failure, t, total, phases, err = conn.execute(
-        "SELECT success, failure, time, total_time, phase_times, translation_error_mm FROM runs").fetchone()
-    assert (success, failure) == (1, ""), failure
+        "SELECT success, failure, time, total_time, phase_times, translation_error_mm FROM runs "
+        "JOIN run_details ON runid = id").fetchone()
+    # the straight line leaves rest at full speed: executed from rest, ground truth rejects its acceleration
+    assert (success, failure) == (0, "acceleration"), failure
     assert err < 0.1  # IK meets 0.1 mm
     # the ESDF build is perception: inside total time, outside plan time
     perception = json.loads(phases)["perception"]
@@ -66,6 +68,6 @@ def test_failures_say_why(tmp_path, planner, detail):
                  c.views, "tabletop", False)
     run(RunSpec(planner, observation="mesh", timeout=60.0), [c], str(tmp_path))
     conn = sqlite3.connect(os.path.join(tmp_path, DB_NAME))
-    failure, why = conn.execute("SELECT failure, failure_detail FROM runs").fetchone()
+    failure, why = conn.execute("SELECT failure, failure_detail FROM run_details").fetchone()
     assert failure == "no_solution"
     assert re.fullmatch(detail, why), why

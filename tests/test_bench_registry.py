@@ -1,12 +1,24 @@
 """Planner registry, argument parsing and the protocol's normalisation of planner outputs."""
 
 import os
+from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
 
 from benchmark.protocol import Plan, PlanError, as_plan, split_times
-from benchmark.registry import config_name, installed, load_factory, make_planner, parse_args
+from benchmark.registry import (
+    REQUIRED,
+    arguments,
+    check_args,
+    config_name,
+    default_label,
+    forwards,
+    installed,
+    load_factory,
+    make_planner,
+    parse_args,
+)
 
 PLANNERS = os.path.join(os.path.dirname(__file__), "bench_bad_planners.py")
 
@@ -65,3 +77,65 @@ def test_plan_time_excludes_perception():
     assert split_times(1.0, {"perception": 0.25, "ik": 0.1}) == (0.75, 1.0)
     assert split_times(1.0, {}) == (1.0, 1.0)
     assert split_times(1.0, {"perception": 5.0}) == (0.0, 1.0)  # a planner cannot make plan time negative
+
+
+def test_default_labels_drop_absolute_paths():
+    assert default_label("/home/me/planners/mine.py:fast", {"checkpoint": "/data/m/diffusion.pt", "iters": 5}) == \
+        "mine.py:fast(checkpoint='diffusion.pt', iters=5)"
+    assert default_label("diffusion", {"checkpoint": "models/diffusion.pt"}) == \
+        "diffusion(checkpoint='models/diffusion.pt')"  # a relative path names no one's folder
+
+
+class _Base:
+    def __init__(self, voxel=None):
+        self.voxel = voxel
+
+
+class _Mid(_Base):
+    def __init__(self, must, steps: int = 3, **kw):  # `must` is the factory's to fill
+        super().__init__(**kw)
+
+
+@dataclass(frozen=True)
+class _Config:
+    tol: float = 0.5
+    names: list = field(default_factory=lambda: ["a"])
+
+
+class _Configured(_Base):
+    @forwards(_Config)
+    def __init__(self, **overrides):
+        super().__init__()
+
+
+@forwards(_Mid)
+def _factory(level: int = 1, **args):
+    return _Mid(must=True, **args)
+
+
+@forwards("tests_bench_registry_nowhere:missing")
+def _broken_target(**args):
+    return None
+
+
+def test_arguments_follow_forwarding_and_the_init_chain():
+    assert arguments(_factory) == {"level": 1, "steps": 3, "voxel": None}
+    assert arguments(_Configured) == {"tol": 0.5, "names": ["a"]}  # the dataclass's fields, factories called
+    assert arguments(_Mid) == {"must": REQUIRED, "steps": 3, "voxel": None}  # at the top a required one is listed
+
+    def undeclared(x=1, **args):
+        return _Mid(True, **args)
+
+    assert arguments(undeclared) is None  # where the rest goes is unsaid: any key may be right
+    with pytest.raises(ModuleNotFoundError):
+        arguments(_broken_target)
+
+
+def test_a_wrong_planner_argument_names_the_valid_ones():
+    with pytest.raises(ValueError, match=r"planner 'linear' takes no argument 'n_waypoint'; its arguments: "
+                                         r"n_waypoints, ik_starts, ik_solutions, voxel"):
+        make_planner("linear", {"n_waypoint": 16})
+    with pytest.raises(ValueError, match=r"takes no argument 'iter'; its arguments: checkpoint, .*\biters\b"):
+        check_args("diffusion", {"iter": 5})
+    check_args("expert", {"time_limit": 2.0, "n_seeds": 4})  # its own and ExpertConfig's
+    check_args(f"{PLANNERS}:straight", {"anything": 1})  # undeclared: not checked

@@ -35,7 +35,7 @@ def cases(n: int) -> tuple[list[Case], dict]:
 def rows(folder: str) -> list[dict]:
     conn = sqlite3.connect(os.path.join(folder, DB_NAME))
     conn.row_factory = sqlite3.Row
-    out = [dict(r) for r in conn.execute("SELECT * FROM runs ORDER BY problem")]
+    out = [dict(r) for r in conn.execute("SELECT * FROM runs JOIN run_details ON runid = id ORDER BY problem")]
     conn.close()
     return out
 
@@ -76,13 +76,20 @@ def test_rerun_resumes_without_duplicates(tmp_path):
     redo = run(spec, cs[:1], str(tmp_path), overwrite=True)  # drops the four rows, plans the one again
     assert (redo.skipped, redo.done) == (0, 1) and [r["problem"] for r in rows(str(tmp_path))] == [0]
     run(spec, cs, str(tmp_path))
-    # another configuration into the same folder is a second experiment in the same file
+    # another configuration on the same problems is a second planner in the same experiment (OMPL's
+    # layout: an experiment is a problem set); another observation is another experiment
     other = RunSpec(f"{PLANNERS}:straight", {"goals": goals, "dt": 0.2}, observation="mesh", timeout=10.0)
     run(other, cs[:1], str(tmp_path))
     conn = sqlite3.connect(os.path.join(str(tmp_path), DB_NAME))
+    assert conn.execute("SELECT name, runcount, observation FROM experiments").fetchall() == [
+        ("(no dataset) test [mesh]", 5, "mesh")]
+    assert conn.execute("SELECT plannerid, count(*) FROM runs GROUP BY plannerid").fetchall() == [(1, 4), (2, 1)]
+    assert [n for (n,) in conn.execute("SELECT name FROM plannerConfigs ORDER BY id")] == [
+        f"bench_bad_planners.py:straight(goals={goals!r})", f"bench_bad_planners.py:straight(dt=0.2, goals={goals!r})"]
+    conn.close()
+    run(RunSpec(f"{PLANNERS}:straight", {"goals": goals}, observation="depth"), cs[:1], str(tmp_path))
+    conn = sqlite3.connect(os.path.join(str(tmp_path), DB_NAME))
     assert conn.execute("SELECT count(*) FROM experiments").fetchone()[0] == 2
-    assert conn.execute("SELECT count(*) FROM plannerConfigs").fetchone()[0] == 2
-    assert conn.execute("SELECT runcount FROM experiments ORDER BY id").fetchall() == [(4,), (1,)]
 
 
 def test_depth_mode_without_views_is_a_failure_not_a_crash(tmp_path):
@@ -91,10 +98,22 @@ def test_depth_mode_without_views_is_a_failure_not_a_crash(tmp_path):
     assert [r["failure"] for r in rows(str(tmp_path))] == ["no_view", "no_view"]
 
 
-def test_a_planner_that_cannot_be_built_stops_the_run(tmp_path):
-    cs, _ = cases(1)
+def test_a_planner_that_cannot_be_built_stops_the_run_and_leaves_nothing(tmp_path):
+    cs, goals = cases(1)
+    fresh = tmp_path / "fresh"
     with pytest.raises(RunError, match="missing model file"):
-        run(RunSpec(f"{PLANNERS}:broken", observation="mesh"), cs, str(tmp_path))
+        run(RunSpec(f"{PLANNERS}:broken", observation="mesh"), cs, str(fresh))
+    assert not fresh.exists()  # no results file, no folder
+    # into a folder with results: neither an experiment nor a planner configuration is added
+    run(RunSpec(f"{PLANNERS}:straight", {"goals": goals}, observation="mesh"), cs, str(tmp_path))
+    for broken in (RunSpec(f"{PLANNERS}:broken", observation="mesh"),
+                   RunSpec(f"{PLANNERS}:broken", observation="mesh", timeout=5.0)):  # a new experiment
+        with pytest.raises(RunError, match="missing model file"):
+            run(broken, cs, str(tmp_path))
+    conn = sqlite3.connect(os.path.join(str(tmp_path), DB_NAME))
+    assert conn.execute("SELECT count(*) FROM experiments").fetchone()[0] == 1
+    assert conn.execute("SELECT count(*) FROM plannerConfigs").fetchone()[0] == 1
+    assert conn.execute("SELECT count(*) FROM sessions").fetchone()[0] == 1
 
 
 def test_view_choice_is_deterministic_and_bounded():

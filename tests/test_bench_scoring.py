@@ -1,12 +1,24 @@
 """Scoring against ground truth, checked with independent references: pybullet contacts for where a
-trajectory first hits an obstacle, hand-computed goal offsets, jerk and duration."""
+trajectory first hits an obstacle, hand-computed goal offsets, jerk from rest to rest, path lengths
+and duration."""
 
 import numpy as np
 import pybullet as pb
 import pytest
 
-from benchmark.scoring import DELTA, DELTA_LOOSE, Thresholds, max_jerk, pose_errors, score_plan
+from benchmark.scoring import (
+    DELTA,
+    DELTA_LOOSE,
+    Thresholds,
+    max_jerk,
+    path_length_joint_rad,
+    path_length_orientation_rad,
+    path_length_position_m,
+    pose_errors,
+    score_plan,
+)
 from datagen.groundtruth import GroundTruthChecker
+from datagen.optimizer import linear_seeds
 from datagen.robot import NEUTRAL_Q, default_robot, urdf_path
 from datagen.scene import Cuboid, Scene
 from datagen.transforms import matrix_to_pose, pose_to_matrix, rotation_about
@@ -52,6 +64,16 @@ def test_trajectory_through_an_obstacle_is_a_collision_at_the_right_waypoint():
     assert s.penetration >= 0
 
 
+def test_a_path_through_an_obstacle_is_a_collision_even_past_an_earlier_limit_failure():
+    # at dt = 0.02 s the sweep leaves rest at 1.94 rad/s: acceleration 97 rad/s² at waypoint 1 comes
+    # first, yet the path still crosses the box further on
+    k = pybullet_first_contact(SWEEP, BOX)
+    s = score_plan(checker(BOX), ROBOT, SWEEP, 0.02, ROBOT.ee_pose(SWEEP[-1]))
+    assert k > 1 and (s.failure, s.waypoint) == ("acceleration", 1.0)
+    assert s.collision and s.penetration > 0
+    assert not score_plan(checker(), ROBOT, SWEEP, 0.02, ROBOT.ee_pose(SWEEP[-1])).collision
+
+
 def test_goal_six_mm_off_fails_four_mm_passes():
     free = checker()
     end = ROBOT.ee_matrix(SWEEP[-1])
@@ -83,12 +105,67 @@ def test_jerk_and_motion_time_match_hand_computed_values():
     t = dt * np.arange(T)
     q = np.repeat(NEUTRAL_Q[None], T, 0)
     q[:, 0] += c * t**3
-    assert max_jerk(q, dt) == pytest.approx(6 * c, rel=1e-6)
+    assert max_jerk(q, dt, rest_to_rest=False) == pytest.approx(6 * c, rel=1e-6)
+    # as executed the arm stops dead at the end: held at Q = q[-1] after P = q[-2], R = q[-3], the two
+    # third differences (R, P, Q, Q) and (P, Q, Q, Q) are -2Q + 3P - R and Q - P; the start leaves rest
+    # smoothly (a cubic from 0: windows c and 5c, under 6c)
+    Q, P, R = (c * t[k] ** 3 for k in (-1, -2, -3))
+    stop = max(abs(-2 * Q + 3 * P - R), abs(Q - P)) / dt**3
+    assert stop > 6 * c and max_jerk(q, dt) == pytest.approx(stop, rel=1e-9)
     s = score_plan(checker(), ROBOT, q, dt, ROBOT.ee_pose(q[-1]))
-    assert s.success and s.max_jerk == pytest.approx(6 * c, rel=1e-6)
+    assert s.max_jerk == pytest.approx(stop, rel=1e-9)
+    # stopping dead from 3c t² = 1.44 rad/s within one step breaks joint 1's acceleration limit there
+    assert 3 * c * t[-1] ** 2 / dt > ROBOT.limits.acceleration[0]
+    assert (s.success, s.failure, s.waypoint) == (False, "acceleration", T - 1)
+    assert s.max_jerk_interior == pytest.approx(6 * c, rel=1e-6)
     assert s.motion_time == pytest.approx((T - 1) * dt)
     # toppra's time-optimal duration respects the velocity limit: at least distance / vmax
     assert c * t[-1] ** 3 / ROBOT.limits.velocity[0] <= s.optimal_time < s.motion_time
+
+
+def test_a_constant_velocity_plan_is_scored_leaving_and_reaching_rest():
+    # v = 1 rad/s on joint 1 from the first waypoint: leaving rest takes v/dt = 20 rad/s² (> 15) and a
+    # jerk of v/dt² (the windows (q0, q0, q0, q1) and (q0, q0, q1, q2)); between waypoints, none
+    dt, v, T = 0.05, 1.0, 32
+    q = np.repeat(NEUTRAL_Q[None], T, 0)
+    q[:, 0] += v * dt * np.arange(T)
+    assert max_jerk(q, dt, rest_to_rest=False) == pytest.approx(0.0, abs=1e-6)
+    assert max_jerk(q, dt) == pytest.approx(v / dt**2, rel=1e-9)
+    free = checker()
+    assert free.check_trajectory(q, dt=dt).ok  # the interior alone is within every limit
+    s = score_plan(free, ROBOT, q, dt, ROBOT.ee_pose(q[-1]))
+    assert v / dt > ROBOT.limits.acceleration[0]
+    assert (s.failure, s.waypoint, s.success, s.success_loose) == ("acceleration", 1.0, False, False)
+    assert s.max_jerk == pytest.approx(v / dt**2, rel=1e-9) and s.max_jerk_interior < 1e-6
+
+
+def test_padding_leaves_a_pinned_trajectory_unchanged():
+    # cuRobo-style ends: the first and last three waypoints equal, so every added window is at rest
+    q = linear_seeds(NEUTRAL_Q, (NEUTRAL_Q + 0.4)[None])[0]
+    assert np.all(q[:3] == q[0]) and np.all(q[-3:] == q[-1])
+    assert max_jerk(q, 0.1) == max_jerk(q, 0.1, rest_to_rest=False) > 0
+
+
+def test_path_lengths_match_hand_computed_values():
+    # joint space: 0.3 rad on joint 1, then 0.4 rad on joint 2 -> 0.7 rad; batched (2, T, 7) -> (2,)
+    q = np.stack([NEUTRAL_Q, NEUTRAL_Q + [0.3, 0, 0, 0, 0, 0, 0], NEUTRAL_Q + [0.3, 0.4, 0, 0, 0, 0, 0]])
+    np.testing.assert_allclose(path_length_joint_rad(np.stack([q, q[::-1]])), [0.7, 0.7], atol=1e-12)
+    # poses: 1 m along x, then 2 m along y; turns about z of 30° then 60° more; the last quaternion
+    # negated (the same rotation): no step
+    def quat_z(deg):
+        h = np.radians(deg) / 2
+        return [np.cos(h), 0, 0, np.sin(h)]
+
+    poses = np.array([[0, 0, 0, *quat_z(0)], [1, 0, 0, *quat_z(30)], [1, 2, 0, *quat_z(90)],
+                      [1, 2, 0, *(-np.array(quat_z(90)))]], float)
+    assert path_length_position_m(poses) == pytest.approx(3.0)
+    assert path_length_orientation_rad(poses) == pytest.approx(np.pi / 2)
+    # a turn of joint 1 by 1.2 rad: the hand turns 1.2 rad about the vertical, along 31 chords of its circle
+    s = score_plan(checker(), ROBOT, SWEEP, 0.1, ROBOT.ee_pose(SWEEP[-1]))
+    r = np.hypot(*ROBOT.ee_pose(SWEEP[0])[:2])
+    assert s.path_length_joint_rad == pytest.approx(1.2)
+    assert s.path_length_orientation_rad == pytest.approx(1.2, abs=1e-9)
+    assert s.path_length_position_m == pytest.approx(31 * 2 * r * np.sin(1.2 / 31 / 2), rel=1e-9)
 
 
 def test_limits_are_checked_at_the_planners_timing():

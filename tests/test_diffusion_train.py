@@ -90,8 +90,11 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
     with pytest.raises(CheckpointError, match="checkpoint not found: .*nope.pt"):
         Seeder.load(str(tmp_path / "nope.pt"))
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="is not readable"):
+    with pytest.raises(CheckpointError, match="is not a seeder checkpoint"):
         Seeder.load(str(tmp_path / "junk.pt"))
+    (tmp_path / "cut.pt").write_bytes(open(path, "rb").read()[:1000])
+    with pytest.raises(CheckpointError, match="is not readable"):
+        Seeder.load(str(tmp_path / "cut.pt"))
     payload = trainer.payload("abc", {})
     for change, message in [({"urdf_hash": "0" * 64}, "trained for another robot"),
                             ({"package_version": "9.9.0"}, "written by seeder 9.9.0"),
@@ -99,7 +102,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
                                 TINY, vit_dim=64)).to_dict()}, "weights do not match its model config")]:
         bad = str(tmp_path / "bad.pt")
         save_checkpoint(bad, payload)
-        ck = torch.load(bad, weights_only=False)
+        ck = torch.load(bad, weights_only=True)
         ck.update(change)
         torch.save(ck, bad)
         with pytest.raises(CheckpointError, match=message):

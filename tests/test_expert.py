@@ -88,7 +88,8 @@ def test_infeasible_problems_end_unsolved_quickly():
     assert res.reason == "unsolved: goal out of reach"
     beyond = START.copy()
     beyond[3] = 0.5
-    assert solve(_problem(start=beyond), WALL, rng).reason.startswith("unsolved: start outside the joint limits (joint ")
+    reason = solve(_problem(start=beyond), WALL, rng).reason
+    assert reason.startswith("unsolved: start outside the joint limits (joint 4 at 0.5000 rad"), reason
     assert time.perf_counter() - t0 < 2.0
 
 

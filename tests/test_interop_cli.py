@@ -19,6 +19,7 @@ from datagen.dataset import (
     validate_structure,
 )
 from datagen.derivatives import finite_differences
+from datagen.ik import solve_ik
 from datagen.interop.mpinets import read_mpinets, resample
 from datagen.interop.robometrics import read_robometrics
 from datagen.robot import NEUTRAL_Q, default_robot
@@ -53,7 +54,8 @@ def _problems(robot) -> list[Problem]:
     lim = robot.limits
     out = []
     for scene in (0, 0, 1):
-        start, goal, other = (lim.lower + (lim.upper - lim.lower) * rng.uniform(0.3, 0.7, 7) for _ in range(3))
+        start, goal = (lim.lower + (lim.upper - lim.lower) * rng.uniform(0.3, 0.7, 7) for _ in range(2))
+        other = solve_ik(robot, robot.ee_pose(goal), rng, seeds=goal[None] + 0.3)[0]  # a second IK solution
         out.append(Problem(scene=scene, start_q=start, goal_pose=robot.ee_pose(goal), goal_q=goal,
                            goal_ik=np.stack([goal, other]), origin="base"))
     return out

@@ -11,6 +11,7 @@ import numpy as np
 
 from benchmark.observation import planning_world
 from benchmark.protocol import Plan, Query, no_solution
+from benchmark.registry import forwards
 from datagen.types import T_WAYPOINTS, Problem
 
 
@@ -64,6 +65,9 @@ class _Linear(_IKFirst):
         return q, float(choose_dt(q, query.robot.limits))
 
 
+RETIME_WAYPOINTS = (T_WAYPOINTS, 2 * T_WAYPOINTS, 4 * T_WAYPOINTS)
+
+
 class _BITstar(_IKFirst):
     def __init__(self, time_limit: float = 5.0, **kw):
         super().__init__(**kw)
@@ -71,6 +75,7 @@ class _BITstar(_IKFirst):
 
     def _from_goals(self, query, goals, checker, rng):
         from datagen.bitstar import plan_bitstar
+        from datagen.expert import ExpertConfig, densify
         from datagen.timing import retime
 
         start_invalid = checker.explain(query.start_q)
@@ -79,7 +84,12 @@ class _BITstar(_IKFirst):
         path = plan_bitstar(query.start_q, goals, checker, self.time_limit, rng=rng, robot=query.robot)
         if path is None:
             raise no_solution(f"BIT* found no path in {self.time_limit:g} s ({len(goals)} goal IK states)")
-        return retime(path, query.robot.limits, n=T_WAYPOINTS)
+        # waypoints resampled along the path cut its corners: take more until the polyline is valid too
+        for n in RETIME_WAYPOINTS:
+            q, dt = retime(path, query.robot.limits, n=n)
+            if checker.path_valid(densify(q, ExpertConfig.check_step)):  # the expert's dense check
+                return q, dt
+        raise no_solution(f"BIT* path invalid once retimed (at {', '.join(map(str, RETIME_WAYPOINTS))} waypoints)")
 
 
 class _Expert(_Classical):
@@ -87,12 +97,13 @@ class _Expert(_Classical):
     problem carries no IK: the solver solves IK for the goal pose itself. ``overrides`` are
     ``ExpertConfig`` fields (``time_limit`` is its ``graph_time_limit``); the rest are the dataset's defaults."""
 
-    def __init__(self, use_graph: bool, voxel: float | None = None, **overrides):
+    @forwards("datagen.expert:ExpertConfig")
+    def __init__(self, use_graph: bool, voxel: float | None = None, time_limit: float | None = None, **overrides):
         super().__init__(voxel=voxel)
         from datagen.expert import ExpertConfig
 
-        if "time_limit" in overrides:
-            overrides["graph_time_limit"] = float(overrides.pop("time_limit"))
+        if time_limit is not None:
+            overrides["graph_time_limit"] = float(time_limit)
         self.use_graph = bool(use_graph)
         self.config = ExpertConfig(**overrides)
 
@@ -107,21 +118,25 @@ class _Expert(_Classical):
         return result.trajectory.q, result.trajectory.dt
 
 
+@forwards(_Linear)
 def linear(**args):
     """Straight joint-space line to the nearest collision-free IK goal, timed to the limits (the floor)."""
     return _Linear(**args)
 
 
+@forwards(_Expert)
 def optimizer(attempts: int = 1, **args):
     """Trajectory optimizer from linear seeds only; ``attempts`` retries with fresh seeds (cuRobo-N)."""
     return _Expert(use_graph=False, attempts=int(attempts), **args)
 
 
+@forwards(_BITstar)
 def bitstar(time_limit: float = 5.0, **args):
     """OMPL BIT* to the IK goals (first solution, shortcut), retimed time-optimally with toppra."""
     return _BITstar(time_limit=time_limit, **args)
 
 
+@forwards(_Expert)
 def expert(**args):
     """The dataset's expert (its ExpertConfig defaults): optimizer from linear seeds, BIT* seeds when they fail."""
     return _Expert(use_graph=True, **args)

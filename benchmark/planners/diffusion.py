@@ -10,14 +10,18 @@ does) and the samples are inpainted between the start and those solutions.
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 
 from benchmark.observation import planning_checker
 from benchmark.protocol import Plan, PlanError, Query, no_solution
+from benchmark.registry import forwards
 
-DEFAULT_CHECKPOINT = "models/diffusion.pt"
+# Where `make train` writes the model: the project folder's models/, whatever the working folder.
+DEFAULT_CHECKPOINT = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                                  "models", "diffusion.pt")
 
 
 class _Diffusion:
@@ -25,8 +29,12 @@ class _Diffusion:
 
     def __init__(self, checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5,
                  device: str | None = None, threads: int = 1):
+        from diffusion.checkpoint import CheckpointError
         from diffusion.seeder import Seeder
 
+        if checkpoint == DEFAULT_CHECKPOINT and not os.path.exists(checkpoint):
+            raise CheckpointError(f"no model at the default checkpoint {checkpoint} (`make train` writes it); "
+                                  "pass --planner-arg checkpoint=PATH for another")
         self.n_trajs, self.denoise_steps = int(n_trajs), int(denoise_steps)
         if self.n_trajs < 1:
             raise ValueError(f"n_trajs must be >= 1, got {n_trajs}")
@@ -88,6 +96,7 @@ class _SamplesOnly(_Diffusion):
         return Plan(best, float(choose_dt(best, query.robot.limits)), {"encode_sample": t_sample})
 
 
+@forwards(_Seeded)
 def diffusion(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, iters: int = 50,
               goal_ik: bool = False, early_stop: bool = False, **args):
     """DiffusionSeeder: ``n_trajs`` DDIM samples (``denoise_steps``) refined by ``iters`` optimizer iterations
@@ -97,6 +106,7 @@ def diffusion(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_s
                    goal_ik=goal_ik, early_stop=early_stop, **args)
 
 
+@forwards(_SamplesOnly)
 def diffusion_only(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, **args):
     """DiffusionSeeder samples alone: the one whose last waypoint is nearest the goal position."""
     return _SamplesOnly(checkpoint=checkpoint, n_trajs=n_trajs, denoise_steps=denoise_steps, **args)

@@ -1,9 +1,14 @@
-"""The ``seeder-data`` commands, a module each (``register(app)``), and the failures they report in one line."""
+"""The ``seeder-data`` commands, a module each (``register(app)``), the failures they report in one line, and
+the help texts several share."""
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+
+WORKERS_HELP = "local dask worker processes (default: the work folder's config)"
+SCHEDULER_HELP = ("tcp://host:port of a running dask scheduler, or inline (this process); default: the config's, else "
+                  "a local cluster of --workers processes")
 
 
 @contextlib.contextmanager

@@ -6,7 +6,8 @@ import typer
 
 
 def dataset_info(ds) -> dict:
-    """Counts per family and split, graph-planner share, bytes per problem (pure over the store)."""
+    """Counts per family and split, graph-planner share, bytes per problem, unsolved and dropped problems
+    by reason (pure over the store)."""
     import numpy as np
 
     from datagen.dataset import SCENE_KINDS
@@ -28,6 +29,7 @@ def dataset_info(ds) -> dict:
             "problems_without_view": int(np.sum(ds.problem_views.max(axis=1) < 0)),
             "bytes": size, "bytes_per_problem": size / max(ds.n_problems, 1),
             "unsolved": ds.attrs.get("counts", {}).get("unsolved", {}),
+            "dropped": ds.attrs.get("counts", {}).get("dropped", {}),
             "render_backend": ds.attrs.get("render_backend")}
 
 
@@ -37,6 +39,7 @@ def register(app: typer.Typer) -> None:
              as_json: bool = typer.Option(False, "--json", help="print JSON")):
         """Counts per family and split, share with graph-planner labels, bytes per problem.
 
+        \b
         Example: seeder-data info data/dataset.zarr
         """
         import json
@@ -58,5 +61,6 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"{kind:<16}" + "".join(f"{row[s]:>7} ({d['scenes_per_kind_split'][kind][s]:>2})"
                                               for s in SPLITS))
         typer.echo(f"graph-planner labels: {100 * d['graph_planner_share']:.1f} %; "
-                   f"problems without a view: {d['problems_without_view']}; unsolved (left out): "
-                   + (", ".join(f"{k} {v}" for k, v in d["unsolved"].items()) or "none"))
+                   f"problems without a view: {d['problems_without_view']}")
+        for what, key in (("unsolved (left out)", "unsolved"), ("dropped at sampling", "dropped")):
+            typer.echo(f"{what}: " + (", ".join(f"{k} {v}" for k, v in d[key].items()) or "none"))

@@ -13,7 +13,8 @@ EXPORT_SPLIT_HELP = " | ".join(SPLIT_OR_ALL)
 
 def _import_app() -> typer.Typer:
     app = typer.Typer(help="Import a problem set from another tool as a dataset store (benchmark sets: "
-                      "split test).\n\nExample: seeder-data import robometrics mpinets.yaml --out data/mpinets.zarr",
+                      "split test).\n\n\b\n"
+                      "Example: seeder-data import robometrics mpinets.yaml --out data/mpinets.zarr",
                       no_args_is_help=True)
 
     def run(fmt: str, file: str, out: str, solutions: str, split: str, seed: int, overwrite: bool) -> None:
@@ -45,6 +46,7 @@ def _import_app() -> typer.Typer:
         """Rows with identical obstacles become one scene; start = first row, goal = FK of the last row
         (right_gripper in the file, panda_hand in the store).
 
+        \b
         Example: seeder-data import mpinets val.hdf5 --out data/mpinets_val.zarr --solutions hybrid_solutions
         """
         run("mpinets", file, out, solutions, split, seed, overwrite)
@@ -59,6 +61,7 @@ def _import_app() -> typer.Typer:
     ):
         """Each set's problems with their obstacles; the set name is kept as the problem's label.
 
+        \b
         Example: seeder-data import robometrics motion_benchmaker.yaml --out data/mbm.zarr
         """
         run("robometrics", file, out, "global_solutions", split, seed, overwrite)
@@ -75,6 +78,7 @@ def _import_app() -> typer.Typer:
         """MoveIt planning scenes with joint-goal motion plan requests; the set (folder) name is kept as the
         problem's label, the goal pose is FK of the goal configuration.
 
+        \b
         Example: seeder-data import moveit problems.tar.bz2 --out data/mbm.zarr
         """
         run("moveit", path, out, "global_solutions", split, seed, overwrite)
@@ -83,7 +87,7 @@ def _import_app() -> typer.Typer:
 
 
 def _export_app() -> typer.Typer:
-    app = typer.Typer(help="Write a dataset's problems in another tool's format.\n\n"
+    app = typer.Typer(help="Write a dataset's problems in another tool's format.\n\n\b\n"
                       "Example: seeder-data export robometrics data/dataset.zarr --out problems.yaml",
                       no_args_is_help=True)
 
@@ -105,6 +109,7 @@ def _export_app() -> typer.Typer:
     ):
         """Problems with their trajectories resampled to MπNet's 50 steps; goals in right_gripper.
 
+        \b
         Example: seeder-data export mpinets data/dataset.zarr --out data/seeder.hdf5 --split test
         """
         run("mpinets", dataset, out, split, overwrite, solutions=solutions)
@@ -119,6 +124,7 @@ def _export_app() -> typer.Typer:
     ):
         """Problems grouped into sets by label (an imported set's name, else the scene kind).
 
+        \b
         Example: seeder-data export robometrics data/dataset.zarr --out problems.yaml --frame panda_hand
         """
         run("robometrics", dataset, out, split, overwrite, frame=frame)
@@ -133,6 +139,7 @@ def _export_app() -> typer.Typer:
         """sceneNNNN.yaml + requestNNNN.yaml per problem (joint goal = goal_q), a folder per label of an
         imported store, else all in the --out folder.
 
+        \b
         Example: seeder-data export moveit data/mbm.zarr --out mbm_problems
         """
         run("moveit", dataset, out, split, overwrite)

@@ -14,8 +14,10 @@ def register(app: typer.Typer) -> None:
     ):
         """Pack the batches into a sharded zarr v3 dataset (built under a temporary name, then renamed).
 
+        \b
         Example: seeder-data pack --work data/work --out data/dataset.zarr
         """
+        from datagen.dataset import check_target
         from pipelines.commands import cli_errors
         from pipelines.config import save_config, work_config
         from pipelines.execution import check_writable, store_bytes
@@ -23,6 +25,7 @@ def register(app: typer.Typer) -> None:
 
         with cli_errors():
             cfg = work_config(work, out=out)
+            check_target(cfg.out, overwrite)  # before reading every batch, not only when writing
             check_writable(work, cfg.out)
             counts = pack_batches(cfg, overwrite=overwrite)
             save_config(cfg, f"{work}/config.yaml")

@@ -7,6 +7,19 @@ from pathlib import Path
 import typer
 
 
+def split_line(seed: int, n_scenes: int) -> str:
+    """Scenes per split, and a warning where a split is empty (the benchmark runs on the test split)."""
+    import numpy as np
+
+    from datagen.dataset import scene_split
+    from datagen.splits import SPLITS
+
+    n = np.bincount(scene_split(seed, np.arange(n_scenes)), minlength=len(SPLITS))
+    empty = [s for s, k in zip(SPLITS, n) if k == 0]
+    return ("scenes per split: " + ", ".join(f"{s} {k}" for s, k in zip(SPLITS, n))
+            + (f" — no {' or '.join(empty)} scene: splits are 8/1/1 per block of 10 scenes" if empty else ""))
+
+
 def summary_lines(cfg, reports, counts) -> list[str]:
     """What a run made and where, for the terminal and the log."""
     from pipelines.execution import store_bytes
@@ -20,6 +33,7 @@ def summary_lines(cfg, reports, counts) -> list[str]:
         lines.append("unsolved (left out): " + ", ".join(f"{k} {v}" for k, v in counts["unsolved"].items()))
     if counts.get("dropped"):
         lines.append("dropped at sampling: " + ", ".join(f"{k} {v}" for k, v in counts["dropped"].items()))
+    lines.append(split_line(cfg.seed, counts["scenes"]))
     for r in reports:
         for why in r.recomputed:
             lines.append(f"recomputed {r.stage} {why}")
@@ -28,22 +42,33 @@ def summary_lines(cfg, reports, counts) -> list[str]:
 
 
 def register(app: typer.Typer) -> None:
+    from pipelines.commands import SCHEDULER_HELP
+    from pipelines.config import RunConfig
+
+    d = RunConfig()  # the flags' defaults are the config's: say them
+
     @app.command()
     def run(
         config: Path = typer.Option(None, "--config", help="YAML config (see docs/pipeline.md); flags override it"),
-        scenes: int = typer.Option(None, "--scenes", help="number of scenes"),
-        workers: int = typer.Option(None, "--workers", help="local dask worker processes"),
-        seed: int = typer.Option(None, "--seed", help="root seed"),
-        out: str = typer.Option(None, "--out", help="dataset store (path or fsspec URL)"),
-        work: str = typer.Option(None, "--work", help="work folder for batch outputs (default <out>.work)"),
-        scheduler: str = typer.Option(None, "--scheduler", help="tcp://host:port of a dask scheduler, or inline"),
+        scenes: int = typer.Option(None, "--scenes", help=f"number of scenes (the config's scenes.count, else "
+                                   f"{d.scenes.count})"),
+        workers: int = typer.Option(None, "--workers", help=f"local dask worker processes (the config's, else "
+                                    f"{d.workers})"),
+        seed: int = typer.Option(None, "--seed", help=f"root seed (the config's, else {d.seed})"),
+        out: str = typer.Option(None, "--out", help=f"dataset store, a path or fsspec URL (the config's, else "
+                                f"{d.out})"),
+        work: str = typer.Option(None, "--work", help="work folder for batch outputs (the config's, else "
+                                 "<out without .zarr>.work)"),
+        scheduler: str = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing dataset"),
         quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),
     ):
         """Make a dataset: scenes → problems → solve → render → pack. Resumes a killed run.
 
+        \b
         Example: seeder-data run --scenes 32 --workers 2 --seed 0 --out data/dataset.zarr
         """
+        from datagen.dataset import check_target
         from pipelines.commands import cli_errors
         from pipelines.config import RunConfig, load_config, override
         from pipelines.execution import check_writable, run_pipeline
@@ -52,6 +77,7 @@ def register(app: typer.Typer) -> None:
             cfg = load_config(str(config)) if config else RunConfig()
             cfg = override(cfg, **{"scenes.count": scenes, "workers": workers, "seed": seed, "out": out,
                                    "work": work, "scheduler": scheduler})
+            check_target(cfg.out, overwrite)  # before hours of work, not only when packing
             check_writable(cfg.work_dir, cfg.out)
             reports, counts = run_pipeline(cfg, overwrite=overwrite, show_progress=not quiet)
             for line in summary_lines(cfg, reports, counts):

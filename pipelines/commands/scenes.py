@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import typer
 
+from pipelines.commands import SCHEDULER_HELP, WORKERS_HELP
+
 
 def register(app: typer.Typer) -> None:
     @app.command()
@@ -12,11 +14,12 @@ def register(app: typer.Typer) -> None:
         kinds: str = typer.Option(None, "--kinds", help="comma-separated families, e.g. cubby,tabletop"),
         seed: int = typer.Option(None, "--seed", help="root seed"),
         out: str = typer.Option(..., "--out", "--work", help="work folder"),
-        workers: int = typer.Option(None, "--workers"),
-        scheduler: str = typer.Option(None, "--scheduler"),
+        workers: int = typer.Option(None, "--workers", help=WORKERS_HELP),
+        scheduler: str = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
     ):
         """Generate scenes (batches of .npz) into a work folder.
 
+        \b
         Example: seeder-data scenes --count 8 --kinds cubby,tabletop --seed 0 --out data/work
         """
         from pipelines.commands import cli_errors

@@ -5,16 +5,24 @@ from __future__ import annotations
 import typer
 
 
+def camera_title(view) -> str:
+    """A depth view's camera in words: its position and viewing direction in the base frame."""
+    T = view.T_base_cam
+    return "camera at ({:.2f}, {:.2f}, {:.2f}) m looking along ({:.2f}, {:.2f}, {:.2f})".format(*T[:3, 3], *T[:3, 2])
+
+
 def register(app: typer.Typer) -> None:
     @app.command()
     def show(
         path: str = typer.Argument(..., help="dataset store (.zarr) or work folder"),
         problem: int = typer.Option(0, "--problem", help="problem index"),
         out: str = typer.Option("pictures", "--out", help="folder for the PNGs"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace PNGs of this problem already in OUT"),
     ):
-        """Draw problem PROBLEM: the scene with the robot at start and goal, and each depth view with
-        the goal marked, as PNGs in OUT.
+        """Draw problem PROBLEM: the scene with the robot at start and goal and the expert trajectory, and
+        each depth view that shows the goal, with the goal marked, as PNGs in OUT.
 
+        \b
         Example: seeder-data show data/dataset.zarr --problem 3 --out pictures
         """
         import os
@@ -25,22 +33,37 @@ def register(app: typer.Typer) -> None:
         with cli_errors():
             from datagen.dataset import open_dataset
             from datagen.picture import draw_problem
+            from pipelines.workfolder import Shown
             from render.preview import depth_picture
 
             if os.path.isfile(os.path.join(path, "config.yaml")):
                 from pipelines.config import work_config
                 from pipelines.workfolder import work_problem
 
-                scene, prob, views = work_problem(work_config(path), problem)
+                shown = work_problem(work_config(path), problem)
             else:
                 ds = open_dataset(path)
                 if not 0 <= problem < ds.n_problems:
                     raise ValueError(f"problem {problem} out of range [0, {ds.n_problems})")
-                scene, prob, views = ds.scene(ds.problem(problem).scene), ds.problem(problem), ds.views_of(problem)
+                p = ds.problem(problem)
+                shown = Shown(ds.scene(p.scene), p, ds.views_of(problem),
+                              [f"views/ row {v}" for v in ds.problem_views[problem] if v >= 0],
+                              ds.trajectory(problem).q)
+            scene_png = os.path.join(out, f"problem_{problem}_scene.png")
+            view_pngs = [os.path.join(out, f"problem_{problem}_view_{k}.png") for k in range(len(shown.views))]
+            there = [q for q in (scene_png, *view_pngs) if os.path.exists(q)]
+            if there and not overwrite:
+                raise FileExistsError(f"{there[0]} exists; pass --overwrite to replace it")
             check_writable(out)
-            paths = [draw_problem(scene, prob, os.path.join(out, f"problem_{problem}_scene.png"))]
-            for k, view in enumerate(views):
-                paths.append(depth_picture(view, prob.goal_pose[None, :3],
-                                           os.path.join(out, f"problem_{problem}_view_{k}.png")))
-        for p in paths:
-            typer.echo(str(p))
+            paths = [draw_problem(shown.scene, shown.problem, scene_png, extra=shown.trajectory)]
+            n = len(shown.views)
+            for k, (view, name, png) in enumerate(zip(shown.views, shown.view_names, view_pngs)):
+                paths.append(depth_picture(view, shown.problem.goal_pose[None, :3], png,
+                                           title=f"problem {problem} · view {k + 1} of {n} ({name})\n"
+                                                 f"{camera_title(view)}"))
+        for q in paths:
+            typer.echo(str(q))
+        if shown.trajectory is None:
+            typer.echo(f"problem {problem} has no expert trajectory (not solved, or the solve stage has not run)")
+        if not shown.views:
+            typer.echo(f"no kept view shows problem {problem}'s goal: only the scene picture")

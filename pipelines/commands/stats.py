@@ -12,6 +12,7 @@ def register(app: typer.Typer) -> None:
         """Summarise scenes and problems per family. A work folder has every sampled problem and the
         drops per scene; a dataset has the solved problems (drops only as totals).
 
+        \b
         Example: seeder-data stats data/dataset.work
         """
         import json
@@ -22,23 +23,35 @@ def register(app: typer.Typer) -> None:
 
         with cli_errors():
             if os.path.isfile(os.path.join(path, "config.yaml")):
+                from pipelines.batches import batch_status
                 from pipelines.config import work_config
                 from pipelines.workfolder import work_contents
 
-                scenes, problems, drops = work_contents(work_config(path))
-                if not scenes:
-                    raise FileNotFoundError(f"{path}: no finished scene batches")
+                cfg = work_config(path)
+                scenes, problems, drops = work_contents(cfg)
+                if not scenes:  # e.g. batches made by other code: say so rather than "nothing there"
+                    raise FileNotFoundError(f"{path}: no finished scene batches (batch 0: "
+                                            f"{batch_status(cfg, 'scenes', 0)})")
                 table = summarize(scenes, problems, drops)
             else:
                 from datagen.dataset import open_dataset
 
                 ds = open_dataset(path)
+                counts = ds.attrs.get("counts", {})
+                # a store keeps no target regions, and its drops as totals only (root attribute counts)
                 table = summarize([ds.scene(i) for i in range(ds.n_scenes)],
-                                  [ds.problem(j) for j in range(ds.n_problems)])
+                                  [ds.problem(j) for j in range(ds.n_problems)],
+                                  drop_totals=counts.get("dropped", {}), has_targets=False)
+                unsolved = counts.get("unsolved", {})
         if as_json:
             typer.echo(json.dumps(table, indent=1))
             return
         kinds = list(table)
         typer.echo(f"{'':<22}" + "".join(f"{k:>14}" for k in kinds))
         for col in columns():
-            typer.echo(f"{col:<22}" + "".join(f"{table[k][col]:>14.3g}" for k in kinds))
+            typer.echo(f"{col:<22}" + "".join(f"{'n/a':>14}" if table[k][col] is None else f"{table[k][col]:>14.3g}"
+                                              for k in kinds))
+        if not os.path.isfile(os.path.join(path, "config.yaml")):
+            typer.echo("n/a: not kept in a dataset store (drops as totals only; the work folder has them per "
+                       "scene); unsolved (left out): " + (", ".join(f"{k} {v}" for k, v in unsolved.items())
+                                                          or "none"))

@@ -16,6 +16,7 @@ def register(app: typer.Typer) -> None:
         """Check schema, shapes, dtypes, NaN, limits; re-check trajectories with ground truth and goal
         visibility by re-rendering (a sample, or all with --full).
 
+        \b
         Example: seeder-data validate data/dataset.zarr --full
         """
         import numpy as np
@@ -25,7 +26,7 @@ def register(app: typer.Typer) -> None:
         from pipelines.commands import cli_errors
 
         with cli_errors():
-            ds = open_dataset(path)
+            ds = open_dataset(path, check=False)  # the checks below list every defect
             errors = check_all(ds, np.random.default_rng(seed), sample=None if full else sample,
                                tol=ds.attrs.get("config", {}).get("render", {}).get("tol", 0.01))
         for e in errors:
