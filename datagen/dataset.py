@@ -9,6 +9,7 @@ whose labels live in the array's ``labels`` attribute. ``docs/dataset.md`` docum
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import shutil
 from dataclasses import dataclass
@@ -90,6 +91,9 @@ CONVENTIONS = ("units metres, radians, seconds; quaternions w, x, y, z; poses x,
                "panda_link0; cameras OpenCV (x right, y down, z forward); rows sorted by scene; padding is zeros, "
                "n_* arrays give real counts; integer codes name their values in attribute labels; "
                "S scenes, P problems (solved only), V views; docs/dataset.md")
+# Root attribute ``integrity`` of stores whose every chunk carries a CRC32C and every shard is written
+# (even all-zero ones): a flipped byte fails its read, and a shard file missing is a defect, not zeros.
+INTEGRITY = "crc32c per chunk; all shards written"
 # Arrays that measure the machine rather than the data: not part of the reproducibility contract.
 MEASURED = ("problems/solve_time",)
 CACHE_BYTES = 64 << 20  # per-array limit for the reader's whole-array cache
@@ -278,7 +282,7 @@ class DatasetWriter:
     def __init__(self, path: str, rows: dict[str, int], dims: dict[str, int], attrs: dict,
                  layout: Layout = Layout(), overwrite: bool = False, extra: dict[str, Spec] | None = None):
         import zarr
-        from zarr.codecs import BloscCodec
+        from zarr.codecs import BloscCodec, Crc32cCodec
 
         self.path = str(path)
         check_target(self.path, overwrite)
@@ -289,7 +293,7 @@ class DatasetWriter:
         else:
             self._tmp, target = None, self.path
         self.root = zarr.open_group(target, mode="w", zarr_format=3)
-        self.root.attrs.update({"conventions": CONVENTIONS, **attrs})
+        self.root.attrs.update({"conventions": CONVENTIONS, "integrity": INTEGRITY, **attrs})
         self._arrays, self._pending, self._written = {}, {}, {}
         self._overwrite = overwrite
         extra = extra or {}
@@ -308,9 +312,9 @@ class DatasetWriter:
             arr = self.root.create_array(
                 name=name, shape=(n, *tail), dtype=spec.dtype,
                 chunks=(chunk, *inner), shards=(shard, *inner), fill_value=0,
-                compressors=BloscCodec(cname="zstd", clevel=layout.clevel, shuffle="bitshuffle"
-                                       if spec.dtype == "bool" else "shuffle"),
-                attributes=array_attrs(spec),
+                compressors=(BloscCodec(cname="zstd", clevel=layout.clevel, shuffle="bitshuffle"
+                                        if spec.dtype == "bool" else "shuffle"), Crc32cCodec()),
+                config={"write_empty_chunks": True}, attributes=array_attrs(spec),
             )
             self._arrays[name], self._pending[name], self._written[name] = arr, [], 0
 
@@ -445,7 +449,7 @@ class Dataset:
         self.problem_scene = self._arrays["problems/scene"][...]
         self.problem_views = self._arrays["problems/views"][...]
         self.view_scene = self._arrays["views/scene"][...]
-        if check and (errors := index_errors(self._index_columns())):
+        if check and (errors := missing_shards(self) or index_errors(self._index_columns())):
             raise DatasetError(f"{self.path} is broken: {errors[0]} (`seeder-data validate` lists every defect)")
 
     def _index_columns(self) -> dict[str, np.ndarray]:
@@ -535,6 +539,21 @@ class Dataset:
         return dict(self._scenes)
 
 
+def missing_shards(ds: Dataset) -> list[str]:
+    """One message per array with shard files missing, in a store that writes them all (``INTEGRITY``);
+    zarr would read a missing shard as fill zeros. Older stores omit all-zero shards: not checked."""
+    if ds.attrs.get("integrity") != INTEGRITY:
+        return []
+    out = []
+    for name, a in ds._arrays.items():
+        per_shard = math.prod(s // c for s, c in zip(a.shards, a.chunks))
+        want = math.prod(-(-n // s) for n, s in zip(a.shape, a.shards))
+        have = a.nchunks_initialized // per_shard  # zarr counts whole shards' chunks
+        if have != want:
+            out.append(f"{name}: {want - have} of {want} shard files missing")
+    return out
+
+
 def open_dataset(path: str, check: bool = True) -> Dataset:
     """Open a store written by the pipeline; raises a one-line error if it is not one (or, with
     ``check``, if its index arrays are broken: see :class:`Dataset`)."""
@@ -558,6 +577,7 @@ def validate_structure(ds: Dataset, robot=None) -> list[str]:
             errors.append(f"root attribute {key!r} missing")
     if a.get("version") != VERSION:
         errors.append(f"version {a.get('version')!r}, this reader knows {VERSION}")
+    errors += missing_shards(ds)
     rows = {g: ds.root[f"{g}/{'kind' if g == 'scenes' else 'scene'}"].shape[0] for g in GROUPS}
     sizes: dict[str, int] = {}
     data = {}

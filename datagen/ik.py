@@ -61,6 +61,7 @@ def goal_solutions(robot: Robot, goal_pose: np.ndarray, checker: PlanningChecker
     collision-free -> ``(S, 7)`` [rad], ``S <= max_solutions``; options as :func:`solve_ik`. While none is
     found, up to ``rounds`` rounds of ``n_starts`` fresh starts: a hand deep in a drawer or a box has few
     collision-free solutions among many."""
+    found = np.zeros((0, 7))
     for _ in range(rounds):
         found = solve_ik(robot, goal_pose, rng, n_starts=n_starts, max_solutions=max_solutions,
                          valid=checker.config_valid)

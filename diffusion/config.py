@@ -3,9 +3,45 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import typing
 from dataclasses import dataclass, field
 
 import yaml
+
+
+def _need(ok: bool, msg: str) -> None:
+    if not ok:
+        raise ValueError(msg)
+
+
+def _floatish(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _check_types(obj, prefix: str = "") -> None:
+    """One-line ValueError for a field of dataclass ``obj`` whose value is not of its annotated type
+    (int, float, tuple[int, ...]) — YAML gives strings, bools and nulls where numbers were meant."""
+    def is_int(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    for name, tp in typing.get_type_hints(type(obj)).items():
+        v = getattr(obj, name)
+        if tp is int:
+            _need(is_int(v), f"{prefix}{name} must be an integer, got {v!r}")
+        elif tp is float:
+            # YAML 1.1 reads 3e-4 (no dot) as a string: say how to write it
+            text = isinstance(v, str) and _floatish(v)
+            hint = " (YAML reads a number without a dot as text: write e.g. 3.0e-4)" if text else ""
+            _need((is_int(v) or isinstance(v, float)) and math.isfinite(v), f"{prefix}{name} must be a finite number, "
+                  f"got {v!r}{hint}")
+        elif typing.get_origin(tp) is tuple:
+            _need(isinstance(v, tuple) and len(v) > 0 and all(is_int(c) for c in v),
+                  f"{prefix}{name} must be a non-empty list of integers, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -29,12 +65,20 @@ class ModelConfig:
     diffusion_steps: int = 100  # K of the DDPM (paper: 100)
 
     def __post_init__(self):
-        if self.image_size % self.patch:
-            raise ValueError(f"image_size {self.image_size} must be a multiple of patch {self.patch}")
-        if self.vit_dim % self.vit_heads:
-            raise ValueError(f"vit_dim {self.vit_dim} must be a multiple of vit_heads {self.vit_heads}")
-        if any(c % self.groups for c in self.unet_channels):
-            raise ValueError(f"unet_channels {self.unet_channels} must be multiples of groups {self.groups}")
+        _check_types(self, "model.")
+        for name in ("image_size", "patch", "vit_dim", "vit_layers", "vit_heads", "problem_dim", "kernel",
+                     "groups", "step_dim", "diffusion_steps"):
+            _need(getattr(self, name) >= 1, f"model.{name} must be >= 1, got {getattr(self, name)}")
+        _need(min(self.unet_channels) >= 1, f"model.unet_channels must be >= 1, got {self.unet_channels}")
+        _need(len(self.unet_channels) <= 6, f"model.unet_channels has {len(self.unet_channels)} levels; at most 6 "
+              "(the 32 waypoints halve at each level below the first)")
+        _need(self.kernel % 2 == 1, f"model.kernel must be odd (same-length convolutions), got {self.kernel}")
+        _need(self.image_size % self.patch == 0, f"image_size {self.image_size} must be a multiple of patch "
+              f"{self.patch}")
+        _need(self.vit_dim % self.vit_heads == 0, f"vit_dim {self.vit_dim} must be a multiple of vit_heads "
+              f"{self.vit_heads}")
+        _need(all(c % self.groups == 0 for c in self.unet_channels), f"unet_channels {self.unet_channels} must "
+              f"be multiples of groups {self.groups}")
 
 
 PAPER_MODEL = ModelConfig(image_size=256, patch=16, vit_dim=768, vit_layers=12, vit_heads=12,
@@ -63,6 +107,20 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1  # torch CPU threads; 1 avoids a 10x slowdown on shared cores
 
+    def __post_init__(self):
+        # Checked here, not where used: a negative batch hangs the loader and a zero val_every divides
+        # by zero only after the model is built.
+        _need(isinstance(self.model, ModelConfig), f"model must be a mapping of model fields or paper, "
+              f"got {self.model!r}")
+        _check_types(self)
+        for name in ("steps", "batch", "points_per_link", "val_every", "checkpoint_every", "threads"):
+            _need(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("weight_decay", "warmup", "alpha", "joint_weight", "shuffle_buffer", "val_samples", "seed"):
+            _need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+        _need(self.lr > 0, f"lr must be > 0, got {self.lr}")
+        _need(0 <= self.ema_decay < 1, f"ema_decay must be in [0, 1), got {self.ema_decay}")
+        _need(0 <= self.reverse_p <= 1, f"reverse_p must be in [0, 1], got {self.reverse_p}")
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
@@ -72,7 +130,7 @@ class TrainConfig:
         unknown = set(d) - {f.name for f in dataclasses.fields(TrainConfig)}
         if unknown:
             raise ValueError(f"unknown training config keys: {sorted(unknown)}")
-        if "model" in d:
+        if isinstance(d.get("model"), dict):
             d["model"] = model_from_dict(d["model"])
         return TrainConfig(**d)
 
@@ -99,6 +157,6 @@ def model_from_dict(d: dict) -> ModelConfig:
     if unknown:
         raise ValueError(f"unknown model config keys: {sorted(unknown)}")
     d = dict(d)
-    if "unet_channels" in d:
+    if isinstance(d.get("unet_channels"), list):
         d["unet_channels"] = tuple(d["unet_channels"])
     return ModelConfig(**d)

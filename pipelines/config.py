@@ -248,6 +248,46 @@ def work_config(work: str, new: bool = False, **changes) -> RunConfig:
     return override(cfg, work=work, **changes)
 
 
+def _leaves(data: dict, prefix: str = "") -> dict:
+    """``{dotted key: value}`` of nested mappings."""
+    out = {}
+    for k, v in data.items():
+        out.update(_leaves(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {prefix + k: v})
+    return out
+
+
+def data_differences(a: RunConfig, b: RunConfig) -> list[str]:
+    """Dotted keys where ``a`` and ``b`` would make different data: not how to run (``EXECUTION_KEYS``),
+    nor ``scenes.count`` (a longer run extends a work folder)."""
+    la, lb = _leaves(to_dict(a)), _leaves(to_dict(b))
+    skip = {*EXECUTION_KEYS, "scenes.count"}
+    return sorted(k for k in la.keys() | lb.keys() if k not in skip and la.get(k) != lb.get(k))
+
+
+def run_config(path: str | None, overwrite: bool = False, **changes) -> RunConfig:
+    """The config of ``seeder-data run``: the YAML at ``path`` (else defaults) with dotted ``changes``.
+    Where its work folder already holds a config and no ``path`` is given, that saved config is the base
+    instead, so resuming a folder never silently recomputes it with defaults; settings that would make
+    other data than the folder's are a ConfigError unless ``overwrite``."""
+    cfg = override(load_config(path) if path else RunConfig(), **changes)
+    saved_path = os.path.join(cfg.work_dir, "config.yaml")
+    if not os.path.isfile(saved_path):
+        return cfg
+    try:
+        saved = load_config(saved_path)
+    except ConfigError as e:
+        if overwrite:
+            return cfg
+        raise ConfigError(f"{saved_path}: {e}; use a new --work, or --overwrite to recompute it") from None
+    if path is None:
+        cfg = override(saved, **{**changes, "work": cfg.work_dir})
+    differ = data_differences(saved, cfg)
+    if differ and not overwrite:
+        raise ConfigError(f"work folder {cfg.work_dir} was made with other settings ({', '.join(differ)} "
+                          f"differ); use a new --work, or --overwrite to recompute it with these")
+    return cfg
+
+
 # The packages whose code computes stage outputs (and their data files: sphere model, collision pairs).
 _CODE_PACKAGES = ("datagen", "render", "pipelines")
 

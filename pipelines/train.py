@@ -1,6 +1,8 @@
 """The training stage: the seeder on a dataset's train split, validated on its val split.
 
-Resumable: a checkpoint is written every ``checkpoint_every`` steps and at the end (atomically), and a
+Resumable: a checkpoint is written every ``checkpoint_every`` steps, every ``CHECKPOINT_SECONDS`` of wall
+time, on SIGINT/SIGTERM (after the step in progress; the signal then takes its usual course) and at the end
+(atomically), so a killed run loses minutes, not the run; and a
 run pointed at an existing checkpoint continues from it if it was made by the same config on the same
 dataset (``steps`` may grow); anything else is refused unless ``overwrite``. After a resume the data
 order differs from an uninterrupted run (the loader's generator is keyed by the resume step), so a
@@ -9,9 +11,13 @@ resumed model is equivalent, not bit-identical. A loss-curve PNG is written besi
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import os
+import signal
+import threading
+import time
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -26,6 +32,36 @@ from diffusion.checkpoint import (
     save_checkpoint,
 )
 from diffusion.config import TrainConfig
+
+CHECKPOINT_SECONDS = 300.0  # wall time between checkpoints, whatever checkpoint_every says
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def deferred_stop_signals() -> Iterator[list[int]]:
+    """Within the block, SIGINT/SIGTERM are recorded in the yielded list instead of acting (and the old
+    handlers come back, so a second signal acts at once); on exit the recorded signal is raised again.
+    A no-op off the main thread, where Python cannot install handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield []
+        return
+    caught: list[int] = []
+    old = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+
+    def handler(signum, frame):
+        caught.append(signum)
+        for s, h in old.items():
+            signal.signal(s, h)
+
+    for s in STOP_SIGNALS:
+        signal.signal(s, handler)
+    try:
+        yield caught
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if caught:
+        signal.raise_signal(caught[0])
 
 
 def batches(loader: ShardLoader, size: int) -> Iterator[dict]:
@@ -136,14 +172,20 @@ def train(dataset: str, out: str, cfg: TrainConfig, overwrite: bool = False, dev
 
     cols = (TextColumn("train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
             TimeRemainingColumn())
-    with Progress(*cols, disable=not progress) as bar:
+    with deferred_stop_signals() as stop, Progress(*cols, disable=not progress) as bar:
         task = bar.add_task("train", total=cfg.steps, completed=trainer.step, info="")
+        saved_at = time.monotonic()
         while trainer.step < cfg.steps:
             history["loss"].append(trainer.train_step(next(train_iter), rng))
             if trainer.step % cfg.val_every == 0:
                 validate()
-            if trainer.step % cfg.checkpoint_every == 0:
+            due = trainer.step % cfg.checkpoint_every == 0 or time.monotonic() - saved_at >= CHECKPOINT_SECONDS
+            if stop or due:
                 checkpoint()
+                saved_at = time.monotonic()
+            if stop:
+                log(f"{signal.Signals(stop[0]).name} at step {trainer.step}: checkpoint {out} (run again to resume)")
+                return {**history, "step": trainer.step}
             recent = np.mean(history["loss"][-50:])
             vl = f" val {history['val_loss'][-1]:.2e}" if history["val_loss"] else ""
             bar.update(task, completed=trainer.step, info=f"loss {recent:.2e}{vl}")

@@ -49,7 +49,8 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def run(
-        config: Path = typer.Option(None, "--config", help="YAML config (see docs/pipeline.md); flags override it"),
+        config: Path = typer.Option(None, "--config", help="YAML config (see docs/pipeline.md; default: the work "
+                                    "folder's saved config.yaml, else defaults); flags override it"),
         scenes: int = typer.Option(None, "--scenes", help=f"number of scenes (the config's scenes.count, else "
                                    f"{d.scenes.count})"),
         workers: int = typer.Option(None, "--workers", help=f"local dask worker processes (the config's, else "
@@ -70,13 +71,13 @@ def register(app: typer.Typer) -> None:
         """
         from datagen.dataset import check_target
         from pipelines.commands import cli_errors
-        from pipelines.config import RunConfig, load_config, override
+        from pipelines.config import run_config
         from pipelines.execution import check_writable, run_pipeline
 
         with cli_errors():
-            cfg = load_config(str(config)) if config else RunConfig()
-            cfg = override(cfg, **{"scenes.count": scenes, "workers": workers, "seed": seed, "out": out,
-                                   "work": work, "scheduler": scheduler})
+            cfg = run_config(str(config) if config else None, overwrite, **{
+                "scenes.count": scenes, "workers": workers, "seed": seed, "out": out, "work": work,
+                "scheduler": scheduler})
             check_target(cfg.out, overwrite)  # before hours of work, not only when packing
             check_writable(cfg.work_dir, cfg.out)
             reports, counts = run_pipeline(cfg, overwrite=overwrite, show_progress=not quiet)

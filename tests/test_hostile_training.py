@@ -1,0 +1,107 @@
+"""A killed short training keeps its work (issue #16): SIGTERM/SIGINT and wall time write a checkpoint
+that resumes, though ``checkpoint_every`` is never reached."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from test_diffusion_pipeline import CFG, write_store
+
+import pipelines.train
+from datagen.robot import default_robot
+from diffusion.checkpoint import load_checkpoint
+from pipelines.train import train
+
+torch.set_num_threads(1)
+LONG = dataclasses.replace(CFG, steps=10**6, checkpoint_every=10**6, val_every=10**6)
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# The training in a child process; it touches ``marker`` once 3 steps are done (an observer of
+# Trainer.train_step, not a change to it), so the test signals it mid-run without guessing a sleep.
+CHILD = """
+import json, pathlib, sys
+import torch
+import diffusion.trainer
+from diffusion.config import TrainConfig
+from pipelines.train import train
+
+torch.set_num_threads(1)
+store, out, marker, cfg = sys.argv[1:]
+step = diffusion.trainer.Trainer.train_step
+
+def observed(self, batch, rng):
+    loss = step(self, batch, rng)
+    if self.step == 3:
+        pathlib.Path(marker).touch()
+    return loss
+
+diffusion.trainer.Trainer.train_step = observed
+train(store, out, TrainConfig.from_dict(json.loads(cfg)), device="cpu", progress=False)
+"""
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    path = str(tmp_path_factory.mktemp("hostile_training") / "ds.zarr")
+    write_store(path)
+    return path
+
+
+def test_a_terminated_training_checkpoints_and_resumes(store, tmp_path):
+    signum = signal.SIGTERM
+    out, marker = str(tmp_path / "m.pt"), tmp_path / "steps_begun"
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, store, out, str(marker), json.dumps(LONG.to_dict())],
+                            cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 120
+    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert marker.exists(), proc.communicate()[0] if proc.poll() is not None else "no step in 120 s"
+    proc.send_signal(signum)
+    output = proc.communicate(timeout=120)[0]
+    assert proc.returncode != 0  # the signal still ends the process
+    assert f"{signal.Signals(signum).name} at step" in output, output
+    ck = load_checkpoint(out, default_robot().urdf_hash, map_location="cpu")
+    step = ck["state"]["step"]
+    assert step >= 3 and len(ck["history"]["loss"]) == step
+    logs = []
+    history = train(store, out, dataclasses.replace(LONG, steps=step + 2), device="cpu", progress=False,
+                    log=logs.append)
+    assert logs[0] == f"resuming {out} at step {step} of {step + 2}" and history["step"] == step + 2
+
+
+def test_wall_time_checkpoints_between_checkpoint_every(store, tmp_path, monkeypatch):
+    saves = []
+    real = pipelines.train.save_checkpoint
+    monkeypatch.setattr(pipelines.train, "save_checkpoint", lambda path, payload: saves.append(
+        payload["state"]["step"]) or real(path, payload))
+    monkeypatch.setattr(pipelines.train, "CHECKPOINT_SECONDS", 0.0)  # every step is "minutes later"
+    train(store, str(tmp_path / "m.pt"), dataclasses.replace(LONG, steps=3), device="cpu", progress=False,
+          log=lambda _: None)
+    assert saves[:3] == [1, 2, 3]
+
+
+def test_ctrl_c_checkpoints_then_interrupts(store, tmp_path, monkeypatch):
+    import diffusion.trainer
+
+    step = diffusion.trainer.Trainer.train_step
+
+    def interrupted(self, batch, rng):  # Ctrl-C arriving during the third step
+        loss = step(self, batch, rng)
+        if self.step == 3:
+            signal.raise_signal(signal.SIGINT)
+        return loss
+
+    monkeypatch.setattr(diffusion.trainer.Trainer, "train_step", interrupted)
+    out, logs, before = str(tmp_path / "m.pt"), [], signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        train(store, out, LONG, device="cpu", progress=False, log=logs.append)
+    assert logs[-1] == f"SIGINT at step 3: checkpoint {out} (run again to resume)"
+    assert load_checkpoint(out, default_robot().urdf_hash, map_location="cpu")["state"]["step"] == 3
+    assert signal.getsignal(signal.SIGINT) == before  # the caller's handler is back
