@@ -100,6 +100,8 @@ def run(
     limit: int = typer.Option(None, help="only the first N problems of the split"),
     timeout: float = typer.Option(30.0, help="seconds per problem before the worker is killed"),
     workers: int = typer.Option(1, help="planner worker processes"),
+    memory_limit: float = typer.Option(None, help="GiB of data memory per worker; a planner past it fails as "
+                                                  "'memory' (default: no limit)"),
     seed: int = typer.Option(0, help="root seed (view choice, per-problem planner seeds)"),
     translation_mm: float = typer.Option(5.0, help="success threshold δt [mm]"),
     orientation_deg: float = typer.Option(2.86, help="success threshold δr [deg]"),
@@ -123,7 +125,9 @@ def run(
     try:
         for flag, value, ok, want in (("--workers", workers, workers >= 1, ">= 1"), ("--seed", seed, seed >= 0, ">= 0"),
                                       ("--timeout", timeout, 0 < timeout < float("inf"), "a finite number > 0"),
-                                      ("--limit", limit, limit is None or limit >= 1, ">= 1")):
+                                      ("--limit", limit, limit is None or limit >= 1, ">= 1"),
+                                      ("--memory-limit", memory_limit,
+                                       memory_limit is None or 0 < memory_limit < float("inf"), "a finite number > 0")):
             if not ok:
                 raise ValueError(f"{flag} must be {want}, got {value}")
         args = parse_args(planner_arg)
@@ -141,7 +145,8 @@ def run(
         task = bar.add_task(spec.name, total=n)
         try:
             s = run_benchmark(spec, cases, out, workers=workers, limit=limit, overwrite=overwrite,
-                              on_result=lambda row: bar.advance(task))
+                              on_result=lambda row: bar.advance(task),
+                              memory_limit=None if memory_limit is None else memory_limit * 2**30)
         except RunError as e:
             fail(str(e))
     chosen = {int(j) for j in cases.indices[:limit]}  # totals over the problems asked for, earlier runs included

@@ -31,7 +31,7 @@ DB_NAME = "results.sqlite"
 # Every failure code a run can end with, in ENUM order ('' = success).
 FAILURES = ("", "no_solution", "exception", "timeout", "crash", "wrong_shape", "nan", "bad_dt", "no_view",
             "collision", "self_collision", "joint_limits", "velocity", "acceleration", "jerk",
-            "goal_translation", "goal_orientation", "too_long")  # new codes last: stored indices stay
+            "goal_translation", "goal_orientation", "too_long", "memory")  # new codes last: stored indices stay
 
 # ``runs``: what Planner Arena plots, the headline first.
 RUN_COLUMNS = {

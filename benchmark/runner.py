@@ -53,10 +53,17 @@ def make_query(case: Case, spec: RunSpec) -> tuple[Query, list[int]]:
     return query, chosen
 
 
-def _worker_main(conn, planner: str, args: dict) -> None:
-    """Worker process: build the planner, then answer queries until told to stop (None)."""
+def _worker_main(conn, planner: str, args: dict, memory_limit: float | None = None) -> None:
+    """Worker process: build the planner, then answer queries until told to stop (None).
+
+    ``memory_limit`` [bytes]: the worker's data segment is capped there (``RLIMIT_DATA``: heap and private
+    mappings), so a planner that allocates past it gets a MemoryError, recorded as ``memory``."""
     # The parent handles Ctrl-C; a worker must not die of it mid-query.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if memory_limit is not None:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_DATA, (int(memory_limit), int(memory_limit)))
     from benchmark.registry import make_planner
     from datagen.robot import default_robot
 
@@ -80,6 +87,10 @@ def _worker_main(conn, planner: str, args: dict) -> None:
             out = obj.plan(query)
         except PlanError as e:  # a planner that cannot take this query says why, as a failure code
             conn.send(Outcome(None, e.reason, str(e), time.perf_counter() - t0))
+            continue
+        except MemoryError as e:
+            conn.send(Outcome(None, "memory", f"MemoryError past the worker's memory limit: {e}"[:500],
+                              time.perf_counter() - t0))
             continue
         except Exception as e:
             conn.send(Outcome(None, "exception", f"{type(e).__name__}: {e}"[:500], time.perf_counter() - t0))
@@ -105,8 +116,8 @@ def _exit_detail(code: int | None) -> str:
 class _Worker:
     """One worker process and what it is doing: 'starting', 'warming', 'idle' or 'busy' (with a case)."""
 
-    def __init__(self, ctx, planner: str, args: dict, warm_query: Query | None):
-        self.ctx, self.planner, self.args = ctx, planner, args
+    def __init__(self, ctx, planner: str, args: dict, warm_query: Query | None, memory_limit: float | None = None):
+        self.ctx, self.planner, self.args, self.memory_limit = ctx, planner, args, memory_limit
         self.warm_query = warm_query
         self.spawn()
 
@@ -114,7 +125,7 @@ class _Worker:
         parent, child = self.ctx.Pipe()
         self.conn = parent
         # not a daemon: planners may start processes of their own (BIT* runs in a child); stop() ends it
-        self.proc = self.ctx.Process(target=_worker_main, args=(child, self.planner, self.args))
+        self.proc = self.ctx.Process(target=_worker_main, args=(child, self.planner, self.args, self.memory_limit))
         self.proc.start()
         child.close()
         self.state, self.case, self.views = "starting", None, None
@@ -160,10 +171,12 @@ class RunSummary:
 
 def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit: int | None = None,
         on_result: Callable[[dict], None] | None = None, overwrite: bool = False,
-        start_method: str = "forkserver") -> RunSummary:
+        start_method: str = "forkserver", memory_limit: float | None = None) -> RunSummary:
     """Plan and score ``cases[:limit]`` with ``workers`` processes; append rows to ``out``'s database.
 
-    Problems already recorded for the same spec are skipped, so rerunning resumes — unless
+    ``memory_limit`` [bytes] caps each worker's data segment (None: no cap); like ``workers`` it is how
+    the run goes, not part of the spec. Problems already recorded for the same spec are skipped, so
+    rerunning resumes — unless
     ``overwrite``, which first drops the spec's earlier rows. Cases are loaded one at a time, as
     they are dispatched. A run that records nothing (its planner cannot be built) leaves no
     experiment behind, nor a results file it would have created.
@@ -186,14 +199,15 @@ def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit:
                 ctx = mp.get_context(start_method)
                 if start_method == "forkserver":  # workers (and their replacements) fork with these imported
                     ctx.set_forkserver_preload(["benchmark.runner", "datagen.robot"])
-                _drive(spec, cases, todo, workers, record, ctx)
+                _drive(spec, cases, todo, workers, record, ctx, memory_limit)
         finally:  # an interrupted run keeps its session too
             record.finish(time.perf_counter() - t_start, limit)
     return RunSummary(record.experiment_id, len(ids), len(ids) - len(todo), record.done, record.success,
                       record.failures)
 
 
-def _drive(spec: RunSpec, cases: Sequence[Case], todo: list[int], n_workers: int, record, ctx) -> None:
+def _drive(spec: RunSpec, cases: Sequence[Case], todo: list[int], n_workers: int, record, ctx,
+           memory_limit: float | None) -> None:
     """Dispatch ``cases[i] for i in todo`` over worker processes until every one is recorded."""
 
     def plannable():
@@ -209,7 +223,8 @@ def _drive(spec: RunSpec, cases: Sequence[Case], todo: list[int], n_workers: int
     if nxt is None:
         return
     warm_query = make_query(nxt, spec)[0]
-    pool = [_Worker(ctx, spec.planner, spec.planner_args, warm_query) for _ in range(min(n_workers, len(todo)))]
+    pool = [_Worker(ctx, spec.planner, spec.planner_args, warm_query, memory_limit)
+            for _ in range(min(n_workers, len(todo)))]
     try:
         while nxt is not None or any(w.state == "busy" for w in pool):
             for w in pool:

@@ -80,3 +80,16 @@ def misbehave(**args):
 def broken(**args):
     """Cannot even be built."""
     raise ValueError("missing model file")
+
+
+class Greedy(Straight):
+    """Problem 0 asks for 4 GiB at once; the others plan a straight line."""
+
+    def plan(self, query):
+        if query.problem == 0:
+            np.ones(2**29)  # 4 GiB of float64
+        return super().plan(query)
+
+
+def greedy(goals: dict):
+    return Greedy(goals)

@@ -128,3 +128,12 @@ def test_bad_settings_are_rejected():
         RunSpec("linear", observation="lidar")
     with pytest.raises(ValueError, match="views"):
         RunSpec("linear", views=0)
+
+
+def test_a_planner_past_the_memory_limit_fails_as_memory(tmp_path):
+    cs, goals = cases(2)
+    spec = RunSpec(f"{PLANNERS}:greedy", {"goals": goals}, observation="mesh", timeout=30.0)
+    run(spec, cs, str(tmp_path), memory_limit=1.5 * 2**30)
+    got = {r["problem"]: r for r in rows(str(tmp_path))}
+    assert got[0]["failure"] == "memory" and "MemoryError" in got[0]["failure_detail"]
+    assert got[1]["failure"] == ""  # the worker goes on
