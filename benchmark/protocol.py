@@ -68,10 +68,12 @@ def no_solution(detail: str) -> PlanError:
     return PlanError("no_solution", detail)
 
 
-def as_plan(out) -> Plan | None:
-    """Normalise a planner's return value; None means "no solution".
+def as_plan(out, wall: float = float("inf")) -> Plan | None:
+    """Normalise a planner's return value; None means "no solution". ``wall`` [s] the runner's wall time
+    of the ``plan`` call, which the planner's phase times must fit in.
 
-    Raises :class:`PlanError` with reason ``wrong_shape`` (not (T>=4, 7), not a Plan or pair),
+    Raises :class:`PlanError` with reason ``wrong_shape`` (not (T>=4, 7), not a Plan or pair, complex
+    waypoints or dt, phase times not finite non-negative reals or summing past ``wall``),
     ``nan`` (non-finite waypoints) or ``bad_dt`` (dt not a positive finite number).
     """
     if out is None:
@@ -82,6 +84,9 @@ def as_plan(out) -> Plan | None:
         (waypoints, dt), phases = out, {}
     else:
         raise PlanError("wrong_shape", f"expected a Plan or a (waypoints, dt) pair, got {type(out).__name__}")
+    # numpy would cast complex to real, silently dropping the imaginary part
+    if np.iscomplexobj(waypoints) or np.iscomplexobj(dt):
+        raise PlanError("wrong_shape", "waypoints and dt must be real, got complex values")
     try:
         q = np.array(waypoints, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -97,9 +102,18 @@ def as_plan(out) -> Plan | None:
     if not (np.isfinite(dt) and dt > 0):
         raise PlanError("bad_dt", f"dt must be positive and finite, got {dt}")
     try:
+        if any(np.iscomplexobj(v) for v in phases.values()):
+            raise TypeError
         phases = {str(k): float(v) for k, v in phases.items()}
     except (TypeError, ValueError, AttributeError):
         raise PlanError("wrong_shape", "phase_times must map names to seconds") from None
+    for k, v in phases.items():
+        if not (np.isfinite(v) and v >= 0):
+            raise PlanError("wrong_shape", f"phase_times[{k!r}] must be finite and >= 0 s, got {v}")
+    # a phase longer than the call itself would zero plan time (plan time = wall - perception)
+    if sum(phases.values()) > wall:
+        raise PlanError("wrong_shape", f"phase_times sum to {sum(phases.values()):.6g} s, more than the "
+                                       f"{wall:.6g} s plan() took")
     return Plan(q, dt, phases)
 
 

@@ -14,7 +14,10 @@ import dataclasses
 import importlib
 import importlib.util
 import inspect
+import json
 import os
+import subprocess
+import sys
 from collections.abc import Callable
 from importlib.metadata import entry_points
 
@@ -107,12 +110,57 @@ def arguments(target: Callable, top: bool = True) -> dict[str, object] | None:
 
 def check_args(spec: str, args: dict, factory: Callable | None = None) -> None:
     """Raise a one-line ValueError when ``args`` holds a key planner ``spec`` does not take, naming the
-    ones it does (nothing is checked where :func:`arguments` cannot tell)."""
-    known = arguments(factory or load_factory(spec))
+    ones it does (nothing is checked where :func:`arguments` cannot tell). Without ``factory``, a
+    planner that is not installed is imported in a child process (:func:`argument_names`)."""
+    if factory is not None:
+        known = arguments(factory)
+    elif spec in installed():
+        known = arguments(load_factory(spec))
+    else:
+        known = argument_names(spec)
     bad = [] if known is None else sorted(set(args) - set(known))
     if bad:
         raise ValueError(f"planner {spec!r} takes no argument {', '.join(map(repr, bad))}; "
                          f"its arguments: {', '.join(known) or 'none'}")
+
+
+IMPORT_TIMEOUT = 300.0  # [s] for a plugin's import in argument_names; torch alone can take a minute on a busy host
+
+
+def argument_names(spec: str) -> list[str] | None:
+    """The keys of :func:`arguments` for planner ``spec``, read in a child python, so a plugin whose import
+    exits, crashes or hangs is a one-line ValueError here rather than the caller's own exit."""
+    code = "import sys; from benchmark.registry import _print_argument_names; _print_argument_names(sys.argv[1])"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}  # this process's modules
+    try:
+        done = subprocess.run([sys.executable, "-c", code, spec], capture_output=True, text=True, env=env,
+                              timeout=IMPORT_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        raise ValueError(f"planner {spec!r}: loading it took over {IMPORT_TIMEOUT:g} s") from None
+    lines = done.stdout.splitlines()
+    if not lines or not lines[-1].startswith(_RESULT):
+        why = (done.stderr.strip().splitlines() or [""])[-1][:300]
+        raise ValueError(f"planner {spec!r}: loading it ended the process (exit status {done.returncode})"
+                         + (f": {why}" if why else ""))
+    result = json.loads(lines[-1][len(_RESULT):])
+    if "error" in result:
+        raise ValueError(result["error"])
+    return result["names"]
+
+
+_RESULT = "seeder-planner-arguments: "  # marks the child's answer among whatever the plugin prints
+
+
+def _print_argument_names(spec: str) -> None:
+    """The child side of :func:`argument_names`: one marked JSON line, the names or the load error."""
+    try:
+        known = arguments(load_factory(spec))
+        result = {"names": None if known is None else list(known)}
+    except (ValueError, OSError, ImportError) as e:
+        result = {"error": str(e)}
+    except Exception as e:  # a plugin's own failure at import: named, in one line
+        result = {"error": f"planner {spec!r}: {type(e).__name__}: {e}"}
+    print("\n" + _RESULT + json.dumps(result), flush=True)
 
 
 def argument_text(name: str) -> str:

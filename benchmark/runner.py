@@ -97,7 +97,7 @@ def _worker_main(conn, planner: str, args: dict, memory_limit: float | None = No
             continue
         wall = time.perf_counter() - t0
         try:
-            plan = as_plan(out)
+            plan = as_plan(out, wall)
         except PlanError as e:
             conn.send(Outcome(None, e.reason, str(e), wall))
             continue

@@ -16,11 +16,12 @@ import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
-from datagen.dataset import is_local, local_path
+from datagen import package_version
+from datagen.dataset import is_local, is_store, local_path
 from datagen.threads import one_thread_env
 from pipelines.batches import STAGES, batch_status, n_batches
 from pipelines.config import RunConfig, save_config
-from pipelines.pack import pack
+from pipelines.pack import data_config, pack
 from pipelines.stages import run_batch
 
 log = logging.getLogger("seeder.pipeline")
@@ -37,6 +38,13 @@ class StageReport:
     skipped: int = 0
     recomputed: list[str] = field(default_factory=list)  # "batch N: why" for corrupt/stale outputs
     seconds: float = 0.0
+
+
+def cluster_kwargs(workers: int) -> dict:
+    """``LocalCluster`` settings for ``workers`` one-thread worker processes. The dashboard gets a free
+    port on loopback only: a bare ``":0"`` binds all interfaces, showing the run to the whole network."""
+    return dict(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                env=one_thread_env(), silence_logs=logging.ERROR)
 
 
 class Executor:
@@ -59,9 +67,7 @@ class Executor:
             # non-daemonic workers may start the solver's child process (stages: solve isolation);
             # set for this process, so workers the nanny restarts later get it too
             dask.config.set({"distributed.worker.daemon": False})
-            cluster = self._stack.enter_context(LocalCluster(
-                n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                env=one_thread_env(), silence_logs=logging.ERROR))
+            cluster = self._stack.enter_context(LocalCluster(**cluster_kwargs(self.workers)))
             self.client = self._stack.enter_context(Client(cluster))
         return self
 
@@ -189,6 +195,19 @@ def run_pipeline(cfg: RunConfig, overwrite: bool = False, show_progress: bool = 
     counts = pack(cfg, overwrite=overwrite)
     log.info("pack: %s in %.1f s -> %s", counts, time.perf_counter() - t0, cfg.out)
     return reports, counts
+
+
+def up_to_date(cfg: RunConfig) -> bool:
+    """Whether ``cfg.out`` is a store packed with ``cfg``'s data settings by this package version while
+    every batch still verifies: what a rerun would rebuild unchanged."""
+    if not is_store(cfg.out):
+        return False
+    import zarr
+
+    attrs = zarr.open_group(str(cfg.out), mode="r").attrs
+    if attrs.get("config") != data_config(cfg) or attrs.get("package_version") != package_version():
+        return False
+    return all(batch_status(cfg, s, b) == "ok" for s in STAGES for b in range(n_batches(cfg)))
 
 
 def check_writable(folder: str, store: str | None = None) -> None:

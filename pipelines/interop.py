@@ -310,6 +310,38 @@ def dataset_set(ds, split: str = "all") -> ImportedSet:
     return ImportedSet([ds.scene(int(s)) for s in used], problems, labels, traj)
 
 
+EXPORT_KINDS = {"mpinets": "an HDF5 file with MπNets' scene_type and problem_type datasets",
+                "robometrics": "a YAML file mapping labels to lists of problems",
+                "moveit": "a folder of sceneNNNN.yaml / requestNNNN.yaml files"}
+
+
+def is_export(fmt: str, path: str) -> bool:
+    """Whether ``path`` looks like what an export in ``fmt`` writes (:data:`EXPORT_KINDS`), the only thing
+    ``--overwrite`` replaces; a link is never one."""
+    import h5py
+    import yaml
+
+    from datagen.interop.moveit import only_problem_files
+
+    if os.path.islink(path):
+        return False
+    if fmt == "moveit":
+        return os.path.isdir(path) and only_problem_files(path)
+    if not os.path.isfile(path):
+        return False
+    if fmt == "mpinets":
+        if not h5py.is_hdf5(path):
+            return False
+        with h5py.File(path, "r") as f:
+            return "scene_type" in f and "problem_type" in f
+    try:
+        with open(path, encoding="utf-8") as fh:
+            doc = yaml.load(fh, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except (yaml.YAMLError, UnicodeDecodeError):
+        return False
+    return isinstance(doc, dict) and bool(doc) and all(isinstance(v, list) for v in doc.values())
+
+
 def export_set(dataset: str, fmt: str, out: str, frame: str = "right_gripper", solutions: str = "global_solutions",
                split: str = "all", overwrite: bool = False) -> int:
     """Write ``dataset``'s problems of ``split`` to ``out`` in ``fmt``; returns the number written.
@@ -320,7 +352,7 @@ def export_set(dataset: str, fmt: str, out: str, frame: str = "right_gripper", s
     import shutil
 
     from datagen.dataset import open_dataset
-    from datagen.interop.moveit import only_problem_files, write_moveit
+    from datagen.interop.moveit import write_moveit
     from datagen.interop.mpinets import write_mpinets
     from datagen.interop.robometrics import write_robometrics
 
@@ -330,9 +362,8 @@ def export_set(dataset: str, fmt: str, out: str, frame: str = "right_gripper", s
         raise ValueError(f"unknown split {split!r}: expected one of {', '.join(SPLIT_OR_ALL)}")
     if os.path.exists(out) and not overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
-    # --overwrite replaces a folder only when it holds nothing but what this export writes
-    if fmt == "moveit" and os.path.exists(out) and not (os.path.isdir(out) and only_problem_files(out)):
-        raise FileExistsError(f"{out} is not a folder of sceneNNNN.yaml / requestNNNN.yaml files; not replacing it")
+    if os.path.lexists(out) and not is_export(fmt, out):  # --overwrite never deletes a user's other files
+        raise FileExistsError(f"{out} is not {EXPORT_KINDS[fmt]}; not replacing it")
     ds = open_dataset(dataset)
     data = dataset_set(ds, split)
     folder = os.path.dirname(os.path.abspath(out))

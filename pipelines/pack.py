@@ -63,7 +63,7 @@ def pack(cfg: RunConfig, overwrite: bool = False) -> dict:
               "unsolved": _tally(unsolved), "dropped": dict(sorted(dropped.items())),
               "scenes_per_kind": {k: int(np.sum(cols["scenes/kind"] == i)) for i, k in enumerate(SCENE_KINDS)}}
     attrs = {"schema": SCHEMA, "version": VERSION, "robot": robot_attrs(),
-             "config": {k: v for k, v in to_dict(cfg).items() if k not in EXECUTION_KEYS},
+             "config": data_config(cfg),
              "seed": cfg.seed, "package_version": package_version(),
              "counts": counts, "render_backend": "+".join(sorted(backends)),
              "normalization": normalization(np.concatenate(train_traj) if train_traj else np.zeros((0, 32, 7)))}
@@ -100,6 +100,11 @@ def pack(cfg: RunConfig, overwrite: bool = False) -> dict:
         writer.abort()
         raise
     return counts
+
+
+def data_config(cfg: RunConfig) -> dict:
+    """The settings that make the data (not how it was run): the store's ``config`` attribute."""
+    return {k: v for k, v in to_dict(cfg).items() if k not in EXECUTION_KEYS}
 
 
 def _tally(reasons: list[str]) -> dict[str, int]:

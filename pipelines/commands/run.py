@@ -72,12 +72,15 @@ def register(app: typer.Typer) -> None:
         from datagen.dataset import check_target
         from pipelines.commands import cli_errors
         from pipelines.config import run_config
-        from pipelines.execution import check_writable, run_pipeline
+        from pipelines.execution import check_writable, run_pipeline, up_to_date
 
         with cli_errors():
             cfg = run_config(str(config) if config else None, overwrite, **{
                 "scenes.count": scenes, "workers": workers, "seed": seed, "out": out, "work": work,
                 "scheduler": scheduler})
+            if not overwrite and up_to_date(cfg):  # the documented no-op rerun
+                typer.echo(f"{cfg.out} is up to date with these settings; nothing to do (--overwrite rebuilds it)")
+                return
             check_target(cfg.out, overwrite)  # before hours of work, not only when packing
             check_writable(cfg.work_dir, cfg.out)
             reports, counts = run_pipeline(cfg, overwrite=overwrite, show_progress=not quiet)
