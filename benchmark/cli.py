@@ -161,19 +161,12 @@ def _read_runs(path: str) -> list[tuple[str, list[str], bool, str | None]]:
     The file is a YAML list of ``{planner: NAME, args: {key: value}, checkpoint: true, name: LABEL}``;
     ``args``, ``checkpoint`` (default false) and ``name`` (as `run --name`) are optional. Every entry is
     checked before any runs: a ValueError names the first bad one."""
-    import yaml
-
     from benchmark.registry import check_args, parse_args
+    from datagen.yamlio import read_yaml
 
     if not os.path.isfile(path):
         raise ValueError(f"no runs file at {path}")
-    try:
-        with open(path) as f:
-            doc = yaml.safe_load(f)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise ValueError(f"{path} is not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+    doc = read_yaml(path)
     if not isinstance(doc, list) or not doc:
         raise ValueError(f"{path}: expected a non-empty YAML list of {{planner, args}} entries")
     runs = []

@@ -78,12 +78,17 @@ class PlanningChecker:
 
         The spheres decide where they are clear (they cover the links); configurations they flag go to
         the precise tier when there is one, which applies at least its own margin."""
-        q = check_q(q, batch=True)
-        ok = self._clearance(q, float(margin)) > margin
-        near = np.flatnonzero(~ok)
+        return self._tiers(check_q(q, batch=True), float(margin))[0]
+
+    def _tiers(self, q: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(free (N,), flagged (N,))``: :meth:`config_free`, and which configurations the spheres did not
+        clear (the precise tier decided those)."""
+        flagged = ~(self._clearance(q, margin) > margin)
+        ok = ~flagged
+        near = np.flatnonzero(flagged)
         if len(near) and self.precise is not None:
-            ok[near] = self.precise.config_free(q[near], max(float(margin), self.precise.margin))
-        return ok
+            ok[near] = self.precise.config_free(q[near], max(margin, self.precise.margin))
+        return ok, flagged
 
     def config_valid(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """``q (N, 7)`` -> ``(N,)`` bool: inside the joint limits and :meth:`config_free`."""
@@ -122,11 +127,13 @@ class PlanningChecker:
         to more than ``δ`` and their self distances to more than ``2δ``; otherwise it is halved, at
         most ``max_depth`` times."""
         q = check_q(q, batch=True)
-        if not self.config_valid(q).all():
+        if not self.robot.limits.within(q).all():
+            return False
+        free, flagged = self._tiers(q, 0.0)
+        if not free.all():
             return False
         if self.precise is None or len(q) < 2:
             return True
-        flagged = ~(self._clearance(q, 0.0) > 0)
         seg = np.flatnonzero(flagged[:-1] | flagged[1:])
         a, b = q[seg], q[seg + 1]
         for depth in range(max_depth + 1):  # every open segment of one level in one call

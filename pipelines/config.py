@@ -188,17 +188,14 @@ def from_dict(data: dict) -> RunConfig:
 
 def load_config(path: str) -> RunConfig:
     """Parse and check a YAML file."""
-    import yaml
+    from datagen.yamlio import read_yaml
 
     if not os.path.isfile(path):
         raise ConfigError(f"config file not found: {path}")
     try:
-        with open(path) as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise ConfigError(f"{path} is not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+        data = read_yaml(path)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     return from_dict(data or {})
 
 

@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from typer.testing import CliRunner
+from cli_checks import fails, ok
 
 from datagen.dataset import (
     SCHEMA,
@@ -27,11 +27,9 @@ from datagen.scene import Scene
 from datagen.splits import SPLITS
 from datagen.transforms import quat_angle
 from datagen.types import T_WAYPOINTS, Problem
-from pipelines.cli import app
 from pipelines.interop import extra_arrays
 
 FIXTURES = Path(__file__).resolve().parent / "data"
-runner = CliRunner()
 LABELS = ["tabletop_neutral_start", "tabletop_task_oriented", "bookshelf_small_panda"]
 
 
@@ -113,25 +111,13 @@ def _same_problems(a, b, tol=1e-6):
             np.testing.assert_allclose(getattr(sa, name), getattr(sb, name), atol=tol, err_msg=name)
 
 
-def _ok(args):
-    res = runner.invoke(app, args)
-    assert res.exit_code == 0, (args, res.output, res.stderr)
-    return res.stdout
-
-
-def _fails(args, message):
-    res = runner.invoke(app, args)
-    lines = res.stderr.strip().splitlines()
-    assert res.exit_code == 1 and len(lines) == 1 and message in lines[0], (args, res.stderr)
-
-
 def test_robometrics_export_import_round_trip(store, tmp_path):
     from pipelines.interop import dataset_set
 
     ours = dataset_set(open_dataset(str(store)))
     for frame in ("right_gripper", "panda_hand"):
         out = tmp_path / f"{frame}.yaml"
-        assert "3 problems" in _ok(["export", "robometrics", str(store), "--out", str(out), "--frame", frame])
+        assert "3 problems" in ok(["export", "robometrics", str(store), "--out", str(out), "--frame", frame])
         doc = yaml.safe_load(out.read_text())
         assert list(doc) == LABELS and doc[LABELS[0]][0]["goal_pose"]["frame"] == frame
         back = read_robometrics(str(out))
@@ -140,7 +126,7 @@ def test_robometrics_export_import_round_trip(store, tmp_path):
         np.testing.assert_allclose(back.problems[2].goal_ik, ours.problems[2].goal_ik, atol=1e-12)
     # and into a store again: same problems, labels kept per problem, all in the test split
     zarr_out = tmp_path / "again.zarr"
-    text = _ok(["import", "robometrics", str(tmp_path / "right_gripper.yaml"), "--out", str(zarr_out)])
+    text = ok(["import", "robometrics", str(tmp_path / "right_gripper.yaml"), "--out", str(zarr_out)])
     assert "3 problems on 2 scenes" in text and "bookshelf_small_panda 1" in text
     ds = open_dataset(str(zarr_out))
     again = dataset_set(ds)
@@ -149,9 +135,9 @@ def test_robometrics_export_import_round_trip(store, tmp_path):
     assert ds.scene(1).kind == "external" and validate_structure(ds) == []
     assert "straight line" in ds["problems/trajectory"].attrs["source"]
     # never overwritten without --overwrite
-    _fails(["import", "robometrics", str(tmp_path / "right_gripper.yaml"), "--out", str(zarr_out)],
-           "exists; pass --overwrite")
-    _fails(["export", "robometrics", str(store), "--out", str(tmp_path / "panda_hand.yaml")], "exists")
+    fails(["import", "robometrics", str(tmp_path / "right_gripper.yaml"), "--out", str(zarr_out)],
+          "exists; pass --overwrite")
+    fails(["export", "robometrics", str(store), "--out", str(tmp_path / "panda_hand.yaml")], "exists")
 
 
 def test_mpinets_export_import_round_trip(store, tmp_path):
@@ -159,7 +145,7 @@ def test_mpinets_export_import_round_trip(store, tmp_path):
 
     ours = dataset_set(open_dataset(str(store)))
     out = tmp_path / "seeder.hdf5"
-    _ok(["export", "mpinets", str(store), "--out", str(out), "--solutions", "hybrid_solutions"])
+    ok(["export", "mpinets", str(store), "--out", str(out), "--solutions", "hybrid_solutions"])
     with h5py.File(out) as f:
         assert f["hybrid_solutions"].shape == (3, 50, 7) and "global_solutions" not in f
     back = read_mpinets(str(out), "hybrid_solutions")
@@ -168,7 +154,7 @@ def test_mpinets_export_import_round_trip(store, tmp_path):
     np.testing.assert_allclose(back.trajectories, [resample(t, 50) for t in ours.trajectories], atol=1e-6)
     # imported: the file's solution, resampled back to 32 waypoints, timed within the limits
     zarr_out = tmp_path / "mp.zarr"
-    _ok(["import", "mpinets", str(out), "--out", str(zarr_out), "--solutions", "hybrid_solutions", "--split", "val"])
+    ok(["import", "mpinets", str(out), "--out", str(zarr_out), "--solutions", "hybrid_solutions", "--split", "val"])
     ds = open_dataset(str(zarr_out))
     _same_problems(ours, dataset_set(ds))
     assert ds.problem_split(0) == "val" and "hybrid_solutions" in ds.attrs["trajectory_source"]
@@ -202,7 +188,7 @@ def test_import_flags_collisions_and_renders_views(tmp_path):
     robot = default_robot()
     src = tmp_path / "flags.yaml"
     src.write_text(yaml.safe_dump(_flag_doc(robot)))
-    text = _ok(["import", "robometrics", str(src), "--out", str(tmp_path / "f.zarr")])
+    text = ok(["import", "robometrics", str(src), "--out", str(tmp_path / "f.zarr")])
     assert "start collides 0, goal collides 1" in text
     ds = open_dataset(str(tmp_path / "f.zarr"))
     np.testing.assert_array_equal(ds.root["problems/start_collides"][...], [False, False])
@@ -228,10 +214,10 @@ def test_fixture_rows_of_a_tabletop_scene_are_not_flagged_for_the_mount(tmp_path
         rows = [i for i, t in enumerate(f["scene_type"][()]) if t == b"tabletop"][:2]
         for key in f:
             g.create_dataset(key, data=f[key][()][rows])
-    text = _ok(["import", "mpinets", str(tmp_path / "two.hdf5"), "--out", str(tmp_path / "two.zarr")])
+    text = ok(["import", "mpinets", str(tmp_path / "two.hdf5"), "--out", str(tmp_path / "two.zarr")])
     assert "2 problems on 1 scenes" in text and "start collides 0, goal collides 0" in text
     # the file's straight-line rows are placeholders, not expert solutions: validate checks the views only
-    assert "imported placeholder trajectories not checked" in _ok(["validate", str(tmp_path / "two.zarr")])
+    assert "imported placeholder trajectories not checked" in ok(["validate", str(tmp_path / "two.zarr")])
 
 
 def test_malformed_and_missing_inputs(tmp_path):
@@ -240,17 +226,17 @@ def test_malformed_and_missing_inputs(tmp_path):
         for key in f:
             if key != "cuboid_dims":
                 g.create_dataset(key, data=f[key][()])
-    _fails(["import", "mpinets", str(tmp_path / "bad.hdf5"), "--out", str(tmp_path / "o.zarr")],
-           "missing dataset 'cuboid_dims'")
-    _fails(["import", "mpinets", str(src), "--out", str(tmp_path / "o.zarr"), "--solutions", "best"],
-           "unknown solution dataset 'best'")
+    fails(["import", "mpinets", str(tmp_path / "bad.hdf5"), "--out", str(tmp_path / "o.zarr")],
+          "missing dataset 'cuboid_dims'")
+    fails(["import", "mpinets", str(src), "--out", str(tmp_path / "o.zarr"), "--solutions", "best"],
+          "unknown solution dataset 'best'")
     doc = _flag_doc(default_robot())
     doc["cubby_box"][0]["obstacles"]["sphere"] = {"ball": {"radius": 0.1}}
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(doc))
-    _fails(["import", "robometrics", str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "o.zarr")],
-           "unknown obstacle type(s) sphere")
+    fails(["import", "robometrics", str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "o.zarr")],
+          "unknown obstacle type(s) sphere")
     (tmp_path / "empty.yaml").write_text(yaml.safe_dump({"cubby_none": []}))
-    _fails(["import", "robometrics", str(tmp_path / "empty.yaml"), "--out", str(tmp_path / "o.zarr")], "no problems")
-    _fails(["import", "robometrics", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "o.zarr")], "no file at")
-    _fails(["export", "robometrics", str(tmp_path / "none.zarr"), "--out", str(tmp_path / "x.yaml")], "no dataset at")
+    fails(["import", "robometrics", str(tmp_path / "empty.yaml"), "--out", str(tmp_path / "o.zarr")], "no problems")
+    fails(["import", "robometrics", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "o.zarr")], "no file at")
+    fails(["export", "robometrics", str(tmp_path / "none.zarr"), "--out", str(tmp_path / "x.yaml")], "no dataset at")
     assert not (tmp_path / "o.zarr").exists()

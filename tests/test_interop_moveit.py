@@ -8,36 +8,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from typer.testing import CliRunner
+from cli_checks import fails, ok
 
 from datagen.dataset import open_dataset, validate_structure
 from datagen.interop import FormatError, moveit
 from datagen.interop.moveit import ACM_LINKS, ACM_ROWS, parse_request, parse_scene, read_moveit, write_moveit
 from datagen.robot import default_robot
 from datagen.transforms import quat_angle
-from pipelines.cli import app
 
 MBM = Path(__file__).resolve().parent / "data" / "mbm"  # 2 MotionBenchMaker sets x 2 problems
-runner = CliRunner()
 
 
 def _box(name, dims, position, orientation, pose=None, kind="box"):
     obj = {"id": name, "primitives": [{"type": kind, "dimensions": dims}],
            "primitive_poses": [{"position": position, "orientation": orientation}]}
     return {**obj, "pose": pose} if pose else obj
-
-
-def _ok(args):
-    res = runner.invoke(app, args)
-    assert res.exit_code == 0, (args, res.output, res.stderr)
-    return res.stdout
-
-
-def _fails(args, message):
-    res = runner.invoke(app, args)
-    lines = res.stderr.strip().splitlines()
-    assert res.exit_code == 1 and len(lines) == 1 and message in lines[0], (args, res.stderr)
-    return lines[0]
 
 
 def _same(a, b, tol=1e-6):
@@ -183,7 +168,7 @@ def test_content_that_would_be_misplaced_or_dropped_is_refused():
 
 def test_import_flags_export_round_trip(tmp_path):
     store = tmp_path / "mbm.zarr"
-    text = _ok(["import", "moveit", str(MBM), "--out", str(store)])
+    text = ok(["import", "moveit", str(MBM), "--out", str(store)])
     # at our 0.04 m fingers the goal of cage 0001 touches the cube it grasps: flagged, kept
     assert "4 problems on 4 scenes" in text and "cage_panda 2, table_pick_panda 2" in text
     assert "start collides 0, goal collides 1" in text
@@ -194,7 +179,7 @@ def test_import_flags_export_round_trip(tmp_path):
     assert ds.attrs["config"]["import"]["format"] == "moveit"
 
     out = tmp_path / "export"
-    assert "4 problems" in _ok(["export", "moveit", str(store), "--out", str(out)])
+    assert "4 problems" in ok(["export", "moveit", str(store), "--out", str(out)])
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [
         "cage_panda", *(f"cage_panda/{k}{n}.yaml" for k in ("request", "scene") for n in ("0001", "0002")),
         "table_pick_panda", *(f"table_pick_panda/{k}{n}.yaml" for k in ("request", "scene") for n in ("0001", "0002"))]
@@ -211,18 +196,18 @@ def test_import_flags_export_round_trip(tmp_path):
 
     _same(read_moveit(str(out)), read_moveit(str(MBM)))
     again = tmp_path / "again.zarr"
-    _ok(["import", "moveit", str(out), "--out", str(again)])
+    ok(["import", "moveit", str(out), "--out", str(again)])
     from pipelines.interop import dataset_set
 
     _same(dataset_set(open_dataset(str(again))), dataset_set(ds))
     np.testing.assert_array_equal(open_dataset(str(again)).root["problems/goal_collides"][...], [1, 0, 0, 0])
 
     # never replaced without --overwrite; with it, only a folder of what this export writes
-    _fails(["export", "moveit", str(store), "--out", str(out)], "exists; pass --overwrite")
-    _ok(["export", "moveit", str(store), "--out", str(out), "--overwrite"])
+    fails(["export", "moveit", str(store), "--out", str(out)], "exists; pass --overwrite")
+    ok(["export", "moveit", str(store), "--out", str(out), "--overwrite"])
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "notes.txt").write_text("keep")
-    _fails(["export", "moveit", str(store), "--out", str(tmp_path / "mine"), "--overwrite"], "not replacing it")
+    fails(["export", "moveit", str(store), "--out", str(tmp_path / "mine"), "--overwrite"], "not replacing it")
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
 
 
@@ -247,29 +232,29 @@ def test_bad_input_is_one_line_naming_the_file(tmp_path):
     out = ["--out", str(tmp_path / "o.zarr")]
     d = copy("pair")
     (d / "cage_panda" / "request0003.yaml").unlink()
-    assert _fails(["import", "moveit", str(d), *out], "request0003.yaml: missing").startswith(
+    assert fails(["import", "moveit", str(d), *out], "request0003.yaml: missing").startswith(
         f"error: {d / 'cage_panda' / 'request0003.yaml'}: missing (the pair of")
     d = copy("joint")
     req = yaml.safe_load((d / "cage_panda" / "request0001.yaml").read_text())
     req["goal_constraints"][0]["joint_constraints"] = [c for c in req["goal_constraints"][0]["joint_constraints"]
                                                        if c["joint_name"] != "panda_joint4"]
     (d / "cage_panda" / "request0001.yaml").write_text(yaml.safe_dump(req))
-    _fails(["import", "moveit", str(d), *out], "request0001.yaml: goal_constraints[0] lacks joint(s) panda_joint4")
+    fails(["import", "moveit", str(d), *out], "request0001.yaml: goal_constraints[0] lacks joint(s) panda_joint4")
     d = copy("cone")
     text = (d / "table_pick_panda" / "scene0002.yaml").read_text()
     (d / "table_pick_panda" / "scene0002.yaml").write_text(text.replace("type: cylinder", "type: cone", 1))
-    _fails(["import", "moveit", str(d), *out], "scene0002.yaml: object ")
-    _fails(["import", "moveit", str(d), *out], "unknown primitive type 'cone' (expected box, cylinder)")
+    fails(["import", "moveit", str(d), *out], "scene0002.yaml: object ")
+    fails(["import", "moveit", str(d), *out], "unknown primitive type 'cone' (expected box, cylinder)")
     d = copy("sphere")
     (d / "cage_panda" / "scene0003.yaml").write_text(yaml.safe_dump(
         {"world": {"collision_objects": [_box("ball", [0.1], [0.5, 0, 0.5], [0, 0, 0, 1], kind="sphere")]}}))
-    _fails(["import", "moveit", str(d), *out], "scene0003.yaml: object 'ball' is a sphere")
+    fails(["import", "moveit", str(d), *out], "scene0003.yaml: object 'ball' is a sphere")
     d = copy("yaml")
     (d / "cage_panda" / "scene0001.yaml").write_text("world: [1, 2\n")
-    _fails(["import", "moveit", str(d), *out], "scene0001.yaml: not valid YAML")
+    fails(["import", "moveit", str(d), *out], "scene0001.yaml: not valid YAML")
     (tmp_path / "empty").mkdir()
-    _fails(["import", "moveit", str(tmp_path / "empty"), *out], "no sceneNNNN.yaml / requestNNNN.yaml pairs")
-    _fails(["import", "moveit", str(tmp_path / "none"), *out], "no folder or .tar.bz2 at")
+    fails(["import", "moveit", str(tmp_path / "empty"), *out], "no sceneNNNN.yaml / requestNNNN.yaml pairs")
+    fails(["import", "moveit", str(tmp_path / "none"), *out], "no folder or .tar.bz2 at")
     (tmp_path / "x.yaml").write_text("{}")
-    _fails(["import", "moveit", str(tmp_path / "x.yaml"), *out], "expected a folder or a .tar.bz2")
+    fails(["import", "moveit", str(tmp_path / "x.yaml"), *out], "expected a folder or a .tar.bz2")
     assert not (tmp_path / "o.zarr").exists()

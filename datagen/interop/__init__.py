@@ -39,6 +39,17 @@ class ImportedSet:
     trajectories: np.ndarray | None = None
 
 
+def numbers(x, n: int, what: str) -> np.ndarray:
+    """``x`` as ``(n,)`` finite float64 numbers, or a :class:`FormatError` naming ``what`` and the value."""
+    try:
+        v = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise FormatError(f"{what}: expected {n} numbers, got {x!r}") from None
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise FormatError(f"{what}: expected {n} finite numbers, got {x!r}")
+    return v
+
+
 def kind_of_label(label: str) -> str:
     """Our scene family for a set or scene-type name (longest matching prefix), else ``external``."""
     for kind in sorted(KINDS, key=len, reverse=True):

@@ -18,7 +18,7 @@ from pathlib import PurePosixPath
 
 import numpy as np
 
-from datagen.interop import FormatError, ImportedSet, group_scenes, kind_of_label
+from datagen.interop import FormatError, ImportedSet, group_scenes, kind_of_label, numbers
 from datagen.robot import Robot, default_robot
 from datagen.scene import Cuboid, Cylinder, Scene
 from datagen.transforms import matrix_to_pose, pose_to_matrix
@@ -52,19 +52,9 @@ def _get(doc, *keys):
     return doc
 
 
-def _numbers(x, n: int, what: str) -> np.ndarray:
-    try:
-        v = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise FormatError(f"{what}: expected {n} numbers, got {x!r}") from None
-    if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise FormatError(f"{what}: expected {n} finite numbers, got {x!r}")
-    return v
-
-
 def _point(x, keys: str, what: str) -> np.ndarray:
     """A list of numbers, or a mapping with ``keys`` (``xyz``, ``xyzw``): robowflex reads both."""
-    return _numbers([x.get(k) for k in keys] if isinstance(x, dict) else x, len(keys), what)
+    return numbers([x.get(k) for k in keys] if isinstance(x, dict) else x, len(keys), what)
 
 
 def _pose(doc, what: str) -> np.ndarray:
@@ -89,7 +79,7 @@ def _primitive(prim, where: str) -> tuple[str, np.ndarray]:
                           "(boxes and cylinders only)")
     if name not in ("box", "cylinder"):
         raise FormatError(f"{where}: unknown primitive type {t!r} (expected box, cylinder)")
-    dims = _numbers(prim.get("dimensions"), 3 if name == "box" else 2, f"{where} {name} dimensions")
+    dims = numbers(prim.get("dimensions"), 3 if name == "box" else 2, f"{where} {name} dimensions")
     if np.any(dims <= 0):
         raise FormatError(f"{where} {name} dimensions: expected positive sizes, got {dims.tolist()}")
     return name, dims
@@ -151,7 +141,7 @@ def _arm(names, positions, where: str) -> np.ndarray:
     missing = [j for j in ARM_JOINTS if j not in by_name]
     if missing:
         raise FormatError(f"{where} lacks joint(s) {', '.join(missing)}")
-    return _numbers([by_name[j] for j in ARM_JOINTS], 7, f"{where} positions")
+    return numbers([by_name[j] for j in ARM_JOINTS], 7, f"{where} positions")
 
 
 def parse_request(doc: object, path: str = "<request>") -> tuple[np.ndarray, np.ndarray]:

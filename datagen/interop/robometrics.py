@@ -8,22 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.interop import FormatError, ImportedSet, group_scenes, kind_of_label
+from datagen.interop import FormatError, ImportedSet, group_scenes, kind_of_label, numbers
 from datagen.robot import hand_to_right_gripper, right_gripper_to_hand
 from datagen.scene import Scene
 from datagen.types import Problem
 
 FRAMES = ("panda_hand", "right_gripper")
-
-
-def _vec(x, n: int, what: str) -> np.ndarray:
-    try:
-        v = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise FormatError(f"{what}: expected {n} numbers, got {x!r}") from None
-    if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise FormatError(f"{what}: expected {n} finite numbers, got {x!r}")
-    return v
 
 
 def _scene(kind: str, obstacles: dict, where: str) -> Scene:
@@ -35,11 +25,11 @@ def _scene(kind: str, obstacles: dict, where: str) -> Scene:
     cub = obstacles.get("cuboid") or {}
     cyl = obstacles.get("cylinder") or {}
     # Sorted by name so the same obstacles give the same scene whatever order the file lists them in.
-    cposes = [_vec(cub[k].get("pose"), 7, f"{where} cuboid {k} pose") for k in sorted(cub)]
-    cdims = [_vec(cub[k].get("dims"), 3, f"{where} cuboid {k} dims") for k in sorted(cub)]
-    yposes = [_vec(cyl[k].get("pose"), 7, f"{where} cylinder {k} pose") for k in sorted(cyl)]
-    radii = [float(_vec([cyl[k].get("radius")], 1, f"{where} cylinder {k} radius")[0]) for k in sorted(cyl)]
-    heights = [float(_vec([cyl[k].get("height")], 1, f"{where} cylinder {k} height")[0]) for k in sorted(cyl)]
+    cposes = [numbers(cub[k].get("pose"), 7, f"{where} cuboid {k} pose") for k in sorted(cub)]
+    cdims = [numbers(cub[k].get("dims"), 3, f"{where} cuboid {k} dims") for k in sorted(cub)]
+    yposes = [numbers(cyl[k].get("pose"), 7, f"{where} cylinder {k} pose") for k in sorted(cyl)]
+    radii = [float(numbers([cyl[k].get("radius")], 1, f"{where} cylinder {k} radius")[0]) for k in sorted(cyl)]
+    heights = [float(numbers([cyl[k].get("height")], 1, f"{where} cylinder {k} height")[0]) for k in sorted(cyl)]
     cp = np.array(cposes).reshape(-1, 7)
     yp = np.array(yposes).reshape(-1, 7)
     return Scene(kind=kind, cuboid_centers=cp[:, :3], cuboid_dims=np.array(cdims).reshape(-1, 3),
@@ -67,12 +57,12 @@ def parse_robometrics(doc: object, path: str = "<yaml>") -> ImportedSet:
             frame = gp.get("frame", "panda_hand")
             if frame not in FRAMES:
                 raise FormatError(f"{where}: unknown goal frame '{frame}' (expected {', '.join(FRAMES)})")
-            pose = np.concatenate([_vec(gp.get("position_xyz"), 3, f"{where} goal position_xyz"),
-                                   _vec(gp.get("quaternion_wxyz"), 4, f"{where} goal quaternion_wxyz")])
+            pose = np.concatenate([numbers(gp.get("position_xyz"), 3, f"{where} goal position_xyz"),
+                                   numbers(gp.get("quaternion_wxyz"), 4, f"{where} goal quaternion_wxyz")])
             if frame == "right_gripper":
                 pose = right_gripper_to_hand(pose)
-            ik = [_vec(g, 7, f"{where} goal_ik") for g in (pr.get("goal_ik") or [])]
-            rows.append((str(name), _vec(pr["start"], 7, f"{where} start"), pose,
+            ik = [numbers(g, 7, f"{where} goal_ik") for g in (pr.get("goal_ik") or [])]
+            rows.append((str(name), numbers(pr["start"], 7, f"{where} start"), pose,
                          np.array(ik).reshape(-1, 7), _scene(kind_of_label(str(name)), pr["obstacles"], where)))
     keys = [r[4].kind.encode() + b"".join(getattr(r[4], f).tobytes() for f in (
         "cuboid_centers", "cuboid_dims", "cuboid_quats", "cylinder_centers", "cylinder_radii",
