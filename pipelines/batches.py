@@ -62,10 +62,12 @@ def _checksum(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
-def write_batch(path: str, arrays: dict[str, np.ndarray], fingerprint: str) -> None:
-    """Write atomically: a temporary file in the same folder, fsync, then rename over ``path``."""
+def write_batch(path: str, arrays: dict[str, np.ndarray], fingerprint: str, cpu_seconds: float = 0.0) -> None:
+    """Write atomically: a temporary file in the same folder, fsync, then rename over ``path``.
+    ``cpu_seconds``: what computing it cost (a measurement beside the checksummed arrays)."""
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    meta = {"__checksum__": np.array(_checksum(arrays)), "__fingerprint__": np.array(fingerprint)}
+    meta = {"__checksum__": np.array(_checksum(arrays)), "__fingerprint__": np.array(fingerprint),
+            "__cpu_seconds__": np.array(float(cpu_seconds))}
     tmp = f"{path}.tmp-{os.getpid()}"
     with open(tmp, "wb") as fh:
         np.savez(fh, **arrays, **meta)
@@ -84,11 +86,18 @@ def read_batch(path: str, fingerprint: str | None = None) -> dict[str, np.ndarra
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
         raise BatchInvalid(f"unreadable ({type(e).__name__}: {e})") from None
     checksum, fp = arrays.pop("__checksum__", None), arrays.pop("__fingerprint__", None)
+    arrays.pop("__cpu_seconds__", None)
     if checksum is None or str(checksum) != _checksum(arrays):
         raise BatchInvalid("checksum mismatch")
     if fingerprint is not None and str(fp) != fingerprint:
         raise BatchInvalid("made with other settings")
     return arrays
+
+
+def batch_cpu_seconds(cfg: RunConfig, stage: str, b: int) -> float:
+    """The CPU seconds a finished batch cost its worker (and the worker's solver child); 0 if unrecorded."""
+    with np.load(batch_path(cfg.work_dir, stage, b), allow_pickle=False) as z:
+        return float(z["__cpu_seconds__"]) if "__cpu_seconds__" in z.files else 0.0
 
 
 def batch_status(cfg: RunConfig, stage: str, b: int) -> str:

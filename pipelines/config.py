@@ -285,15 +285,19 @@ def run_config(path: str | None, overwrite: bool = False, **changes) -> RunConfi
     return cfg
 
 
-# The packages whose code computes stage outputs (and their data files: sphere model, collision pairs).
-_CODE_PACKAGES = ("datagen", "render", "pipelines")
+# The code that computes stage outputs (with the packages' data files: sphere model, collision pairs).
+# Of pipelines only the stage modules: an edit to pack, the CLI or the executor must not turn a large
+# work folder stale (tests/test_pipeline.py checks the stages import no other pipelines module).
+STAGE_CODE = ("datagen", "render", "pipelines/stages.py", "pipelines/batches.py", "pipelines/encoding.py",
+              "pipelines/config.py")
 
 
 def source_hash(roots: list[str]) -> str:
-    """sha256 over every file under ``roots`` but caches (relative path and bytes, in sorted order)."""
+    """sha256 over every file under ``roots`` (folders or single files) but caches (relative path and
+    bytes, in sorted order)."""
     h = hashlib.sha256()
     for root in roots:
-        files = []
+        files = [root] if os.path.isfile(root) else []
         for d, dirs, names in os.walk(root):
             dirs[:] = sorted(x for x in dirs if x != "__pycache__")
             files += [os.path.join(d, n) for n in names if not n.endswith((".pyc", ".pyo"))]
@@ -310,4 +314,8 @@ def code_hash() -> str:
     not silently reused (an edit to the optimizer changes the trajectories of the solve stage)."""
     import importlib
 
-    return source_hash([os.path.dirname(importlib.import_module(p).__file__) for p in _CODE_PACKAGES])
+    def where(entry: str) -> str:
+        package, _, rest = entry.partition("/")
+        return os.path.normpath(os.path.join(os.path.dirname(importlib.import_module(package).__file__), rest))
+
+    return source_hash([where(e) for e in STAGE_CODE])

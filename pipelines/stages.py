@@ -31,6 +31,9 @@ from pipelines.encoding import problems_from_batch, scenes_from_batch, scenes_to
 # Solver children start from a clean single-threaded fork server: forking a dask worker (threads) is unsafe.
 SOLVER_START_METHOD = "forkserver"
 log = logging.getLogger("seeder.pipeline")
+# A stage may return this key beside its arrays: CPU seconds its child processes spent, counted in the
+# batch's cost (run_batch), not stored as data.
+CHILD_CPU = "__child_cpu_seconds__"
 
 
 def scenes_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
@@ -119,6 +122,7 @@ def _solve_child(conn, cfg: RunConfig, b: int, todo: list[int]) -> None:
     try:
         for j, res in _solve_problems(cfg, b, todo):
             conn.send(("result", j, res))
+        conn.send(("cpu", -1, time.process_time()))
     except BaseException:
         conn.send(("error", -1, traceback.format_exc()))
         raise
@@ -126,14 +130,16 @@ def _solve_child(conn, cfg: RunConfig, b: int, todo: list[int]) -> None:
         conn.close()
 
 
-def _isolated_results(cfg: RunConfig, b: int, n: int) -> dict[int, dict]:
+def _isolated_results(cfg: RunConfig, b: int, n: int) -> tuple[dict[int, dict], float]:
     """Solve problems 0..n-1 of batch ``b`` in child processes; a child killed by a signal costs the
-    problem it was on (reason ``crash``) and a new child resumes after it."""
+    problem it was on (reason ``crash``) and a new child resumes after it. Also returns the CPU seconds
+    the children reported (a killed child's are lost)."""
     ctx = multiprocessing.get_context(SOLVER_START_METHOD)
     if SOLVER_START_METHOD == "forkserver":
         # imported once in the fork server, not per child (trimesh alone takes seconds to import)
         ctx.set_forkserver_preload(["pipelines.stages", "datagen.expert", "datagen.groundtruth", "trimesh"])
     results: dict[int, dict] = {}
+    cpu = 0.0
     while len(results) < n:
         todo = [j for j in range(n) if j not in results]
         recv, send = ctx.Pipe(duplex=False)
@@ -146,6 +152,8 @@ def _isolated_results(cfg: RunConfig, b: int, n: int) -> dict[int, dict]:
                 kind, j, payload = recv.recv()
                 if kind == "error":
                     error = payload
+                elif kind == "cpu":
+                    cpu += payload
                 else:
                     results[j] = payload
         except EOFError:
@@ -158,14 +166,15 @@ def _isolated_results(cfg: RunConfig, b: int, n: int) -> dict[int, dict]:
             log.error("solve batch %d: problem %d killed the solver (signal %d); recorded as crash",
                       b, j, -child.exitcode)
             results[j] = {"solved": False, "reason": "crash", "solve_time": 0.0}
-    return results
+    return results, cpu
 
 
 def solve_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
     """Expert trajectories for batch ``b``'s problems; row j answers problem j of the problems batch."""
     n = len(load(cfg, "problems", b)["scene"])
+    child_cpu = 0.0
     if cfg.solve.isolate and not multiprocessing.current_process().daemon:
-        results = _isolated_results(cfg, b, n)
+        results, child_cpu = _isolated_results(cfg, b, n)
     else:  # a daemonic worker (a foreign dask cluster) may not have children: solve in-process
         results = dict(_solve_problems(cfg, b, list(range(n))))
     rows = [results[j] for j in range(n)]
@@ -178,7 +187,8 @@ def solve_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
             "trajectory": traj, "dt": np.array([r.get("dt", 0.0) for r in rows], float).reshape(n),
             "graph_planner": np.array([r.get("graph_planner", False) for r in rows], bool).reshape(n),
             "solve_time": np.array([r["solve_time"] for r in rows], np.float32).reshape(n),
-            "iterations": np.array([r.get("iterations", 0) for r in rows], np.int32).reshape(n)}
+            "iterations": np.array([r.get("iterations", 0) for r in rows], np.int32).reshape(n),
+            CHILD_CPU: np.array(child_cpu)}
 
 
 def render_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
@@ -218,10 +228,11 @@ STAGE_FUNCTIONS = {"scenes": scenes_stage, "problems": problems_stage, "solve": 
 def run_batch(cfg: RunConfig, stage: str, b: int) -> dict:
     """Compute and write one batch (the unit of work a dask task runs). Returns a small summary."""
     one_thread_per_process()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     arrays = STAGE_FUNCTIONS[stage](cfg, b)
-    write_batch(batch_path(cfg.work_dir, stage, b), arrays, batch_fingerprint(cfg, stage, b))
-    summary = {"stage": stage, "batch": b, "seconds": time.perf_counter() - t0}
+    cpu = time.process_time() - cpu0 + float(arrays.pop(CHILD_CPU, 0.0))
+    write_batch(batch_path(cfg.work_dir, stage, b), arrays, batch_fingerprint(cfg, stage, b), cpu_seconds=cpu)
+    summary = {"stage": stage, "batch": b, "seconds": time.perf_counter() - t0, "cpu_seconds": cpu}
     if stage == "solve":
         summary["solved"] = int(arrays["solved"].sum())
         summary["problems"] = int(len(arrays["solved"]))

@@ -76,6 +76,22 @@ def test_fingerprints_cover_the_code(tmp_path, monkeypatch):
     assert stage_fingerprint(cfg, "scenes") != fp
 
 
+def test_stage_code_is_what_the_stages_import():
+    """The stages and everything they import lazily load no pipelines module outside STAGE_CODE, so an
+    edit to the others (pack, CLI, executor) may keep a work folder without reusing stale outputs."""
+    import subprocess
+    import sys
+
+    from pipelines.config import STAGE_CODE
+
+    code = ("import sys, pipelines.stages, datagen.scenes, datagen.problems, datagen.expert, "
+            "datagen.groundtruth, render.scene_views; "
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith('pipelines.'))))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    hashed = {e.removesuffix(".py").replace("/", ".") for e in STAGE_CODE if e.startswith("pipelines/")}
+    assert "pipelines.stages" in loaded and set(loaded) <= hashed, set(loaded) - hashed
+
+
 # -------------------------------------------------------------------------------- batch files
 def test_batch_file_detects_truncation_and_corruption(tmp_path):
     path = str(tmp_path / "s" / "batch_00000.npz")
