@@ -36,6 +36,7 @@ from datagen.sdf import Primitives, WorldSDF, check_points, primitive_point_sdf
 from datagen.spheres import SphereModel, load_spheres
 
 DOF = 7
+COARSE = 8  # path_valid looks at every COARSE-th configuration of a path first
 
 
 class PlanningChecker:
@@ -90,6 +91,29 @@ class PlanningChecker:
             ok[near] = self.precise.config_free(q[near], max(margin, self.precise.margin))
         return ok, flagged
 
+    def _all_free(self, q: np.ndarray) -> tuple[bool, np.ndarray]:
+        """``(every configuration of q (N, 7) is config_free, flagged (N,))``, the verdict of :meth:`_tiers`
+        at margin 0 found at less cost when it is False: every ``COARSE``-th configuration goes first, and
+        the precise tier takes the flagged ones deepest (for the spheres) first, stopping at the first it
+        finds colliding. Rejected paths mostly collide over many neighbouring configurations, so one
+        precise check settles them; ``flagged`` is complete only when the verdict is True."""
+        flagged = np.zeros(len(q), bool)
+        coarse = np.zeros(len(q), bool)
+        coarse[::COARSE] = True
+        for part in (np.flatnonzero(coarse), np.flatnonzero(~coarse)):
+            clear = self._clearance(q[part], 0.0)
+            near = part[~(clear > 0.0)]
+            flagged[near] = True
+            if len(near) and self.precise is None:
+                return False, flagged
+            near = near[np.argsort(clear[~(clear > 0.0)], kind="stable")]
+            start, size = 0, 1
+            while start < len(near):  # blocks of 1, 4, 16, ...: one call per block, few blocks per path
+                if not self.precise.config_free(q[near[start:start + size]], self.precise.margin).all():
+                    return False, flagged
+                start, size = start + size, 4 * size
+        return True, flagged
+
     def config_valid(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """``q (N, 7)`` -> ``(N,)`` bool: inside the joint limits and :meth:`config_free`."""
         q = check_q(q, batch=True)
@@ -129,8 +153,8 @@ class PlanningChecker:
         q = check_q(q, batch=True)
         if not self.robot.limits.within(q).all():
             return False
-        free, flagged = self._tiers(q, 0.0)
-        if not free.all():
+        free, flagged = self._all_free(q)
+        if not free:
             return False
         if self.precise is None or len(q) < 2:
             return True

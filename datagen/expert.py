@@ -20,19 +20,19 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from datagen.bitstar import plan_bitstar, resample_path
+
+# at module level, not per call: the solver's fork server preloads this module, so its children
+# inherit the checker's modules instead of importing them per batch (~0.3 s each)
+from datagen.collision import PlanningChecker
 from datagen.derivatives import finite_differences
 from datagen.optimizer import OptimizerConfig, OptimizeResult, jitter, linear_seeds, optimize, seed_profile
 from datagen.robot import Robot, default_robot
 from datagen.timing import DT_BOUNDS, required_dt
 from datagen.types import Problem, Trajectory
-
-if TYPE_CHECKING:
-    from datagen.collision import PlanningChecker
 
 
 @dataclass(frozen=True)
@@ -81,8 +81,6 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     ``accept(trajectory) -> (ok, reason)`` is the final judge (e.g. the ground-truth check). Never
     raises for an infeasible problem: it ends as ``reason = "unsolved: ..."``.
     """
-    from datagen.collision import PlanningChecker
-
     t0 = time.perf_counter()
     start, goal_pose = _check_problem(problem)
     robot = robot or default_robot()

@@ -111,6 +111,31 @@ def test_path_beside_a_post_is_certified():
     assert PlanningChecker(scene).path_valid(path)
 
 
+def test_path_waypoints_verdict_equals_every_configuration_checked(clutter):
+    """path_valid's early-exit pass (coarse configurations first, deepest first, stop at a collision)
+    decides a path's waypoints as config_free on every one of them does, in both tiers' modes."""
+    rng = np.random.default_rng(3)
+    robot = default_robot()
+    centre = np.array([0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.8])
+    verdicts = []
+    for precise in (True, False):
+        pc = PlanningChecker(clutter, precise=precise)
+        for _ in range(40):
+            a = centre + rng.uniform(-0.3, 0.3, 7)
+            b = a + rng.uniform(-0.3, 0.3, 7)
+            path = np.clip(a + np.linspace(0, 1, int(rng.integers(2, 60)))[:, None] * (b - a),
+                           robot.limits.lower, robot.limits.upper)
+            every = bool(pc.config_free(path).all())
+            free, flagged = pc._all_free(path)
+            assert free == every
+            if free:  # then every flag is known
+                np.testing.assert_array_equal(flagged, ~(pc.config_distance(path) > 0.0))
+            verdicts.append((precise, every, bool(flagged.any())))
+    # the sample has both verdicts, and free paths the spheres flag (the precise tier decided them)
+    assert sum(v[1] for v in verdicts) >= 5 and sum(not v[1] for v in verdicts) >= 5
+    assert any(p and free and flags for p, free, flags in verdicts)
+
+
 def test_surface_points_cover_every_hull_within_half_the_spacing():
     import trimesh
     from scipy.spatial import cKDTree
