@@ -1,7 +1,10 @@
-"""What a work folder holds, read back from its batch files (for ``seeder-data show`` and ``stats``)."""
+"""What a work folder holds: its batch files read back (for ``seeder-data show`` and ``stats``), and the
+batches dropped after a pack, recorded in ``dropped.json``."""
 
 from __future__ import annotations
 
+import json
+import os
 from typing import NamedTuple
 
 import numpy as np
@@ -9,9 +12,15 @@ import numpy as np
 from datagen.dataset import depth_from_mm
 from datagen.scene import Scene
 from datagen.types import Problem, View
-from pipelines.batches import batch_status, load, n_batches
+from pipelines.batches import batch_path, batch_status, load, n_batches
 from pipelines.config import RunConfig
 from pipelines.encoding import problems_from_batch, scenes_from_batch
+
+# Stages whose batches a finished run drops (``seeder-data run`` without ``--keep-work``): the render
+# batches hold the depth images, nearly all of a work folder's bytes. The small scenes, problems and
+# solve batches stay, so a longer run extends the folder recomputing only the render stage.
+DROPPED_STAGES = ("render",)
+DROPPED = "dropped.json"  # {stage: {batch index: fingerprint of the dropped file}}
 
 
 class Shown(NamedTuple):
@@ -69,3 +78,40 @@ def work_contents(cfg: RunConfig) -> tuple[dict[int, Scene], list[Problem], dict
             for s, r, n in zip(pb["drop_scene"].tolist(), pb["drop_reasons"].tolist(), pb["drop_counts"].tolist()):
                 drops.setdefault(s, {})[r] = n
     return scenes, problems, drops
+
+
+def dropped_batches(work: str) -> dict[str, dict[str, str]]:
+    """``{stage: {batch index (str): fingerprint}}`` of the batch files dropped from ``work`` after a
+    pack; empty if none were (or the record is unreadable: then they count as missing, recomputed)."""
+    try:
+        with open(os.path.join(work, DROPPED)) as fh:
+            record = json.load(fh)
+    except (OSError, ValueError):
+        return {}
+    return record if isinstance(record, dict) else {}
+
+
+def drop_batches(cfg: RunConfig, stages: tuple[str, ...] = DROPPED_STAGES) -> int:
+    """Delete the batch files of ``stages`` once packed, recording the fingerprint each one carries first
+    (written atomically), so :func:`pipelines.execution.up_to_date` knows the store holds their data and a
+    finished run still reruns as a no-op. Returns the bytes freed."""
+    record = dropped_batches(cfg.work_dir)
+    paths = []
+    for stage in stages:
+        for b in range(n_batches(cfg)):
+            path = batch_path(cfg.work_dir, stage, b)
+            if os.path.exists(path):
+                with np.load(path, allow_pickle=False) as z:  # the file's own, not the one expected now
+                    record.setdefault(stage, {})[str(b)] = str(z["__fingerprint__"])
+                paths.append(path)
+    if not paths:
+        return 0
+    target = os.path.join(cfg.work_dir, DROPPED)
+    with open(f"{target}.tmp-{os.getpid()}", "w") as fh:
+        json.dump(record, fh)
+    os.replace(f"{target}.tmp-{os.getpid()}", target)
+    freed = 0
+    for path in paths:
+        freed += os.path.getsize(path)
+        os.remove(path)
+    return freed

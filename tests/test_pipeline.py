@@ -226,7 +226,8 @@ def _run(tmp, name, *extra):
 
 def assert_same_dataset(a, b):
     za, zb = zarr.open_group(a, mode="r"), zarr.open_group(b, mode="r")
-    assert dict(za.attrs) == dict(zb.attrs)
+    cost = ("cost",)  # a measurement, as solve_time is
+    assert {k: v for k, v in za.attrs.items() if k not in cost} == {k: v for k, v in zb.attrs.items() if k not in cost}
     for name in ARRAYS:
         if name not in MEASURED:
             np.testing.assert_array_equal(za[name][...], zb[name][...], err_msg=name)

@@ -7,7 +7,7 @@ import typer
 
 def dataset_info(ds) -> dict:
     """Counts per family and split, graph-planner share, bytes per problem, unsolved and dropped problems
-    by reason (pure over the store)."""
+    by reason, what it cost to make (pure over the store)."""
     import numpy as np
 
     from datagen.dataset import SCENE_KINDS
@@ -30,14 +30,32 @@ def dataset_info(ds) -> dict:
             "bytes": size, "bytes_per_problem": size / max(ds.n_problems, 1),
             "unsolved": ds.attrs.get("counts", {}).get("unsolved", {}),
             "dropped": ds.attrs.get("counts", {}).get("dropped", {}),
-            "render_backend": ds.attrs.get("render_backend")}
+            "render_backend": ds.attrs.get("render_backend"), "cost": ds.attrs.get("cost")}
+
+
+def store_cost(path: str) -> dict | None:
+    """The ``cost`` root attribute of the store at ``path`` (None if it has none)."""
+    import zarr
+
+    return zarr.open_group(str(path), mode="r").attrs.get("cost")
+
+
+def cost_line(cost: dict | None) -> str:
+    """What making a store cost, from its ``cost`` attribute (``pipelines.pack.cost_attrs``)."""
+    if not cost:
+        return "cost: not recorded (a store packed before costs were kept, or imported)"
+    per = [f"{cost[k]:.2f} core-s per {what}" for k, what in (("per_problem", "problem"), ("per_view", "view"))
+           if cost.get(k) is not None]
+    return (f"cost: {cost['total_cpu_seconds']:.1f} core-s ("
+            + ", ".join(f"{stage} {s:.1f}" for stage, s in cost["cpu_seconds"].items()) + ")"
+            + (": " + ", ".join(per) if per else ""))
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
     def info(path: str = typer.Argument(..., help="dataset store"),
              as_json: bool = typer.Option(False, "--json", help="print JSON")):
-        """Counts per family and split, share with graph-planner labels, bytes per problem.
+        """Counts per family and split, share with graph-planner labels, bytes per problem, cost in core-seconds.
 
         \b
         Example: seeder-data info data/dataset.zarr
@@ -64,3 +82,4 @@ def register(app: typer.Typer) -> None:
                    f"problems without a view: {d['problems_without_view']}")
         for what, key in (("unsolved (left out)", "unsolved"), ("dropped at sampling", "dropped")):
             typer.echo(f"{what}: " + (", ".join(f"{k} {v}" for k, v in d[key].items()) or "none"))
+        typer.echo(cost_line(d["cost"]))

@@ -20,9 +20,13 @@ def split_line(seed: int, n_scenes: int) -> str:
             + (f" — no {' or '.join(empty)} scene: splits are 8/1/1 per block of 10 scenes" if empty else ""))
 
 
-def summary_lines(cfg, reports, counts) -> list[str]:
-    """What a run made and where, for the terminal and the log."""
+def summary_lines(cfg, reports, counts, freed: int | None = None) -> list[str]:
+    """What a run made and where, for the terminal and the log; ``freed``: bytes of the batch files
+    dropped after packing (None: kept, ``--keep-work``)."""
+    from datagen.dataset import is_store
+    from pipelines.commands.info import cost_line, store_cost
     from pipelines.execution import store_bytes
+    from pipelines.workfolder import DROPPED_STAGES
 
     P = counts["problems"]
     size = store_bytes(cfg.out)
@@ -37,7 +41,11 @@ def summary_lines(cfg, reports, counts) -> list[str]:
     for r in reports:
         for why in r.recomputed:
             lines.append(f"recomputed {r.stage} {why}")
-    lines.append(f"work folder (batches, log): {cfg.work_dir}")
+    if is_store(cfg.out):
+        lines.append(cost_line(store_cost(cfg.out)))
+    work = f"work folder (batches, log): {cfg.work_dir} ({store_bytes(cfg.work_dir) / 1e6:.1f} MB"
+    lines.append(work + (")" if freed is None else f"; dropped the {', '.join(DROPPED_STAGES)} batches, "
+                         f"{freed / 1e6:.1f} MB: --keep-work keeps them)"))
     return lines
 
 
@@ -62,6 +70,9 @@ def register(app: typer.Typer) -> None:
                                  "<out without .zarr>.work)"),
         scheduler: str = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing dataset"),
+        keep_work: bool = typer.Option(False, "--keep-work", help="keep every batch file after packing (default: "
+                                       "drop the render batches, the depth images the store now holds; a "
+                                       "longer run then re-renders the old scenes)"),
         quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),
     ):
         """Make a dataset: scenes → problems → solve → render → pack. Resumes a killed run.
@@ -73,6 +84,7 @@ def register(app: typer.Typer) -> None:
         from pipelines.commands import cli_errors
         from pipelines.config import run_config
         from pipelines.execution import check_writable, run_pipeline, up_to_date
+        from pipelines.workfolder import drop_batches
 
         with cli_errors():
             cfg = run_config(str(config) if config else None, overwrite, **{
@@ -84,5 +96,6 @@ def register(app: typer.Typer) -> None:
             check_target(cfg.out, overwrite)  # before hours of work, not only when packing
             check_writable(cfg.work_dir, cfg.out)
             reports, counts = run_pipeline(cfg, overwrite=overwrite, show_progress=not quiet)
-            for line in summary_lines(cfg, reports, counts):
+            freed = None if keep_work else drop_batches(cfg)
+            for line in summary_lines(cfg, reports, counts, freed):
                 typer.echo(line)
