@@ -33,6 +33,8 @@ def _check_types(obj, prefix: str = "") -> None:
         v = getattr(obj, name)
         if tp is int:
             _need(is_int(v), f"{prefix}{name} must be an integer, got {v!r}")
+        elif tp is bool:
+            _need(isinstance(v, bool), f"{prefix}{name} must be true or false, got {v!r}")
         elif tp is float:
             # YAML 1.1 reads 3e-4 (no dot) as a string: say how to write it
             text = isinstance(v, str) and _floatish(v)
@@ -87,7 +89,11 @@ PAPER_MODEL = ModelConfig(image_size=256, patch=16, vit_dim=768, vit_layers=12, 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training run. ``steps`` optimizer steps of ``batch`` samples; the default fits 30 min on 2 cores."""
+    """One training run. ``steps`` optimizer steps of ``batch`` samples; the default fits 30 min on 2 cores.
+
+    ``batch`` is the global batch: with N processes each takes ``batch / N`` samples a step, so a config means
+    the same optimisation (batch, learning rate) however many processes train it.
+    """
 
     model: ModelConfig = field(default_factory=ModelConfig)
     steps: int = 5000
@@ -106,6 +112,7 @@ class TrainConfig:
     checkpoint_every: int = 500
     seed: int = 0
     threads: int = 1  # torch CPU threads; 1 avoids a 10x slowdown on shared cores
+    bf16: bool = True  # bf16 autocast of the network's forward pass on CUDA (the loss stays float32); no effect on CPU
 
     def __post_init__(self):
         # Checked here, not where used: a negative batch hangs the loader and a zero val_every divides

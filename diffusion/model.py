@@ -31,6 +31,33 @@ class SeederNet(nn.Module):
         return self.unet(x_t, t, cond)
 
 
+VIEW_INPUTS = ("points", "valid", "camera")  # a decoded view: what the ViT reads
+RAW_VIEW = ("depth", "K", "T_base_cam")
+
+
+def view_inputs(norm: Normalisation, cfg: ModelConfig, depth: np.ndarray, K: np.ndarray,
+                T_base_cam: np.ndarray) -> dict[str, np.ndarray]:
+    """Decode a batch of views for the ViT (numpy: it runs in the data-loading workers).
+
+    ``depth (B, H, W)`` [m] or uint16 [mm], ``K (B, 3, 3)``, ``T_base_cam (B, 4, 4)`` -> ``points (B, S, S, 3)``
+    normalised float32, ``valid (B, S, S)`` bool and ``camera (B, CAMERA_FEATURES)`` float32 (S = image_size).
+    """
+    points, valid = depth_points(depth, K, T_base_cam, cfg.image_size)
+    return {"points": norm.points(points), "valid": valid, "camera": norm.camera(T_base_cam)}
+
+
+def decoded(norm: Normalisation, cfg: ModelConfig, batch: dict) -> dict:
+    """``batch`` with its raw views (depth, K, T_base_cam) replaced by :func:`view_inputs`; a batch that is
+    already decoded is returned as it is."""
+    if all(k in batch for k in VIEW_INPUTS):
+        return batch
+    missing = [k for k in RAW_VIEW if k not in batch]
+    if missing:
+        raise KeyError(f"batch has neither decoded views {list(VIEW_INPUTS)} nor raw ones (lacks {missing})")
+    out = {k: v for k, v in batch.items() if k not in RAW_VIEW}
+    return {**out, **view_inputs(norm, cfg, *(batch[k] for k in RAW_VIEW))}
+
+
 def model_inputs(norm: Normalisation, cfg: ModelConfig, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray,
                  start_q: np.ndarray, goal_pose: np.ndarray, device: torch.device | str = "cpu") -> dict:
     """Raw batch -> the keyword arguments of :meth:`SeederNet.encode`, on ``device``.
@@ -38,10 +65,14 @@ def model_inputs(norm: Normalisation, cfg: ModelConfig, depth: np.ndarray, K: np
     ``depth (B, H, W)`` [m] or uint16 [mm], ``K (B, 3, 3)``, ``T_base_cam (B, 4, 4)``, ``start_q (B, 7)``,
     ``goal_pose (B, 7)`` xyz + wxyz of ``panda_hand`` in the base frame.
     """
-    points, valid = depth_points(depth, K, T_base_cam, cfg.image_size)
+    return encoder_inputs(norm, view_inputs(norm, cfg, depth, K, T_base_cam), start_q, goal_pose, device)
+
+
+def encoder_inputs(norm: Normalisation, views: dict, start_q: np.ndarray, goal_pose: np.ndarray,
+                   device: torch.device | str = "cpu") -> dict:
+    """Decoded ``views`` (:func:`view_inputs`) and a problem batch -> :meth:`SeederNet.encode`'s arguments."""
 
     def put(a):
-        return torch.from_numpy(np.ascontiguousarray(a)).to(device)
+        return torch.as_tensor(np.ascontiguousarray(a)).to(device)
 
-    return {"points": put(norm.points(points)), "valid": put(valid), "camera": put(norm.camera(T_base_cam)),
-            "problem": put(norm.problem(start_q, goal_pose))}
+    return {**{k: put(views[k]) for k in VIEW_INPUTS}, "problem": put(norm.problem(start_q, goal_pose))}

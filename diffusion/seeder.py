@@ -7,8 +7,8 @@ import torch
 
 from datagen.robot import Robot, default_robot
 from datagen.types import View
-from diffusion.checkpoint import CheckpointError, load_checkpoint
-from diffusion.config import TrainConfig
+from diffusion.checkpoint import CheckpointError, load_model
+from diffusion.config import model_from_dict
 from diffusion.model import SeederNet, model_inputs
 from diffusion.normalise import Normalisation
 from diffusion.schedule import Schedule
@@ -27,20 +27,24 @@ class Seeder:
 
     @staticmethod
     def load(path: str, device: str | None = None, robot: Robot | None = None, threads: int = 1) -> Seeder:
-        """Load ``path`` on ``device`` (default CUDA when present, else CPU with ``threads`` torch threads)."""
+        """Load a training checkpoint or a model export (``seeder-data export-model``) on ``device``
+        (default CUDA when present, else CPU with ``threads`` torch threads)."""
         robot = robot or default_robot()
         dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         if dev.type == "cpu":
             torch.set_num_threads(threads)
-        ck = load_checkpoint(path, robot.urdf_hash, map_location=dev)
-        cfg = TrainConfig.from_dict(ck["train_config"])
-        net = SeederNet(cfg.model)
+        m = load_model(path, robot.urdf_hash, map_location=dev)
         try:
-            net.load_state_dict(ck["state"]["ema"])
-        except RuntimeError as e:
+            cfg = model_from_dict(m["model_config"])
+            norm = Normalisation.from_dict(m["normalisation"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"{path}: its model config does not read ({type(e).__name__}: {e})") from None
+        net = SeederNet(cfg)
+        try:
+            net.load_state_dict(m["weights"])
+        except (RuntimeError, TypeError, AttributeError) as e:
             raise CheckpointError(f"{path}: weights do not match its model config: {str(e).splitlines()[0]}") from None
-        return Seeder(net.to(dev), Normalisation.from_dict(ck["normalisation"]), Schedule(cfg.model.diffusion_steps),
-                      dev, robot)
+        return Seeder(net.to(dev), norm, Schedule(cfg.diffusion_steps), dev, robot)
 
     @torch.no_grad()
     def sample(self, view: View, start_q: np.ndarray, goal_pose: np.ndarray, n: int = 12, steps: int = 5,

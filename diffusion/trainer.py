@@ -1,8 +1,13 @@
 """One training step of the seeder — augmentation, noise, FK loss, AdamW, EMA — and its state.
 
 The dataset-facing loop (loader, validation schedule, checkpoints, progress) is ``pipelines/train.py``.
-Batches are dicts of numpy arrays: ``depth (B, H, W)``, ``K (B, 3, 3)``, ``T_base_cam (B, 4, 4)``,
+Batches are dicts of numpy arrays: a view, raw (``depth (B, H, W)``, ``K (B, 3, 3)``, ``T_base_cam (B, 4, 4)``)
+or decoded by the loader (``points``, ``valid``, ``camera``: :func:`diffusion.model.view_inputs`), and
 ``start_q (B, 7)``, ``goal_pose (B, 7)``, ``trajectory (B, 32, 7)`` [rad], ``graph_planner (B,)`` bool.
+
+Several processes: :meth:`Trainer.distribute` wraps the network in DistributedDataParallel (gradients
+averaged over the ranks' batches); the state it saves is the bare network's, the same as one process's.
+On CUDA (with bf16 support) the forward pass runs under bf16 autocast (``TrainConfig.bf16``); the loss is float32.
 """
 
 from __future__ import annotations
@@ -17,11 +22,11 @@ from datagen.robot import Robot
 from diffusion.config import TrainConfig
 from diffusion.kinematics import LinkPointsFK, link_surface_points
 from diffusion.loss import FKLoss
-from diffusion.model import SeederNet, model_inputs
+from diffusion.model import SeederNet, decoded, encoder_inputs
 from diffusion.normalise import Normalisation
 from diffusion.schedule import Schedule
 
-BATCH_KEYS = ("depth", "K", "T_base_cam", "start_q", "goal_pose", "trajectory", "graph_planner")
+BATCH_KEYS = ("start_q", "goal_pose", "trajectory", "graph_planner")  # and a view, raw or decoded
 
 
 def reverse_problems(batch: dict, robot: Robot, flip: np.ndarray) -> dict:
@@ -37,6 +42,18 @@ def reverse_problems(batch: dict, robot: Robot, flip: np.ndarray) -> dict:
         goal[flip] = robot.ee_pose(traj[flip, 0])
         out["goal_pose"] = goal
     return out
+
+
+class TrainingPass(torch.nn.Module):
+    """Encoder and UNet in one ``forward``, so DistributedDataParallel sees the whole pass of ``net``
+    (it syncs gradients only for work done inside its forward). Holds no parameters of its own."""
+
+    def __init__(self, net: SeederNet):
+        super().__init__()
+        self.net = net
+
+    def forward(self, inputs: dict, x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return self.net(x_t, t, self.net.encode(**inputs))
 
 
 def device_default() -> torch.device:
@@ -63,6 +80,19 @@ class Trainer:
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.lr_sched = torch.optim.lr_scheduler.LambdaLR(self.opt, self._lr_factor)
         self.step = 0
+        self.model: torch.nn.Module = TrainingPass(self.net)  # what train_step runs (DDP-wrapped by distribute)
+        self.ema_model = TrainingPass(self.ema)
+        cuda_bf16 = self.device.type == "cuda" and torch.cuda.is_bf16_supported()
+        self.amp = torch.bfloat16 if cfg.bf16 and cuda_bf16 else None  # autocast dtype of the forward pass
+
+    def distribute(self) -> None:
+        """Train under DistributedDataParallel in the initialised default process group (call after
+        :meth:`load_state`: DDP starts every rank from rank 0's weights)."""
+        from torch.nn.parallel import DistributedDataParallel
+
+        ids = [self.device.index if self.device.index is not None else torch.cuda.current_device()] \
+            if self.device.type == "cuda" else None
+        self.model = DistributedDataParallel(TrainingPass(self.net), device_ids=ids)
 
     def _lr_factor(self, step: int) -> float:
         if step < self.cfg.warmup:
@@ -70,7 +100,7 @@ class Trainer:
         frac = min(1.0, (step - self.cfg.warmup) / max(1, self.cfg.steps - self.cfg.warmup))
         return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * frac))
 
-    def _losses(self, net: SeederNet, batch: dict, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def _losses(self, model: torch.nn.Module, batch: dict, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         missing = [k for k in BATCH_KEYS if k not in batch]
         if missing:
             raise KeyError(f"training batch lacks {missing}")
@@ -78,23 +108,24 @@ class Trainer:
         if x0.dim() != 3 or x0.shape[1:] != (32, 7):
             raise ValueError(f"expected trajectories (B, 32, 7), got {tuple(x0.shape)}")
         B = x0.shape[0]
-        cond = net.encode(**model_inputs(self.norm, self.cfg.model, batch["depth"], batch["K"],
-                                         batch["T_base_cam"], batch["start_q"], batch["goal_pose"], self.device))
+        inputs = encoder_inputs(self.norm, decoded(self.norm, self.cfg.model, batch), batch["start_q"],
+                                batch["goal_pose"], self.device)
         t = torch.randint(0, self.schedule.K, (B,), generator=gen, device="cpu").to(self.device)
         noise = torch.randn(x0.shape, generator=gen, device="cpu").to(self.device)
         x_t = self.schedule.add_noise(x0, t, noise)
-        x0_hat = net(x_t, t, cond)
+        with torch.autocast(self.device.type, dtype=self.amp or torch.float32, enabled=self.amp is not None):
+            x0_hat = model(inputs, x_t, t)
         weight = 1.0 + self.cfg.alpha * torch.as_tensor(np.asarray(batch["graph_planner"], np.float32),
                                                         device=self.device)
-        return self.loss(x0, x0_hat, weight)
+        return self.loss(x0, x0_hat.float(), weight)
 
     def train_step(self, batch: dict, rng: np.random.Generator) -> float:
         """Augment (reverse with probability ``reverse_p``), one AdamW step, EMA update; returns the loss."""
         flip = rng.random(len(batch["trajectory"])) < self.cfg.reverse_p
         batch = reverse_problems(batch, self.robot, flip)
         gen = torch.Generator().manual_seed(int(rng.integers(2**63)))
-        self.net.train()
-        loss, _ = self._losses(self.net, batch, gen)
+        self.model.train()
+        loss, _ = self._losses(self.model, batch, gen)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.net.parameters(), 1.0)
@@ -117,18 +148,21 @@ class Trainer:
         self.ema.eval()
         total, n = 0.0, 0
         for b in batches:
-            loss, _ = self._losses(self.ema, b, gen)
+            loss, _ = self._losses(self.ema_model, b, gen)
             total += float(loss) * len(b["trajectory"])
             n += len(b["trajectory"])
         return total / max(n, 1)
 
-    def payload(self, dataset_hash: str, history: dict) -> dict:
-        """Everything a checkpoint holds (see :mod:`diffusion.checkpoint`)."""
+    def payload(self, dataset_hash: str, history: dict, loader: dict | None = None) -> dict:
+        """Everything a checkpoint holds (see :mod:`diffusion.checkpoint`); ``loader`` is the loader position
+        (:class:`diffusion.data.LoaderPosition` as a dict), left out when there is none."""
+        state = self.state() if loader is None else {**self.state(), "loader": loader}
         return {"train_config": self.cfg.to_dict(), "normalisation": self.norm.to_dict(),
-                "dataset_hash": dataset_hash, "urdf_hash": self.robot.urdf_hash, "state": self.state(),
+                "dataset_hash": dataset_hash, "urdf_hash": self.robot.urdf_hash, "state": state,
                 "history": history}
 
     def state(self) -> dict:
+        """Weights of the bare network (no DDP ``module.`` prefix), EMA, optimizer, schedule and step."""
         return {"net": self.net.state_dict(), "ema": self.ema.state_dict(), "opt": self.opt.state_dict(),
                 "lr_sched": self.lr_sched.state_dict(), "step": self.step}
 

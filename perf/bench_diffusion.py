@@ -48,3 +48,84 @@ def diffusion_train_step():
     rng = np.random.default_rng(0)
     med, _ = median_time(lambda: trainer.train_step(b, rng), n=10)
     return {"median_s": med, "n": 10, "batch": 32, "steps_per_30min": int(1800 / med)}
+
+
+@bench("diffusion_loader")
+def diffusion_loader():
+    """Training batches (32 samples, views decoded to the default model's 64² points) through a torch DataLoader
+    with 0, 1 and 2 workers over the ``loader_samples`` store (256² views, 1536 train samples), one epoch after
+    the first batch; median_s: seconds a batch with 1 worker (the training default); baseline: with 0."""
+    import shutil
+    import tempfile
+    import time
+
+    from datagen.loader import ShardLoader
+    from datagen.robot import default_robot
+    from diffusion.config import ModelConfig
+    from diffusion.data import LoaderPosition, TrainingSamples, batches, data_loader
+    from diffusion.normalise import Normalisation
+    from perf.bench_dataset import _columns, _write
+
+    norm, cfg, batch = Normalisation.for_robot(default_robot()), ModelConfig(), 32
+    tmp = tempfile.mkdtemp()
+    try:
+        path = f"{tmp}/d.zarr"
+        _write(path, _columns(np.random.default_rng(0)))  # every scene in the train split
+        per_batch = {}
+        for workers in (0, 1, 2):
+            position = LoaderPosition(0, 0, 1, workers, batch)
+            samples = TrainingSamples(ShardLoader(path, "train", 0), 1024, 0, position, 0)
+            n = samples.epoch_size // batch
+            with batches(data_loader(samples, norm, cfg)) as it:
+                next(it)  # start-up: workers forked, first shards read
+                t0 = time.perf_counter()
+                for _ in range(n):
+                    next(it)
+                per_batch[workers] = (time.perf_counter() - t0) / n
+    finally:
+        shutil.rmtree(tmp)
+    return {"median_s": per_batch[1], "n": n, "baseline": per_batch[0], "ratio": per_batch[1] / per_batch[0],
+            **{f"samples_per_s_{w}_workers": batch / s for w, s in per_batch.items()}}
+
+
+def export_figures(model=None) -> dict:
+    """Size [MB] and median load time [s] (``Seeder.load`` on the CPU, 5 loads) of a training checkpoint and
+    of its model export, for ``model`` (default: the CPU default; ``diffusion.config.PAPER_MODEL`` for the
+    paper's). The optimizer's moments are made by one AdamW step on zero gradients (their size is what counts)."""
+    import os
+    import tempfile
+
+    import torch
+
+    from datagen.robot import default_robot
+    from diffusion.checkpoint import export_model, save_checkpoint
+    from diffusion.config import ModelConfig, TrainConfig
+    from diffusion.seeder import Seeder
+    from diffusion.trainer import Trainer
+
+    torch.set_num_threads(1)
+    robot = default_robot()
+    trainer = Trainer(TrainConfig(model=model or ModelConfig()), robot, "cpu")
+    for p in trainer.net.parameters():
+        p.grad = torch.zeros_like(p)
+    trainer.opt.step()
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        ck, ex = f"{tmp}/m.pt", f"{tmp}/m.model.pt"
+        save_checkpoint(ck, trainer.payload("perf", {"loss": [], "val_step": [], "val_loss": []}))
+        del trainer
+        export_model(ck, ex, robot.urdf_hash)
+        for name, path in (("checkpoint", ck), ("export", ex)):
+            out[f"{name}_MB"] = os.path.getsize(path) / 1e6
+            out[f"{name}_load_s"], _ = median_time(lambda path=path: Seeder.load(path, device="cpu", robot=robot),
+                                                   n=5, warmup=1)
+    return out
+
+
+@bench("diffusion_export_load")
+def diffusion_export_load():
+    """Loading the default model for inference from its model export vs its training checkpoint (size, time);
+    the paper model's figures: ``export_figures(PAPER_MODEL)`` (docs/diffusion.md)."""
+    f = export_figures()
+    return {"median_s": f["export_load_s"], "n": 5, "baseline": f["checkpoint_load_s"],
+            "ratio": f["export_load_s"] / f["checkpoint_load_s"], **f}

@@ -2,11 +2,15 @@
 
 Resumable: a checkpoint is written every ``checkpoint_every`` steps, every ``CHECKPOINT_SECONDS`` of wall
 time, on SIGINT/SIGTERM (after the step in progress; the signal then takes its usual course) and at the end
-(atomically), so a killed run loses minutes, not the run; and a
-run pointed at an existing checkpoint continues from it if it was made by the same config on the same
-dataset (``steps`` may grow); anything else is refused unless ``overwrite``. After a resume the data
-order differs from an uninterrupted run (the loader's generator is keyed by the resume step), so a
-resumed model is equivalent, not bit-identical. A loss-curve PNG is written beside the checkpoint.
+(atomically), so a killed run loses minutes, not the run; and a run pointed at an existing checkpoint
+continues from it if it was made by the same config on the same dataset (``steps`` may grow); anything
+else is refused unless ``overwrite``. The checkpoint holds the loader position and each step's noise and
+augmentation come from ``(seed, rank, step)``, so a resumed run on the same layout (processes, loader
+workers) continues the data stream where it stopped (see :mod:`diffusion.data`).
+
+Several processes (``nproc``, or under ``torchrun``): each rank trains on its share of every epoch with
+``batch / N`` samples a step under DistributedDataParallel (gloo on CPU, nccl on CUDA); rank 0 alone
+validates, writes checkpoints and reports. A loss-curve PNG is written beside the checkpoint.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ import dataclasses
 import itertools
 import os
 import signal
+import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -35,6 +41,8 @@ from diffusion.config import TrainConfig
 
 CHECKPOINT_SECONDS = 300.0  # wall time between checkpoints, whatever checkpoint_every says
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+LOADER_WORKERS = 1  # one process decodes the next batches while this one trains: the best of 0/1/2 on 2 cores
+PEER_GRACE_SECONDS = 60.0  # after one training process failed, how long the others get before they are killed
 
 
 @contextlib.contextmanager
@@ -62,19 +70,6 @@ def deferred_stop_signals() -> Iterator[list[int]]:
             signal.signal(s, h)
     if caught:
         signal.raise_signal(caught[0])
-
-
-def batches(loader: ShardLoader, size: int) -> Iterator[dict]:
-    """Endless batches of ``size`` samples, epoch after epoch (the loader reshuffles each epoch)."""
-    if len(loader) == 0:
-        raise ValueError(f"dataset {loader.ds.path} has no samples in split {loader.split!r}")
-    buf = []  # carried across epochs: a split smaller than a batch still fills batches
-    while True:
-        for s in loader:
-            buf.append(s)
-            if len(buf) == size:
-                yield collate(buf)
-                buf = []
 
 
 def val_batches(path: str, n: int, size: int) -> list[dict]:
@@ -129,69 +124,232 @@ def plot_history(history: dict, path: str) -> None:
     os.replace(tmp, path)
 
 
-def train(dataset: str, out: str, cfg: TrainConfig, overwrite: bool = False, device: str | None = None,
-          robot: Robot | None = None, progress: bool = True, log: Callable[[str], None] = print) -> dict:
-    """Train (or resume) to ``cfg.steps``; returns the history ``{loss, val_step, val_loss, step}``."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+def _prepare(dataset: str, out: str, cfg: TrainConfig, overwrite: bool, robot: Robot, world: int, workers: int,
+             rank: int = 0):
+    """Everything that can refuse a run, before a model is built: returns the dataset hash, the checkpoint
+    to resume (or None), the loader position and a note about it, and this rank's sample stream."""
+    from diffusion.data import LoaderPosition, TrainingSamples
 
-    from diffusion.trainer import Trainer
-
-    robot = robot or default_robot()
+    if cfg.batch % world:
+        raise ValueError(f"batch {cfg.batch} is not a multiple of the {world} processes (each takes batch / N "
+                         f"samples a step): change batch or the number of processes")
+    if workers < 0:
+        raise ValueError(f"loader workers must be >= 0, got {workers}")
     ds = open_dataset(dataset)
     dhash = dataset_hash(ds.attrs)
     ck = _resume_state(out, cfg, dhash, robot, overwrite)
-    trainer = Trainer(cfg, robot, device)
-    history = {"loss": [], "val_step": [], "val_loss": []}
-    if ck is not None:
-        try:
-            trainer.load_state(ck["state"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as e:  # weights-only, but not what we wrote
-            why = f"{type(e).__name__}: {(str(e).splitlines() or [''])[0]}"
-            raise CheckpointError(f"{out}: its training state does not load ({why}); pass --overwrite to "
-                                  f"start over") from None
-        history = ck["history"]
-        log(f"resuming {out} at step {trainer.step} of {cfg.steps}")
-    if trainer.step >= cfg.steps:
-        log(f"{out} is already trained to step {trainer.step}")
-        return {**history, "step": trainer.step}
-    rng = np.random.default_rng([cfg.seed, trainer.step])
-    train_iter = batches(ShardLoader(dataset, "train", cfg.shuffle_buffer, rng), cfg.batch)
-    val = val_batches(dataset, cfg.val_samples, cfg.batch)
-    if not val:
-        log(f"warning: {dataset} has no val samples; training without validation loss")
-    png = os.path.splitext(out)[0] + "_loss.png"
+    loader = ShardLoader(dataset, "train", shuffle_buffer=0)
+    if len(loader) == 0:
+        raise ValueError(f"dataset {dataset} has no samples in split 'train'")
+    try:
+        step = int(ck["state"]["step"]) if ck is not None else 0
+        saved = ck["state"].get("loader") if ck is not None else None
+        position, note = LoaderPosition.resumed(saved, step, len(loader), world, workers, cfg.batch // world)
+    except (TypeError, ValueError, AttributeError) as e:
+        raise CheckpointError(f"{out}: its step or loader position does not read ({type(e).__name__}: {e}); "
+                              f"pass --overwrite to start over") from None
+    samples = TrainingSamples(loader, cfg.shuffle_buffer, cfg.seed, position, step, rank)
+    return dhash, ck, position, note, samples
 
-    def checkpoint():
-        save_checkpoint(out, trainer.payload(dhash, history))
-        plot_history(history, png)
 
-    def validate():
-        if val:
-            history["val_step"].append(trainer.step)
-            history["val_loss"].append(trainer.eval_loss(val))
+def train(dataset: str, out: str, cfg: TrainConfig, overwrite: bool = False, device: str | None = None,
+          robot: Robot | None = None, progress: bool = True, log: Callable[[str], None] = print,
+          workers: int = LOADER_WORKERS, nproc: int = 1) -> dict:
+    """Train (or resume) to ``cfg.steps`` with ``workers`` DataLoader workers per process; returns the history
+    ``{loss, val_step, val_loss, step}``. ``nproc > 1`` spawns that many processes (DDP); under ``torchrun``
+    (``WORLD_SIZE`` set) this process is one rank of its world."""
+    robot = robot or default_robot()
+    world_env = int(os.environ.get("WORLD_SIZE", "1"))
+    if nproc < 1:
+        raise ValueError(f"the number of processes must be >= 1, got {nproc}")
+    if nproc > 1 and world_env > 1:
+        raise ValueError(f"--nproc {nproc} under torchrun, which started {world_env} processes already: drop --nproc")
+    world = max(nproc, world_env)
+    rank = int(os.environ.get("RANK", "0")) if world_env > 1 else 0
+    prepared = _prepare(dataset, out, cfg, overwrite, robot, world, workers, rank)
+    ck = prepared[1]
+    if ck is not None and int(ck["state"]["step"]) >= cfg.steps:
+        if rank == 0:
+            log(f"{out} is already trained to step {ck['state']['step']}")
+        return {**ck["history"], "step": int(ck["state"]["step"])}
+    kw = dict(dataset=dataset, out=out, cfg=cfg, overwrite=overwrite, device=device, robot=robot, progress=progress,
+              workers=workers)
+    if nproc == 1:
+        return _run(rank, world, init_method="env://" if world > 1 else None, log=log, prepared=prepared, **kw)
+    del prepared, ck  # the spawned ranks read the checkpoint themselves
+    _spawn(nproc, kw)
+    ck = load_checkpoint(out, robot.urdf_hash, map_location="cpu")
+    return {**ck["history"], "step": int(ck["state"]["step"])}
 
-    cols = (TextColumn("train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-            TimeRemainingColumn())
-    with deferred_stop_signals() as stop, Progress(*cols, disable=not progress) as bar:
-        task = bar.add_task("train", total=cfg.steps, completed=trainer.step, info="")
-        saved_at = time.monotonic()
-        while trainer.step < cfg.steps:
-            history["loss"].append(trainer.train_step(next(train_iter), rng))
-            if trainer.step % cfg.val_every == 0:
+
+def _rank_device(device: str | None, world: int, rank: int):
+    import torch
+
+    dev = torch.device(device) if device is not None else torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if dev.type == "cuda" and world > 1:
+        local = int(os.environ.get("LOCAL_RANK", rank))
+        dev = torch.device("cuda", local)
+        torch.cuda.set_device(dev)
+    return dev
+
+
+def _agree(loss: float, stop: bool, world: int, device) -> tuple[float, bool]:
+    """The mean loss over the ranks, and whether any rank was asked to stop (one all-reduce)."""
+    if world == 1:
+        return loss, stop
+    import torch
+    import torch.distributed as dist
+
+    t = torch.tensor([loss, float(stop)], dtype=torch.float64, device=device)
+    dist.all_reduce(t)
+    return float(t[0]) / world, bool(t[1] > 0)
+
+
+def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwrite: bool, device: str | None,
+         robot: Robot, progress: bool, log: Callable[[str], None], workers: int, init_method: str | None,
+         prepared: tuple | None = None) -> dict:
+    """One rank's training (the only one when ``world == 1``); ``prepared``: :func:`_prepare`'s result."""
+    import torch.distributed as dist
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from diffusion.data import batches, data_loader
+    from diffusion.model import decoded
+    from diffusion.trainer import Trainer
+
+    dhash, ck, position, note, samples = prepared or _prepare(dataset, out, cfg, overwrite, robot, world, workers,
+                                                              rank)
+    del prepared
+    dev = _rank_device(device, world, rank)
+    lead = rank == 0
+    if world > 1:
+        dist.init_process_group("nccl" if dev.type == "cuda" else "gloo", init_method=init_method, rank=rank,
+                                world_size=world)
+    try:
+        trainer = Trainer(cfg, robot, dev)
+        history = {"loss": [], "val_step": [], "val_loss": []}
+        if ck is not None:
+            try:
+                trainer.load_state(ck["state"])
+            except (KeyError, TypeError, ValueError, RuntimeError) as e:  # weights-only, but not what we wrote
+                why = f"{type(e).__name__}: {(str(e).splitlines() or [''])[0]}"
+                raise CheckpointError(f"{out}: its training state does not load ({why}); pass --overwrite to "
+                                      f"start over") from None
+            history = ck["history"]
+            if lead:
+                log(f"resuming {out} at step {trainer.step} of {cfg.steps}" + (f" ({note})" if note else ""))
+        del ck  # the resumed tensors are in the trainer now
+        if world > 1:
+            trainer.distribute()
+        val = [decoded(trainer.norm, cfg.model, b) for b in val_batches(dataset, cfg.val_samples, cfg.batch)] \
+            if lead else []
+        if lead and not val:
+            log(f"warning: {dataset} has no val samples; training without validation loss")
+        png = os.path.splitext(out)[0] + "_loss.png"
+
+        def checkpoint():
+            save_checkpoint(out, trainer.payload(dhash, history, position.to_dict()))
+            plot_history(history, png)
+
+        def validate():
+            if val:
+                history["val_step"].append(trainer.step)
+                history["val_loss"].append(trainer.eval_loss(val))
+
+        cols = (TextColumn("train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                TimeRemainingColumn())
+        with deferred_stop_signals() as stop, batches(data_loader(samples, trainer.norm, cfg.model)) as train_iter, \
+                Progress(*cols, disable=not (progress and lead)) as bar:
+            task = bar.add_task("train", total=cfg.steps, completed=trainer.step, info="")
+            saved_at = time.monotonic()
+            while trainer.step < cfg.steps:
+                rng = np.random.default_rng([cfg.seed, rank, trainer.step])
+                loss, stopping = _agree(trainer.train_step(next(train_iter), rng), bool(stop), world, dev)
+                history["loss"].append(loss)
+                if lead and trainer.step % cfg.val_every == 0:
+                    validate()
+                due = trainer.step % cfg.checkpoint_every == 0 or time.monotonic() - saved_at >= CHECKPOINT_SECONDS
+                if lead and (stopping or due):
+                    checkpoint()
+                    saved_at = time.monotonic()
+                if stopping:
+                    why = signal.Signals(stop[0]).name if stop else "a stop signal to another process"
+                    if lead:
+                        log(f"{why} at step {trainer.step}: checkpoint {out} (run again to resume)")
+                    return {**history, "step": trainer.step}
+                recent = np.mean(history["loss"][-50:])
+                vl = f" val {history['val_loss'][-1]:.2e}" if history["val_loss"] else ""
+                bar.update(task, completed=trainer.step, info=f"loss {recent:.2e}{vl}")
+        if lead:
+            if not history["val_step"] or history["val_step"][-1] != trainer.step:
                 validate()
-            due = trainer.step % cfg.checkpoint_every == 0 or time.monotonic() - saved_at >= CHECKPOINT_SECONDS
-            if stop or due:
-                checkpoint()
-                saved_at = time.monotonic()
-            if stop:
-                log(f"{signal.Signals(stop[0]).name} at step {trainer.step}: checkpoint {out} (run again to resume)")
-                return {**history, "step": trainer.step}
-            recent = np.mean(history["loss"][-50:])
-            vl = f" val {history['val_loss'][-1]:.2e}" if history["val_loss"] else ""
-            bar.update(task, completed=trainer.step, info=f"loss {recent:.2e}{vl}")
-    if not history["val_step"] or history["val_step"][-1] != trainer.step:
-        validate()
-    checkpoint()
-    vl = f", val loss {history['val_loss'][-1]:.3e}" if history["val_loss"] else ""
-    log(f"trained {trainer.step} steps{vl}: {out} (loss curve {png})")
-    return {**history, "step": trainer.step}
+            checkpoint()
+            vl = f", val loss {history['val_loss'][-1]:.3e}" if history["val_loss"] else ""
+            log(f"trained {trainer.step} steps{vl}: {out} (loss curve {png})")
+        return {**history, "step": trainer.step}
+    finally:
+        if world > 1:
+            dist.destroy_process_group()
+
+
+def _rank_main(rank: int, world: int, init_method: str, errors: str, kw: dict) -> None:
+    """A spawned rank: out of the terminal's process group (the parent forwards signals, once), and a
+    failure reported to the parent as one line in ``errors/rank{rank}``."""
+    os.setpgrp()
+    try:
+        _run(rank, world, init_method=init_method, log=lambda m: print(m, flush=True), **kw)
+    except KeyboardInterrupt:  # the forwarded Ctrl-C, after the checkpoint: no traceback
+        sys.exit(128 + signal.SIGINT)
+    except Exception as e:
+        first = (str(e).splitlines() or [""])[0]
+        with open(os.path.join(errors, f"rank{rank}"), "w") as f:  # our errors are one-line ValueErrors
+            f.write(first if isinstance(e, ValueError) else f"{type(e).__name__}: {first}")
+        sys.exit(1)
+
+
+def _spawn(nproc: int, kw: dict) -> None:
+    """Run ``nproc`` ranks of :func:`_run` in spawned processes and wait for them; SIGINT/SIGTERM to this
+    process are forwarded to them (each finishes its step, rank 0 checkpoints) and then raised here."""
+    import torch.multiprocessing as mp
+
+    from pipelines.execution import PipelineError
+
+    ctx = mp.get_context("spawn")
+    with tempfile.TemporaryDirectory(prefix="seeder-train-") as tmp:
+        init = f"file://{os.path.join(tmp, 'rendezvous')}"  # a file store: no port to pick or race for
+        procs = [ctx.Process(target=_rank_main, args=(r, nproc, init, tmp, kw)) for r in range(nproc)]
+        caught: list[int] = []
+
+        def forward(signum, frame):
+            caught.append(signum)
+            for p in procs:
+                if p.pid is not None and p.exitcode is None:
+                    os.kill(p.pid, signum)
+
+        on_main = threading.current_thread() is threading.main_thread()
+        old = {s: signal.getsignal(s) for s in STOP_SIGNALS} if on_main else {}
+        for s in old:
+            signal.signal(s, forward)
+        try:
+            for p in procs:
+                p.start()
+            kill_at = None
+            while any(p.exitcode is None for p in procs):
+                procs[0].join(0.2)
+                if kill_at is None and any(p.exitcode not in (None, 0) for p in procs):
+                    kill_at = time.monotonic() + PEER_GRACE_SECONDS  # a peer may wait forever in a collective
+                if kill_at is not None and time.monotonic() > kill_at:
+                    for p in procs:
+                        if p.exitcode is None:
+                            p.kill()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+        if caught:
+            signal.raise_signal(caught[0])
+        for r in range(nproc):
+            path = os.path.join(tmp, f"rank{r}")
+            if os.path.exists(path):
+                raise PipelineError(f"training process {r} of {nproc} failed: {open(path).read()}")
+        bad = [(r, p.exitcode) for r, p in enumerate(procs) if p.exitcode != 0]
+        if bad:
+            raise PipelineError(f"training process {bad[0][0]} of {nproc} exited with code {bad[0][1]}")

@@ -1,5 +1,6 @@
-"""CUDA path of the diffusion seeder: train a few steps and sample on the GPU, print timings, and check a
-checkpoint written on CUDA loads on the CPU with the same samples.
+"""CUDA path of the diffusion seeder: train a few steps (bf16 autocast, TrainConfig.bf16) and sample on the
+GPU, print timings, and check a checkpoint written on CUDA, and its model export, load on the CPU with the
+same samples.
 
 Run: .venv/bin/python scripts/cuda_check.py [--paper]   (exits 2 when no CUDA device is present)
 """
@@ -18,7 +19,7 @@ import torch
 
 from datagen.robot import NEUTRAL_Q, default_robot
 from datagen.types import View
-from diffusion.checkpoint import save_checkpoint
+from diffusion.checkpoint import export_model, save_checkpoint
 from diffusion.config import PAPER_MODEL, TrainConfig
 from diffusion.seeder import Seeder
 from diffusion.trainer import Trainer
@@ -53,8 +54,8 @@ def main() -> int:
     losses = [trainer.train_step(batch, rng) for _ in range(args.steps)]
     torch.cuda.synchronize()
     step_s = (time.perf_counter() - t0) / args.steps
-    print(f"{torch.cuda.get_device_name()}: train step (batch {B}) {step_s * 1000:.1f} ms, "
-          f"loss {losses[0]:.3e} -> {losses[-1]:.3e}")
+    print(f"{torch.cuda.get_device_name()}: train step (batch {B}, autocast {trainer.amp or 'off'}) "
+          f"{step_s * 1000:.1f} ms, loss {losses[0]:.3e} -> {losses[-1]:.3e}")
     gpu = Seeder(trainer.ema, trainer.norm, trainer.schedule, trainer.device, robot)
     gpu.sample(view, traj[0, 0], batch["goal_pose"][0])
     times = []
@@ -68,11 +69,14 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "cuda.pt")
         save_checkpoint(path, trainer.payload("cuda-check", {"loss": losses, "val_step": [], "val_loss": []}))
-        cpu = Seeder.load(path, device="cpu")
-        b = cpu.sample(view, traj[0, 0], batch["goal_pose"][0], n=12, steps=5, rng=np.random.default_rng(1))
-    diff = np.abs(a - b).max()
-    print(f"CUDA checkpoint on CPU: max |q_cuda - q_cpu| = {diff:.2e} rad")
-    return 0 if diff < 1e-3 else 1
+        export_model(path, os.path.join(d, "cuda.model.pt"), robot.urdf_hash)
+        diffs = {}
+        for name in ("cuda.pt", "cuda.model.pt"):
+            cpu = Seeder.load(os.path.join(d, name), device="cpu")
+            b = cpu.sample(view, traj[0, 0], batch["goal_pose"][0], n=12, steps=5, rng=np.random.default_rng(1))
+            diffs[name] = np.abs(a - b).max()
+            print(f"{name} on CPU: max |q_cuda - q_cpu| = {diffs[name]:.2e} rad")
+    return 0 if max(diffs.values()) < 1e-3 and np.isfinite(losses).all() else 1
 
 
 if __name__ == "__main__":

@@ -1,6 +1,9 @@
 """The DiffusionSeeder planners: ``diffusion`` (samples as seeds for the trajectory optimizer) and
 ``diffusion-only`` (the samples alone, as the paper's "without the optimizer" table).
 
+``checkpoint=`` is a training checkpoint (``seeder-data train``) or its model export (``seeder-data
+export-model``: EMA weights, model config and normalisation only); both are read weights-only.
+
 The seeder is conditioned on the query's first view (it was trained on one view per sample). The
 optimizer plans on the observation's ESDF (depth mode) or the true primitives (mesh mode). By default
 the planner solves no IK, as the paper's: the seeds' last waypoints and the optimizer's goal cost find

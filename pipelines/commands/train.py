@@ -1,4 +1,4 @@
-"""``seeder-data train``: train the diffusion seeder on a dataset."""
+"""``seeder-data train``: train the diffusion seeder on a dataset; ``seeder-data export-model``: its inference file."""
 
 from __future__ import annotations
 
@@ -27,8 +27,20 @@ def check_device(device: str | None) -> None:
         raise ValueError(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s) visible")
 
 
+def check_processes(nproc: int, device: str | None) -> None:
+    """One-line ValueError for an ``--nproc`` this machine cannot run (a rank per GPU on CUDA)."""
+    import torch
+
+    if nproc < 1:
+        raise ValueError(f"--nproc must be >= 1, got {nproc}")
+    cuda = torch.device(device).type == "cuda" if device else torch.cuda.is_available()
+    if cuda and nproc > torch.cuda.device_count():
+        raise ValueError(f"--nproc {nproc} on CUDA needs a GPU per process; {torch.cuda.device_count()} visible")
+
+
 def register(app: typer.Typer) -> None:
     from diffusion.config import TrainConfig  # light: no torch
+    from pipelines.train import LOADER_WORKERS
 
     @app.command()
     def train(
@@ -38,11 +50,17 @@ def register(app: typer.Typer) -> None:
         config: str = typer.Option(None, "--config", help="YAML of TrainConfig fields (model: {...} or paper)"),
         device: str = typer.Option(None, "--device", help="cpu or cuda (default: cuda when present)"),
         overwrite: bool = typer.Option(False, "--overwrite", help="start over instead of resuming"),
+        loader_workers: int = typer.Option(LOADER_WORKERS, "--loader-workers",
+                                           help="DataLoader worker processes per training process (0: load in it)"),
+        nproc: int = typer.Option(1, "--nproc", help="training processes (DistributedDataParallel: gloo on CPU, "
+                                  "a GPU each with nccl on CUDA); each takes batch / N samples a step"),
     ):
         """Train the diffusion seeder; writes the checkpoint and a loss-curve PNG beside it.
 
         \b
         Example: seeder-data train --dataset data/dataset.zarr --out models/diffusion.pt --steps 4000
+        Two processes: seeder-data train --dataset data/dataset.zarr --nproc 2
+        (or: torchrun --nproc_per_node 2 --no-python seeder-data train --dataset data/dataset.zarr)
         """
         import dataclasses
 
@@ -55,10 +73,47 @@ def register(app: typer.Typer) -> None:
             from pipelines.train import train as run
 
             check_device(device)
+            check_processes(nproc, device)
             cfg = TrainConfig.from_yaml(config) if config else TrainConfig()
             if steps is not None:
                 if steps < 1:
                     raise ValueError(f"--steps must be >= 1, got {steps}")
                 cfg = dataclasses.replace(cfg, steps=steps)
             check_writable(os.path.dirname(os.path.abspath(out)))
-            run(dataset, out, cfg, overwrite=overwrite, device=device, log=typer.echo)
+            run(dataset, out, cfg, overwrite=overwrite, device=device, log=typer.echo, workers=loader_workers,
+                nproc=nproc)
+
+    @app.command("export-model")
+    def export_model(
+        checkpoint: str = typer.Option("models/diffusion.pt", "--checkpoint", help="training checkpoint to export"),
+        out: str = typer.Option(None, "--out", help="model file to write (default: CHECKPOINT with .model.pt)"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing OUT"),
+    ):
+        """Write the inference file of a training checkpoint: EMA weights, model config and normalisation
+        only (no optimizer or history), read weights-only; the diffusion planners take either file.
+
+        \b
+        Example: seeder-data export-model --checkpoint models/diffusion.pt --out models/diffusion.model.pt
+        then:    seeder-bench run --planner diffusion --planner-arg checkpoint=models/diffusion.model.pt ...
+        """
+        from pipelines.commands import cli_errors
+        from pipelines.execution import check_writable
+
+        with cli_errors():
+            import os
+
+            from datagen.robot import default_robot
+            from diffusion.checkpoint import export_model as export
+            from diffusion.seeder import Seeder
+
+            target = out or os.path.splitext(checkpoint)[0] + ".model.pt"
+            if os.path.abspath(target) == os.path.abspath(checkpoint):
+                raise ValueError(f"--out {target} is the checkpoint itself: pick another path")
+            if os.path.exists(target) and not overwrite:
+                raise FileExistsError(f"{target} exists; pass --overwrite to replace it")
+            check_writable(os.path.dirname(os.path.abspath(target)))
+            robot = default_robot()
+            export(checkpoint, target, robot.urdf_hash)
+            Seeder.load(target, device="cpu", robot=robot)  # it loads the way the planners load it
+            mb = lambda p: os.path.getsize(p) / 1e6  # noqa: E731
+            typer.echo(f"wrote {target} ({mb(target):.1f} MB; the checkpoint {checkpoint} is {mb(checkpoint):.1f} MB)")
