@@ -137,7 +137,8 @@ def _isolated_results(cfg: RunConfig, b: int, n: int) -> tuple[dict[int, dict], 
     ctx = multiprocessing.get_context(SOLVER_START_METHOD)
     if SOLVER_START_METHOD == "forkserver":
         # imported once in the fork server, not per child (trimesh alone takes seconds to import)
-        ctx.set_forkserver_preload(["pipelines.stages", "datagen.expert", "datagen.groundtruth", "trimesh"])
+        ctx.set_forkserver_preload(["pipelines.stages", "datagen.expert", "datagen.groundtruth", "trimesh",
+                                    "datagen.warm"])
     results: dict[int, dict] = {}
     cpu = 0.0
     while len(results) < n:
