@@ -8,6 +8,7 @@ to, and shuffles the (problem, view) samples through a buffer. One sample per (p
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterator
 
 import numpy as np
@@ -71,6 +72,7 @@ class ShardLoader:
                    "graph_planner": bool(block["graph_planner"][i]), "problem": p, "view": v}
 
     def __iter__(self) -> Iterator[dict]:
+        _refuse_loader_workers()
         order = self.rng.permutation(len(self.shards)) if self.rng is not None else range(len(self.shards))
         buf: list[dict] = []
         for s in order:
@@ -94,3 +96,14 @@ def collate(samples: list[dict]) -> dict[str, np.ndarray]:
     if not samples:
         raise ValueError("collate needs at least one sample")
     return {k: np.stack([np.asarray(s[k]) for s in samples]) for k in samples[0]}
+
+
+def _refuse_loader_workers() -> None:
+    """A ShardLoader is one stream: in each of several torch DataLoader workers it would yield every
+    sample once per worker. Refused there, with where to go instead (torch is looked up, not imported)."""
+    torch = sys.modules.get("torch")
+    info = torch.utils.data.get_worker_info() if torch is not None else None
+    if info is not None and info.num_workers > 1:
+        raise RuntimeError("ShardLoader is one stream and would repeat every sample in each of the "
+                           f"{info.num_workers} DataLoader workers; use diffusion.data.TrainingSamples, "
+                           "which shares an epoch's shards between workers and ranks")

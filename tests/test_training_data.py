@@ -126,3 +126,17 @@ def test_zero_and_one_worker_read_the_same_stream(store):
         assert pairs(next(a)) == pairs(next(b))
     assert LoaderPosition.resumed(LoaderPosition(1, 5, 1, 1, 4).to_dict(), 9, 71, 1, 0, 4) == \
         (LoaderPosition(1, 5, 1, 0, 4), None)
+
+
+def test_shard_loader_refuses_several_dataloader_workers(store):
+    """The single-stream loader, wrapped as an IterableDataset for a 2-worker DataLoader, would repeat
+    every sample per worker: it refuses, naming the loader that shares the shards out."""
+    loader = ShardLoader(store[0], "train", 0)
+
+    class Wrapped(torch.utils.data.IterableDataset):
+        def __iter__(self):
+            return iter(loader)
+
+    assert len(list(torch.utils.data.DataLoader(Wrapped(), batch_size=None, num_workers=1))) == len(loader)
+    with pytest.raises(RuntimeError, match="TrainingSamples"):
+        list(torch.utils.data.DataLoader(Wrapped(), batch_size=None, num_workers=2))
