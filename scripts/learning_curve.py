@@ -42,9 +42,9 @@ def point(dataset: str, results: str, quality: str | None = None) -> dict:
     from datagen.dataset import open_dataset
 
     ds = open_dataset(dataset)
-    out = {"dataset": dataset, "train_problems": int(len(ds.problems_in_split("train"))),
-           "test_problems_with_views": None}
-    for e in read_entries(os.path.join(results, "results.sqlite")):
+    out = {"dataset": dataset, "train_problems": int(len(ds.problems_in_split("train")))}
+    entries = [e for folder in results.split(",") for e in read_entries(os.path.join(folder, "results.sqlite"))]
+    for e in entries:
         runs = {c: np.array([r[c] if r[c] is not None else np.nan for r in e["rows"]], dtype=float)
                 for c in COLUMNS if c not in ("failure", "failure_detail", "scene_kind", "views", "phase_times",
                                               "trajectory")}
@@ -63,7 +63,7 @@ def point(dataset: str, results: str, quality: str | None = None) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--point", nargs="+", action="append", required=True, metavar="PATH",
-                    help="DATASET RESULTS_DIR [SEED_QUALITY_JSON]")
+                    help="DATASET RESULTS_DIR[,RESULTS_DIR...] [SEED_QUALITY_JSON]")
     ap.add_argument("--out", default="docs/learning_curve.png", help="plot file")
     args = ap.parse_args()
     try:
