@@ -107,7 +107,9 @@ def main() -> int:
     xs_out = np.geomspace(n.max(), EXTRAPOLATE[-1], 50)
     for o, colour in zip(obs, ("tab:blue", "tab:orange")):
         a, b = fits[o]
-        ax.plot(n, [p[o]["success"] for p in pts], "o", color=colour, label=f"{o} (measured)")
+        y = [p[o]["success"] for p in pts]
+        err = [half_width(p[o]["success"], p[o]["problems"]) for p in pts]
+        ax.errorbar(n, y, yerr=err, fmt="o", capsize=3, color=colour, label=f"{o} (measured, 95 % interval)")
         ax.plot(xs_in, a + b * np.log10(xs_in), "-", color=colour, lw=1)
         ax.plot(xs_out, np.minimum(100, a + b * np.log10(xs_out)), "--", color=colour, lw=1,
                 label=f"{o} fit, extrapolated")
