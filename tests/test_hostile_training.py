@@ -11,7 +11,7 @@ import time
 
 import pytest
 import torch
-from test_diffusion_pipeline import CFG, write_store
+from test_diffusion_pipeline import CFG
 
 import pipelines.train
 from datagen.robot import default_robot
@@ -46,17 +46,10 @@ train(store, out, TrainConfig.from_dict(json.loads(cfg)), device="cpu", progress
 """
 
 
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    path = str(tmp_path_factory.mktemp("hostile_training") / "ds.zarr")
-    write_store(path)
-    return path
-
-
-def test_a_terminated_training_checkpoints_and_resumes(store, tmp_path):
+def test_a_terminated_training_checkpoints_and_resumes(training_store, tmp_path):
     signum = signal.SIGTERM
     out, marker = str(tmp_path / "m.pt"), tmp_path / "steps_begun"
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, store, out, str(marker), json.dumps(LONG.to_dict())],
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, training_store, out, str(marker), json.dumps(LONG.to_dict())],
                             cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 120
@@ -71,23 +64,23 @@ def test_a_terminated_training_checkpoints_and_resumes(store, tmp_path):
     step = ck["state"]["step"]
     assert step >= 3 and len(ck["history"]["loss"]) == step
     logs = []
-    history = train(store, out, dataclasses.replace(LONG, steps=step + 2), device="cpu", progress=False,
+    history = train(training_store, out, dataclasses.replace(LONG, steps=step + 2), device="cpu", progress=False,
                     log=logs.append)
     assert logs[0] == f"resuming {out} at step {step} of {step + 2}" and history["step"] == step + 2
 
 
-def test_wall_time_checkpoints_between_checkpoint_every(store, tmp_path, monkeypatch):
+def test_wall_time_checkpoints_between_checkpoint_every(training_store, tmp_path, monkeypatch):
     saves = []
     real = pipelines.train.save_checkpoint
     monkeypatch.setattr(pipelines.train, "save_checkpoint", lambda path, payload: saves.append(
         payload["state"]["step"]) or real(path, payload))
     monkeypatch.setattr(pipelines.train, "CHECKPOINT_SECONDS", 0.0)  # every step is "minutes later"
-    train(store, str(tmp_path / "m.pt"), dataclasses.replace(LONG, steps=3), device="cpu", progress=False,
+    train(training_store, str(tmp_path / "m.pt"), dataclasses.replace(LONG, steps=3), device="cpu", progress=False,
           log=lambda _: None)
     assert saves[:3] == [1, 2, 3]
 
 
-def test_ctrl_c_checkpoints_then_interrupts(store, tmp_path, monkeypatch):
+def test_ctrl_c_checkpoints_then_interrupts(training_store, tmp_path, monkeypatch):
     import diffusion.trainer
 
     step = diffusion.trainer.Trainer.train_step
@@ -101,7 +94,7 @@ def test_ctrl_c_checkpoints_then_interrupts(store, tmp_path, monkeypatch):
     monkeypatch.setattr(diffusion.trainer.Trainer, "train_step", interrupted)
     out, logs, before = str(tmp_path / "m.pt"), [], signal.getsignal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):
-        train(store, out, LONG, device="cpu", progress=False, log=logs.append)
+        train(training_store, out, LONG, device="cpu", progress=False, log=logs.append)
     assert logs[-1] == f"SIGINT at step 3: checkpoint {out} (run again to resume)"
     assert load_checkpoint(out, default_robot().urdf_hash, map_location="cpu")["state"]["step"] == 3
     assert signal.getsignal(signal.SIGINT) == before  # the caller's handler is back

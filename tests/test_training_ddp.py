@@ -11,9 +11,8 @@ import sys
 import time
 
 import numpy as np
-import pytest
 import torch
-from test_diffusion_pipeline import CFG, write_store
+from test_diffusion_pipeline import CFG
 from typer.testing import CliRunner
 
 from benchmark.protocol import Query, as_plan
@@ -31,16 +30,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHORT = dataclasses.replace(CFG, steps=4, val_every=2, checkpoint_every=2)
 
 
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    path = str(tmp_path_factory.mktemp("ddp") / "ds.zarr")
-    write_store(path)
-    return path
-
-
-def test_two_processes_write_the_one_process_format(store, tmp_path):
+def test_two_processes_write_the_one_process_format(training_store, tmp_path):
     out = str(tmp_path / "m.pt")
-    history = train(store, out, SHORT, device="cpu", progress=False, nproc=2, workers=1)
+    history = train(training_store, out, SHORT, device="cpu", progress=False, nproc=2, workers=1)
     assert history["step"] == 4 and len(history["loss"]) == 4 and np.all(np.isfinite(history["loss"]))
     assert history["val_step"] == [2, 4] and np.all(np.isfinite(history["val_loss"]))
     ck = load_checkpoint(out, ROBOT.urdf_hash, map_location="cpu")
@@ -50,7 +42,7 @@ def test_two_processes_write_the_one_process_format(store, tmp_path):
     assert ck["state"]["loader"] == LoaderPosition(0, 0, 2, 1, SHORT.batch // 2).to_dict()
     from benchmark.planners.diffusion import diffusion_only
 
-    ds = open_dataset(store)
+    ds = open_dataset(training_store)
     p = ds.problem(1)
     q = Query(problem=1, start_q=p.start_q, goal_pose=p.goal_pose, robot=ROBOT, views=tuple(ds.views_of(1)),
               scene=None, seed=0)
@@ -58,13 +50,13 @@ def test_two_processes_write_the_one_process_format(store, tmp_path):
     assert plan.waypoints.shape == (32, 7) and np.all(np.isfinite(plan.waypoints))
     # one process resumes it; the stream of two ranks cannot be continued by one, so the data restarts
     logs = []
-    more = train(store, out, dataclasses.replace(SHORT, steps=5), device="cpu", progress=False, log=logs.append,
-                 workers=0)
+    more = train(training_store, out, dataclasses.replace(SHORT, steps=5), device="cpu", progress=False,
+                 log=logs.append, workers=0)
     assert more["step"] == 5 and logs[0] == (f"resuming {out} at step 4 of 5 (loader layout changed (world_size "
                                              f"2 -> 1, workers 1 -> 0, batch 4 -> 8): the data restarts at epoch 9)")
 
 
-def test_layouts_that_cannot_run_are_one_line_errors(store, tmp_path):
+def test_layouts_that_cannot_run_are_one_line_errors(training_store, tmp_path):
     runner = CliRunner()
     for args, message in [(["--nproc", "3"], "batch 8 is not a multiple of the 3 processes"),
                           (["--nproc", "0"], "--nproc must be >= 1"),
@@ -72,8 +64,8 @@ def test_layouts_that_cannot_run_are_one_line_errors(store, tmp_path):
                           (["--loader-workers", "-1"], "loader workers must be >= 0")]:
         cfg = tmp_path / "c.yaml"
         cfg.write_text(json.dumps(CFG.to_dict()))  # JSON is YAML
-        res = runner.invoke(app, ["train", "--dataset", store, "--out", str(tmp_path / "m.pt"), "--config", str(cfg),
-                                  "--device", "cpu", *args])
+        res = runner.invoke(app, ["train", "--dataset", training_store, "--out", str(tmp_path / "m.pt"),
+                                  "--config", str(cfg), "--device", "cpu", *args])
         lines = res.output.strip().splitlines()
         assert res.exit_code == 1 and len(lines) == 1 and message in lines[0], res.output
 
@@ -90,11 +82,11 @@ train(store, out, TrainConfig.from_dict(json.loads(cfg)), device="cpu", progress
 """
 
 
-def test_a_signal_to_the_parent_stops_both_ranks_at_one_checkpoint(store, tmp_path):
+def test_a_signal_to_the_parent_stops_both_ranks_at_one_checkpoint(training_store, tmp_path):
     long = dataclasses.replace(CFG, steps=10**6, checkpoint_every=2, val_every=10**6)
     out = tmp_path / "m.pt"
-    proc = subprocess.Popen([sys.executable, "-c", PARENT, store, str(out), json.dumps(long.to_dict())], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", PARENT, training_store, str(out), json.dumps(long.to_dict())],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 240
     while not out.exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)

@@ -5,9 +5,8 @@ existed still resumes; the bf16 autocast path trains."""
 import dataclasses
 
 import numpy as np
-import pytest
 import torch
-from test_diffusion_pipeline import CFG, write_store
+from test_diffusion_pipeline import CFG
 from test_diffusion_train import handful
 
 from datagen.robot import default_robot
@@ -21,24 +20,17 @@ ROBOT = default_robot()
 RUN = dataclasses.replace(CFG, steps=6, warmup=100, val_every=3, checkpoint_every=3)
 
 
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    path = str(tmp_path_factory.mktemp("resume") / "ds.zarr")
-    write_store(path)
-    return path
-
-
 def state(path):
     return load_checkpoint(path, ROBOT.urdf_hash, map_location="cpu")["state"]
 
 
-def test_stop_and_resume_equals_one_run(store, tmp_path):
+def test_stop_and_resume_equals_one_run(training_store, tmp_path):
     straight, resumed = str(tmp_path / "a.pt"), str(tmp_path / "b.pt")
-    train(store, straight, RUN, device="cpu", progress=False, log=lambda _: None, workers=1)
-    train(store, resumed, dataclasses.replace(RUN, steps=3), device="cpu", progress=False, log=lambda _: None,
+    train(training_store, straight, RUN, device="cpu", progress=False, log=lambda _: None, workers=1)
+    train(training_store, resumed, dataclasses.replace(RUN, steps=3), device="cpu", progress=False, log=lambda _: None,
           workers=1)
     logs = []
-    train(store, resumed, RUN, device="cpu", progress=False, log=logs.append, workers=1)
+    train(training_store, resumed, RUN, device="cpu", progress=False, log=logs.append, workers=1)
     assert logs[0] == f"resuming {resumed} at step 3 of 6"  # no note: the saved stream continues
     a, b = state(straight), state(resumed)
     for part in ("net", "ema"):
@@ -49,15 +41,15 @@ def test_stop_and_resume_equals_one_run(store, tmp_path):
     assert a["step"] == b["step"] == 6 and a["loader"] == b["loader"]
 
 
-def test_a_checkpoint_without_loader_position_resumes(store, tmp_path):
+def test_a_checkpoint_without_loader_position_resumes(training_store, tmp_path):
     out = str(tmp_path / "old.pt")
-    train(store, out, dataclasses.replace(RUN, steps=2), device="cpu", progress=False, log=lambda _: None,
+    train(training_store, out, dataclasses.replace(RUN, steps=2), device="cpu", progress=False, log=lambda _: None,
           workers=0)
     ck = torch.load(out, weights_only=True)
     del ck["state"]["loader"]  # as written before the loader position was saved
     torch.save(ck, out)
     logs = []
-    history = train(store, out, dataclasses.replace(RUN, steps=3), device="cpu", progress=False,
+    history = train(training_store, out, dataclasses.replace(RUN, steps=3), device="cpu", progress=False,
                     log=logs.append, workers=0)
     assert history["step"] == 3
     assert logs[0] == (f"resuming {out} at step 2 of 3 (the checkpoint has no loader position: the data "
