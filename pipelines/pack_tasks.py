@@ -57,17 +57,14 @@ def existing_batch(cfg: RunConfig, stage: str, b: int) -> str:
 
 
 class Batches:
-    """A work folder's finished batches for reading, each stage's fingerprint computed once (it reads
-    the package metadata: milliseconds a call, minutes over the batches of a large folder)."""
+    """A work folder's finished batches for reading."""
 
     def __init__(self, cfg: RunConfig):
         self.cfg = cfg
-        self._stage = {s: batch_fingerprint(cfg, s, 0).rsplit(":", 1)[0] for s in STAGES}
 
     def fingerprint(self, stage: str, b: int) -> str:
         """:func:`pipelines.batches.batch_fingerprint` of batch ``b``."""
-        r = batch_scenes(self.cfg, b)
-        return f"{self._stage[stage]}:{r.start}-{r.stop}"
+        return batch_fingerprint(self.cfg, stage, b)
 
     def read(self, stage: str, b: int, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         """Batch ``b`` of ``stage``, every array checksummed (as :func:`pipelines.batches.load`); or with
