@@ -12,9 +12,11 @@ on with the rest — a crash loses one problem, never the stage.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import multiprocessing
+import sys
 import time
 import traceback
 
@@ -130,6 +132,23 @@ def _solve_child(conn, cfg: RunConfig, b: int, todo: list[int]) -> None:
         conn.close()
 
 
+@contextlib.contextmanager
+def _main_hidden():
+    """While a solver child starts, the parent's ``__main__`` names no file or module, so the child does
+    not re-run the parent's main script before its target (for ``seeder-data`` that is the CLI's imports,
+    ~2 core-s a batch, half the solve stage's cost). Preloading ``"__main__"`` in the fork server is the
+    documented way, but it has never taken effect on the Pythons we support (CPython gh-137996); the
+    target lives in this module, which the fork server preloads."""
+    main = sys.modules["__main__"]
+    saved = {k: main.__dict__.pop(k) for k in ("__file__", "__spec__") if k in main.__dict__}
+    main.__spec__ = None
+    try:
+        yield
+    finally:
+        main.__dict__.pop("__spec__", None)
+        main.__dict__.update(saved)
+
+
 def _isolated_results(cfg: RunConfig, b: int, n: int) -> tuple[dict[int, dict], float]:
     """Solve problems 0..n-1 of batch ``b`` in child processes; a child killed by a signal costs the
     problem it was on (reason ``crash``) and a new child resumes after it. Also returns the CPU seconds
@@ -145,7 +164,8 @@ def _isolated_results(cfg: RunConfig, b: int, n: int) -> tuple[dict[int, dict], 
         todo = [j for j in range(n) if j not in results]
         recv, send = ctx.Pipe(duplex=False)
         child = ctx.Process(target=_solve_child, args=(send, cfg, b, todo))
-        child.start()
+        with _main_hidden():
+            child.start()
         send.close()
         error = None
         try:

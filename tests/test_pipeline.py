@@ -200,6 +200,41 @@ def test_a_solver_crash_costs_one_problem_not_the_batch(tmp_path, monkeypatch):
     assert not out["solved"].any()
 
 
+MAIN_SCRIPT = """\
+import multiprocessing, os, sys, time
+with open(sys.argv[1], "a") as f:  # every run of this script, as __main__ or as a child's __mp_main__
+    f.write(f"{os.getpid()}\\n")
+if __name__ == "__main__":
+    from pipelines import stages
+    child = multiprocessing.get_context("forkserver").Process(target=time.sleep, args=(0,))
+    if sys.argv[2] == "hidden":
+        with stages._main_hidden():
+            child.start()
+    else:
+        child.start()
+    child.join()
+    assert child.exitcode == 0
+"""
+
+
+@pytest.mark.parametrize("how, runs", [("plain", 2), ("hidden", 1)])
+def test_a_solver_child_does_not_rerun_the_parents_main_script(tmp_path, how, runs):
+    """A forkserver child re-runs its parent's main script (for seeder-data: the CLI's imports, ~2 core-s
+    a batch) unless the child starts under ``_main_hidden``; "plain" shows the test can fail."""
+    script, marker = tmp_path / "main.py", tmp_path / "runs.txt"
+    script.write_text(MAIN_SCRIPT)
+    subprocess.run([sys.executable, str(script), str(marker), how], check=True, timeout=120)
+    assert len(marker.read_text().split()) == runs
+
+
+def test_main_hidden_puts_the_main_modules_names_back():
+    main = sys.modules["__main__"]
+    before = (main.__dict__.get("__file__"), main.__dict__.get("__spec__"))
+    with stages._main_hidden():
+        assert getattr(main, "__file__", None) is None and main.__spec__ is None
+    assert (main.__dict__.get("__file__"), main.__dict__.get("__spec__")) == before
+
+
 def _box_scene():
     from datagen.scene import Cuboid, Scene
 
