@@ -92,9 +92,14 @@ def test_ctrl_c_checkpoints_then_interrupts(training_store, tmp_path, monkeypatc
         return loss
 
     monkeypatch.setattr(diffusion.trainer.Trainer, "train_step", interrupted)
-    out, logs, before = str(tmp_path / "m.pt"), [], signal.getsignal(signal.SIGINT)
-    with pytest.raises(KeyboardInterrupt):
-        train(training_store, out, LONG, device="cpu", progress=False, log=logs.append)
-    assert logs[-1] == f"SIGINT at step 3: checkpoint {out} (run again to resume)"
-    assert load_checkpoint(out, default_robot().urdf_hash, map_location="cpu")["state"]["step"] == 3
-    assert signal.getsignal(signal.SIGINT) == before  # the caller's handler is back
+    # Python's own Ctrl-C handler, whatever this process inherited (a shell's background job ignores SIGINT)
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        out, logs = str(tmp_path / "m.pt"), []
+        with pytest.raises(KeyboardInterrupt):
+            train(training_store, out, LONG, device="cpu", progress=False, log=logs.append)
+        assert logs[-1] == f"SIGINT at step 3: checkpoint {out} (run again to resume)"
+        assert load_checkpoint(out, default_robot().urdf_hash, map_location="cpu")["state"]["step"] == 3
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the caller's handler is back
+    finally:
+        signal.signal(signal.SIGINT, inherited)
