@@ -76,12 +76,20 @@ def write_batch(path: str, arrays: dict[str, np.ndarray], fingerprint: str, cpu_
     os.replace(tmp, path)
 
 
-def read_batch(path: str, fingerprint: str | None = None) -> dict[str, np.ndarray]:
-    """The arrays of a batch file; raises FileNotFoundError or :class:`BatchInvalid`."""
+def read_batch(path: str, fingerprint: str | None = None, names: tuple[str, ...] | None = None
+               ) -> dict[str, np.ndarray]:
+    """The arrays of a batch file, checksummed; raises FileNotFoundError or :class:`BatchInvalid`. With
+    ``names``, only those arrays (and ``__cpu_seconds__`` where recorded), read alone: npz members load
+    lazily, so a count pass skips the depth images; the fingerprint and each member's zip CRC are
+    checked, the full checksum is left to whoever reads the whole batch."""
     if not os.path.exists(path):
         raise FileNotFoundError(path)
     try:
         with np.load(path, allow_pickle=False) as z:
+            if names is not None:
+                if fingerprint is not None and str(z["__fingerprint__"]) != fingerprint:
+                    raise BatchInvalid("made with other settings")
+                return {k: z[k] for k in (*names, "__cpu_seconds__") if k in names or k in z.files}
             arrays = {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
         raise BatchInvalid(f"unreadable ({type(e).__name__}: {e})") from None
@@ -111,12 +119,19 @@ def batch_status(cfg: RunConfig, stage: str, b: int) -> str:
         return str(e)
 
 
-def load(cfg: RunConfig, stage: str, b: int) -> dict[str, np.ndarray]:
-    """A finished batch of an earlier stage (a one-line error if it is missing or invalid)."""
+def existing_batch(cfg: RunConfig, stage: str, b: int) -> str:
+    """The path of batch ``b`` of ``stage``, or a one-line FileNotFoundError saying which stage to run."""
     path = batch_path(cfg.work_dir, stage, b)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path} missing: run the {stage} stage first")
+    return path
+
+
+def load(cfg: RunConfig, stage: str, b: int, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """A finished batch of an earlier stage, or only its arrays ``names`` (as :func:`read_batch`); a
+    one-line error if it is missing or invalid."""
+    path = existing_batch(cfg, stage, b)
     try:
-        return read_batch(path, batch_fingerprint(cfg, stage, b))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path} missing: run the {stage} stage first") from None
+        return read_batch(path, batch_fingerprint(cfg, stage, b), names)
     except BatchInvalid as e:
         raise BatchInvalid(f"{path}: {e}; rerun the {stage} stage") from None

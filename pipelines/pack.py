@@ -16,9 +16,9 @@ import numpy as np
 
 from datagen import package_version
 from datagen.dataset import SCHEMA, VERSION, DatasetWriter, robot_attrs
-from pipelines.batches import STAGES, n_batches
+from pipelines.batches import STAGES, existing_batch, n_batches
 from pipelines.config import EXECUTION_KEYS, RunConfig, to_dict
-from pipelines.pack_tasks import GROUPS, ShardTask, Survey, existing_batch, joint_normalization, survey, write_task
+from pipelines.pack_tasks import GROUPS, ShardTask, Survey, joint_normalization, survey, write_task
 
 SURVEY_BATCHES = 64  # batches per count-pass task: a fraction of a second each
 

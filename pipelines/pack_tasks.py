@@ -13,7 +13,6 @@ import os
 import re
 import sys
 import time
-import zipfile
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -22,7 +21,7 @@ import numpy as np
 from datagen.dataset import SCENE_KINDS, DatasetError, normalization, scene_split, scenes_to_columns
 from datagen.splits import SPLITS
 from datagen.types import T_WAYPOINTS
-from pipelines.batches import STAGES, BatchInvalid, batch_fingerprint, batch_path, batch_scenes, read_batch
+from pipelines.batches import STAGES, batch_scenes, load
 from pipelines.config import RunConfig
 from pipelines.encoding import scenes_from_batch
 
@@ -46,43 +45,6 @@ def bind_blosc_zstd() -> bool:
     finally:
         sys.setdlopenflags(flags)
     return True
-
-
-def existing_batch(cfg: RunConfig, stage: str, b: int) -> str:
-    """The path of batch ``b`` of ``stage``, or a one-line FileNotFoundError saying which stage to run."""
-    path = batch_path(cfg.work_dir, stage, b)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{path} missing: run the {stage} stage first")
-    return path
-
-
-class Batches:
-    """A work folder's finished batches for reading."""
-
-    def __init__(self, cfg: RunConfig):
-        self.cfg = cfg
-
-    def fingerprint(self, stage: str, b: int) -> str:
-        """:func:`pipelines.batches.batch_fingerprint` of batch ``b``."""
-        return batch_fingerprint(self.cfg, stage, b)
-
-    def read(self, stage: str, b: int, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
-        """Batch ``b`` of ``stage``, every array checksummed (as :func:`pipelines.batches.load`); or with
-        ``names``, only those arrays, read alone (npz members load lazily, so a count pass skips the
-        depth images): the fingerprint and each member's zip CRC are checked, the full checksum is
-        left to the task that reads the whole batch. ``__cpu_seconds__`` comes with them where recorded."""
-        path = existing_batch(self.cfg, stage, b)
-        try:
-            if names is None:
-                return read_batch(path, self.fingerprint(stage, b))
-            with np.load(path, allow_pickle=False) as z:
-                if str(z["__fingerprint__"]) != self.fingerprint(stage, b):
-                    raise BatchInvalid("made with other settings")
-                return {k: z[k] for k in (*names, "__cpu_seconds__") if k in names or k in z.files}
-        except BatchInvalid as e:
-            raise BatchInvalid(f"{path}: {e}; rerun the {stage} stage") from None
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
-            raise BatchInvalid(f"{path}: unreadable ({type(e).__name__}: {e}); rerun the {stage} stage") from None
 
 
 # ----------------------------------------------------------------------------------- count pass
@@ -133,12 +95,12 @@ class Survey:
 def survey(cfg: RunConfig, lo: int, hi: int) -> Survey:
     """The count pass over batches ``[lo, hi)``, reading only their small arrays."""
     cpu0 = time.process_time()
-    bt, out = Batches(cfg), Survey(lo)
+    out = Survey(lo)
     for b in range(lo, hi):
-        sb = bt.read("scenes", b, ("index", "kind", "split", "n_cuboids", "n_cylinders"))
-        pb = bt.read("problems", b, ("scene", "n_goal_ik", "drop_reasons", "drop_counts"))
-        vb = bt.read("solve", b, ("solved", "reason", "graph_planner"))
-        rb = bt.read("render", b, ("view_scene", "backend"))
+        sb = load(cfg, "scenes", b, ("index", "kind", "split", "n_cuboids", "n_cylinders"))
+        pb = load(cfg, "problems", b, ("scene", "n_goal_ik", "drop_reasons", "drop_counts"))
+        vb = load(cfg, "solve", b, ("solved", "reason", "graph_planner"))
+        rb = load(cfg, "render", b, ("view_scene", "backend"))
         if sb["index"].tolist() != list(batch_scenes(cfg, b)):
             raise RuntimeError(f"scene batch {b} does not hold scenes {batch_scenes(cfg, b)}")
         ok = vb["solved"]
@@ -177,10 +139,9 @@ def joint_normalization(cfg: RunConfig, train: list[np.ndarray]) -> dict:
     problems are in the train split), the sum for the mean, then the squared deviations, as numpy's
     ``mean`` and ``std`` do over the concatenation. Adds ``cpu_seconds``, what it cost."""
     cpu0 = time.process_time()
-    bt = Batches(cfg)
 
     def rows(b: int) -> np.ndarray:
-        vb = bt.read("solve", b, ("solved", "trajectory"))
+        vb = load(cfg, "solve", b, ("solved", "trajectory"))
         return np.asarray(vb["trajectory"][vb["solved"]][train[b]], np.float64).reshape(-1, 7)
 
     total, N = None, 0
@@ -217,17 +178,17 @@ class ShardTask:
         return sum(hi - lo for _, lo, hi in self.parts)
 
 
-def _scene_block(bt: Batches, b: int, pad: dict) -> dict[str, np.ndarray]:
-    sb = bt.read("scenes", b)
+def _scene_block(cfg: RunConfig, b: int, pad: dict) -> dict[str, np.ndarray]:
+    sb = load(cfg, "scenes", b)
     cols = {f"scenes/{k}": v for k, v in scenes_to_columns(scenes_from_batch(sb), pad["K"], pad["C"]).items()}
-    cols["scenes/split"] = scene_split(bt.cfg.seed, sb["index"])
+    cols["scenes/split"] = scene_split(cfg.seed, sb["index"])
     return cols
 
 
-def _problem_block(bt: Batches, b: int, pad: dict, view_row: int) -> dict[str, np.ndarray]:
+def _problem_block(cfg: RunConfig, b: int, pad: dict, view_row: int) -> dict[str, np.ndarray]:
     """The solved problems of batch ``b``; their view rows shifted by ``view_row``, the batch's first."""
-    pb, vb = bt.read("problems", b), bt.read("solve", b)
-    pv = bt.read("render", b, ("problem_views",))["problem_views"]  # not the batch's depth images
+    pb, vb = load(cfg, "problems", b), load(cfg, "solve", b)
+    pv = load(cfg, "render", b, ("problem_views",))["problem_views"]  # not the batch's depth images
     ok = vb["solved"]
     G = pad["G"]
     g = min(G, pb["goal_ik"].shape[1])
@@ -243,23 +204,23 @@ def _problem_block(bt: Batches, b: int, pad: dict, view_row: int) -> dict[str, n
             "problems/views": np.where(pv >= 0, pv + view_row, -1).astype(np.int32)}
 
 
-def _view_block(bt: Batches, b: int) -> dict[str, np.ndarray]:
-    rb = bt.read("render", b)
+def _view_block(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
+    rb = load(cfg, "render", b)
     return {"views/scene": rb["view_scene"], "views/depth": rb["depth"], "views/K": rb["K"],
             "views/T_base_cam": rb["T_base_cam"]}
 
 
 def task_columns(cfg: RunConfig, task: ShardTask) -> dict[str, np.ndarray]:
     """Every array of the task's group for its rows: ``{name: (rows, ...)}``."""
-    bt, pad = Batches(cfg), dict(task.pad)
+    pad = dict(task.pad)
     blocks = []
     for k, (b, lo, hi) in enumerate(task.parts):
         if task.group == "scenes":
-            block = _scene_block(bt, b, pad)
+            block = _scene_block(cfg, b, pad)
         elif task.group == "problems":
-            block = _problem_block(bt, b, pad, task.view_rows[k])
+            block = _problem_block(cfg, b, pad, task.view_rows[k])
         else:
-            block = _view_block(bt, b)
+            block = _view_block(cfg, b)
         blocks.append({name: a[lo:hi] for name, a in block.items()})
     return {name: np.concatenate([blk[name] for blk in blocks]) for name in blocks[0]}
 

@@ -117,6 +117,22 @@ def test_batch_file_detects_truncation_and_corruption(tmp_path):
         batches.read_batch(path, "fp")
 
 
+def test_reading_some_arrays_of_a_batch_checks_its_fingerprint_and_names(tmp_path):
+    cfg = from_dict({"work": str(tmp_path), "scenes": {"count": 1}})
+    path = batches.batch_path(cfg.work_dir, "solve", 0)
+    arrays = {"a": np.arange(10.0), "big": np.zeros((4, 256, 256), np.uint16)}
+    batches.write_batch(path, arrays, batches.batch_fingerprint(cfg, "solve", 0), cpu_seconds=1.5)
+    got = batches.load(cfg, "solve", 0, ("a",))
+    assert sorted(got) == ["__cpu_seconds__", "a"] and float(got["__cpu_seconds__"]) == 1.5
+    assert np.array_equal(got["a"], arrays["a"])
+    with pytest.raises(batches.BatchInvalid, match=f"{path}: unreadable.*rerun the solve stage"):
+        batches.load(cfg, "solve", 0, ("nope",))
+    with pytest.raises(batches.BatchInvalid, match="made with other settings; rerun the solve stage"):
+        batches.load(override(cfg, **{"solve.use_graph": False}), "solve", 0, ("a",))
+    with pytest.raises(FileNotFoundError, match="missing: run the render stage first"):
+        batches.load(cfg, "render", 0, ("a",))
+
+
 def test_stage_skips_done_batches_and_recomputes_corrupt_ones(tmp_path, monkeypatch):
     calls = []
 
