@@ -136,7 +136,7 @@ def _solve_child(conn, cfg: RunConfig, b: int, todo: list[int]) -> None:
 def _main_hidden():
     """While a solver child starts, the parent's ``__main__`` names no file or module, so the child does
     not re-run the parent's main script before its target (for ``seeder-data`` that is the CLI's imports,
-    ~2 core-s a batch, half the solve stage's cost). Preloading ``"__main__"`` in the fork server is the
+    ~2 core-s a batch, 30–40 % of the solve stage). Preloading ``"__main__"`` in the fork server is the
     documented way, but it has never taken effect on the Pythons we support (CPython gh-137996); the
     target lives in this module, which the fork server preloads."""
     main = sys.modules["__main__"]
