@@ -37,21 +37,15 @@ def half_width(success: float, n: int) -> float:
 
 
 def point(dataset: str, results: str, quality: str | None = None) -> dict:
-    from benchmark.report import summary
-    from benchmark.results import COLUMNS, read_entries
+    from benchmark.report import load_columns, summary
     from datagen.dataset import open_dataset
 
     ds = open_dataset(dataset)
     out = {"dataset": dataset, "train_problems": int(len(ds.problems_in_split("train")))}
-    entries = [e for folder in results.split(",") for e in read_entries(os.path.join(folder, "results.sqlite"))]
-    for e in entries:
-        runs = {c: np.array([r[c] if r[c] is not None else np.nan for r in e["rows"]], dtype=float)
-                for c in COLUMNS if c not in ("failure", "failure_detail", "scene_kind", "views", "phase_times",
-                                              "trajectory")}
-        s = summary(runs)
-        obs = e["experiment"]["observation"]
-        out[obs] = {"problems": s["problems"], "success": s["success"], "time_median_s": s["time_median"],
-                    "time_p98_s": s["time_p98"]}
+    for c in load_columns(results.split(",")):
+        s = summary(c.runs)
+        out[c.setup["observation"]] = {"problems": s["problems"], "success": s["success"],
+                                       "time_median_s": s["time_median"], "time_p98_s": s["time_p98"]}
     if quality:
         with open(quality) as fh:
             q = json.load(fh)["all"]
