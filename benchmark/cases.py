@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.scene import Scene
-from datagen.splits import SPLIT_OR_ALL
-from datagen.types import Problem, View
+from datagen.store.splits import SPLIT_OR_ALL
+from datagen.world.scene import Scene
+from datagen.world.types import Problem, View
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ class DatasetCases(Sequence):
     """The problems of one split of a dataset (``split`` in SPLIT_OR_ALL), read on access."""
 
     def __init__(self, path: str, split: str = "test"):
-        from datagen.dataset import open_dataset
+        from datagen.store.dataset import open_dataset
 
         if split not in SPLIT_OR_ALL:
             raise ValueError(f"unknown split {split!r}: expected one of {', '.join(SPLIT_OR_ALL)}")

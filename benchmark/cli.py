@@ -6,9 +6,9 @@ import os
 
 import typer
 
-from datagen.cli_errors import fail, version_callback
-from datagen.splits import SPLIT_OR_ALL
-from datagen.threads import one_thread_per_process
+from datagen.runtime.cli_errors import fail, version_callback
+from datagen.runtime.threads import one_thread_per_process
+from datagen.store.splits import SPLIT_OR_ALL
 
 app = typer.Typer(
     name="seeder-bench",
@@ -73,7 +73,7 @@ def _tally(rows: list[dict], note: str = "") -> str:
 
 def _empty_split(cases, dataset: str, split: str) -> str:
     """Why a run has nothing to do: the split has no problems, and what each split holds."""
-    from datagen.splits import SPLITS
+    from datagen.store.splits import SPLITS
 
     ds = cases.dataset
     sizes = ", ".join(f"{s} {len(ds.problems_in_split(s))}" for s in SPLITS)
@@ -162,7 +162,7 @@ def _read_runs(path: str) -> list[tuple[str, list[str], bool, str | None]]:
     ``args``, ``checkpoint`` (default false) and ``name`` (as `run --name`) are optional. Every entry is
     checked before any runs: a ValueError names the first bad one."""
     from benchmark.registry import check_args, parse_args
-    from datagen.yamlio import read_yaml
+    from datagen.runtime.yamlio import read_yaml
 
     if not os.path.isfile(path):
         raise ValueError(f"no runs file at {path}")

@@ -30,7 +30,7 @@ def planning_world(query: Query, voxel: float | None = None):
 def planning_checker(query: Query, voxel: float | None = None):
     """``(PlanningChecker, seconds)``: the planner's collision model of the query's world; building the
     checker counts as perception too."""
-    from datagen.collision import PlanningChecker
+    from datagen.collision.planning import PlanningChecker
 
     t0 = time.perf_counter()
     world, _ = planning_world(query, voxel)

@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from datagen.robot import Robot
-from datagen.scene import Scene
-from datagen.types import View
+from datagen.robot.model import Robot
+from datagen.world.scene import Scene
+from datagen.world.types import View
 
 DOF = 7
 MIN_WAYPOINTS = 4  # jerk needs four waypoints (third backward difference)
@@ -26,7 +26,7 @@ class Query:
     """One planning problem as a planner sees it.
 
     ``problem`` the problem's index in the dataset; ``start_q (7,)``; ``goal_pose (7,)`` xyz + wxyz of
-    ``panda_hand`` in the base frame; ``robot`` the :class:`datagen.robot.Robot`; ``views`` the depth
+    ``panda_hand`` in the base frame; ``robot`` the :class:`datagen.robot.model.Robot`; ``views`` the depth
     observation (one or more :class:`View`); ``scene`` the true primitives in ``--observation mesh``
     mode, else None; ``seed`` the problem's seed, for planners that sample
     (``numpy.random.default_rng(query.seed)``); ``timeout`` the runner's budget [s] for this query.

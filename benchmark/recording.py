@@ -101,7 +101,7 @@ class Recorder:
     records nothing (a planner that cannot be built) leaves none behind."""
 
     def __init__(self, db: ResultsDB, spec: RunSpec, on_result: Callable[[dict], None] | None = None):
-        from datagen.robot import default_robot
+        from datagen.robot.model import default_robot
 
         self.db, self.spec, self.on_result = db, spec, on_result
         self.robot = default_robot()
@@ -134,7 +134,7 @@ class Recorder:
             self.db.add_session(self.experiment_id, self.planner_id, self.done, limit, self.dataset_hash)
 
     def checker(self, case: Case):
-        from datagen.groundtruth import GroundTruthChecker
+        from datagen.collision.groundtruth import GroundTruthChecker
 
         if self._checker is None or self._checker[0] != case.problem.scene:
             self._checker = (case.problem.scene, GroundTruthChecker(case.scene, self.robot))

@@ -478,9 +478,9 @@ def plot_failures(picks: list[tuple[Column, int]], path: str) -> None:
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    from datagen.dataset import open_dataset
-    from datagen.picture import robot_triangles
-    from datagen.robot import default_robot
+    from datagen.robot.model import default_robot
+    from datagen.store.dataset import open_dataset
+    from datagen.store.picture import robot_triangles
 
     robot = default_robot()
     datasets = {}

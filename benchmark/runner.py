@@ -65,7 +65,7 @@ def _worker_main(conn, planner: str, args: dict, memory_limit: float | None = No
 
         resource.setrlimit(resource.RLIMIT_DATA, (int(memory_limit), int(memory_limit)))
     from benchmark.registry import make_planner
-    from datagen.robot import default_robot
+    from datagen.robot.model import default_robot
 
     try:
         robot = default_robot()
@@ -198,7 +198,7 @@ def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit:
             if todo:
                 ctx = mp.get_context(start_method)
                 if start_method == "forkserver":  # workers (and their replacements) fork with these imported
-                    ctx.set_forkserver_preload(["benchmark.runner", "datagen.robot"])
+                    ctx.set_forkserver_preload(["benchmark.runner", "datagen.robot.model"])
                 _drive(spec, cases, todo, workers, record, ctx, memory_limit)
         finally:  # an interrupted run keeps its session too
             record.finish(time.perf_counter() - t_start, limit)

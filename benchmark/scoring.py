@@ -2,7 +2,7 @@
 rest, goal error, jerk, path lengths and duration. The planner's own collision model plays no part.
 
 A plan is scored as a robot executes it: at rest before its first waypoint and after its last
-(:func:`datagen.derivatives.at_rest`), as cuRobo's trajectories start and end. A constant-velocity plan
+(:func:`datagen.robot.derivatives.at_rest`), as cuRobo's trajectories start and end. A constant-velocity plan
 thus has the acceleration and jerk of leaving rest at full speed; the figures between the waypoints
 alone are kept as ``max_jerk_interior``.
 """
@@ -14,13 +14,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from datagen.derivatives import REST_PAD, at_rest, finite_differences
-from datagen.timing import toppra_duration
-from datagen.transforms import pose_error
+from datagen.planning.timing import toppra_duration
+from datagen.robot.derivatives import REST_PAD, at_rest, finite_differences
+from datagen.robot.transforms import pose_error
 
 if TYPE_CHECKING:
-    from datagen.groundtruth import GroundTruthChecker
-    from datagen.robot import Robot
+    from datagen.collision.groundtruth import GroundTruthChecker
+    from datagen.robot.model import Robot
 
 # Failure codes from the ground-truth check that are contacts (the `collision` column).
 CONTACTS = ("collision", "self_collision")
@@ -75,7 +75,7 @@ class Score:
 
 def pose_errors(robot: Robot, q: np.ndarray, goal_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Translation [mm] and orientation [deg] error of ``panda_hand`` at ``q (..., 7)`` vs ``goal_pose (..., 7)``
-    (:func:`datagen.transforms.pose_error` in the units of the thresholds)."""
+    (:func:`datagen.robot.transforms.pose_error` in the units of the thresholds)."""
     metres, radians = pose_error(robot.ee_pose(q), goal_pose)
     return 1000.0 * metres, np.degrees(radians)
 

@@ -33,7 +33,7 @@ from collections.abc import Iterator
 import numpy as np
 import torch.utils.data
 
-from datagen.loader import ShardLoader, collate
+from datagen.store.loader import ShardLoader, collate
 from diffusion.config import ModelConfig
 from diffusion.model import decoded
 from diffusion.normalise import Normalisation
@@ -58,7 +58,7 @@ def segments(sizes: np.ndarray, order: np.ndarray, lo: int, hi: int) -> list[tup
 
 
 def buffer_order(n: int, buffer: int, rng: np.random.Generator) -> np.ndarray:
-    """The order ``(n,)`` in which a shuffle buffer of ``buffer`` slots (``datagen.loader.ShardLoader``'s) emits
+    """The order ``(n,)`` in which a shuffle buffer of ``buffer`` slots (``datagen.store.loader.ShardLoader``'s) emits
     inputs ``0..n-1``: each input past the first ``buffer`` takes the place of a random slot, whose occupant
     is emitted; at the end the buffer empties in random order. Output j is an input < j + buffer + 1."""
     if buffer == 0:
@@ -116,7 +116,7 @@ class LoaderPosition:
 
 class TrainingSamples(torch.utils.data.IterableDataset):
     """The endless sample stream of one rank over ``loader``'s split (see the module docstring), starting at
-    ``position`` as of trainer step ``step``; each sample is a :class:`datagen.loader.ShardLoader` sample.
+    ``position`` as of trainer step ``step``; each sample is a :class:`datagen.store.loader.ShardLoader` sample.
     :func:`data_loader` batches it (and decodes the views) in ``position.workers`` workers.
 
     ``loader`` supplies the split's index tables and whole-shard reads; its own shuffling is not used.
@@ -183,7 +183,7 @@ class TrainingSamples(torch.utils.data.IterableDataset):
 
 
 class BatchDecoder:
-    """``collate_fn``: stacks samples (:func:`datagen.loader.collate`) and decodes their views for the model
+    """``collate_fn``: stacks samples (:func:`datagen.store.loader.collate`) and decodes their views for the model
     (:func:`diffusion.model.decoded`), so with loader workers the decoding runs in them."""
 
     def __init__(self, norm: Normalisation, cfg: ModelConfig):

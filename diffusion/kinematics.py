@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from datagen.robot import Robot
+from datagen.robot.model import Robot
 
 
 def link_surface_points(robot: Robot, per_link: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -28,7 +28,7 @@ def link_surface_points(robot: Robot, per_link: int, rng: np.random.Generator) -
 class LinkPointsFK(torch.nn.Module):
     """Base-frame positions of points fixed on links: ``q (..., 7)`` [rad] -> ``(..., M, 3)`` [m].
 
-    Mirrors :meth:`datagen.robot.Robot.fk` (``T_link = T_parent @ origin @ Rz(q_j)``), differentiable in q.
+    Mirrors :meth:`datagen.robot.model.Robot.fk` (``T_link = T_parent @ origin @ Rz(q_j)``), differentiable in q.
     """
 
     def __init__(self, robot: Robot, link: np.ndarray, points: np.ndarray):

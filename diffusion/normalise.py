@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.robot import Robot
-from datagen.transforms import quat_to_matrix
+from datagen.robot.model import Robot
+from datagen.robot.transforms import quat_to_matrix
 
 PROBLEM_FEATURES = 16  # normalised start q (7) + goal position (3) + goal rotation 6-D (6)
 CAMERA_FEATURES = 9  # camera position (3) + viewing direction z and image "down" y (6)

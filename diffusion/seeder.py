@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from datagen.robot import Robot, default_robot
-from datagen.types import View
+from datagen.robot.model import Robot, default_robot
+from datagen.world.types import View
 from diffusion.checkpoint import CheckpointError, load_model
 from diffusion.config import model_from_dict
 from diffusion.model import SeederNet, model_inputs

@@ -18,7 +18,7 @@ import math
 import numpy as np
 import torch
 
-from datagen.robot import Robot
+from datagen.robot.model import Robot
 from diffusion.config import TrainConfig
 from diffusion.kinematics import LinkPointsFK, link_surface_points
 from diffusion.loss import FKLoss

@@ -5,10 +5,10 @@ import time
 
 import numpy as np
 
-from datagen.collision import PlanningChecker
-from datagen.robot import default_robot
-from datagen.scene import Cuboid, Cylinder, Scene
-from datagen.sdf import BOX
+from datagen.collision.planning import PlanningChecker
+from datagen.robot.model import default_robot
+from datagen.world.scene import Cuboid, Cylinder, Scene
+from datagen.world.sdf import BOX
 from perf import bench, median_time
 
 

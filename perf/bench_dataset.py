@@ -6,7 +6,7 @@ import tempfile
 
 import numpy as np
 
-from datagen.dataset import SCHEMA, VERSION, DatasetWriter, scene_split
+from datagen.store.dataset import SCHEMA, VERSION, DatasetWriter, scene_split
 from perf import bench, median_time
 
 S, PER_SCENE, VIEWS_PER_SCENE, RES = 64, 12, 4, 256
@@ -67,7 +67,7 @@ def zarr_write():
 
 @bench("loader_samples")
 def loader_samples():
-    from datagen.loader import ShardLoader
+    from datagen.store.loader import ShardLoader
 
     cols = _columns(np.random.default_rng(0))
     tmp = tempfile.mkdtemp()

@@ -8,8 +8,8 @@ from perf import bench, median_time
 def _setup(batch: int):
     import torch
 
-    from datagen.robot import NEUTRAL_Q, default_robot
-    from datagen.types import View
+    from datagen.robot.model import NEUTRAL_Q, default_robot
+    from datagen.world.types import View
     from diffusion.config import TrainConfig
     from diffusion.trainer import Trainer
     from render.cameras import intrinsics, look_at
@@ -59,8 +59,8 @@ def diffusion_loader():
     import tempfile
     import time
 
-    from datagen.loader import ShardLoader
-    from datagen.robot import default_robot
+    from datagen.robot.model import default_robot
+    from datagen.store.loader import ShardLoader
     from diffusion.config import ModelConfig
     from diffusion.data import LoaderPosition, TrainingSamples, batches, data_loader
     from diffusion.normalise import Normalisation
@@ -97,7 +97,7 @@ def export_figures(model=None) -> dict:
 
     import torch
 
-    from datagen.robot import default_robot
+    from datagen.robot.model import default_robot
     from diffusion.checkpoint import export_model, save_checkpoint
     from diffusion.config import ModelConfig, TrainConfig
     from diffusion.seeder import Seeder

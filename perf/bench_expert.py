@@ -19,9 +19,9 @@ N_SCENES = 1  # per family: 4 scenes, ~60 problems
 @functools.lru_cache(maxsize=1)
 def problems(n_scenes: int = N_SCENES):
     """[(scene, problem)] of the default mix, deterministic."""
-    from datagen.problems import make_problems
-    from datagen.scene import KINDS
     from datagen.scenes import make_scene
+    from datagen.scenes.problems import make_problems
+    from datagen.world.scene import KINDS
 
     out = []
     for kind in KINDS:
@@ -33,15 +33,15 @@ def problems(n_scenes: int = N_SCENES):
 
 
 def ground_truth(scene):
-    from datagen.groundtruth import GroundTruthChecker
+    from datagen.collision.groundtruth import GroundTruthChecker
 
     return GroundTruthChecker(scene).accepts
 
 
 @bench("optimizer_iteration_12x32")
 def optimizer_iteration():
-    from datagen.collision import PlanningChecker
-    from datagen.optimizer import OptimizerConfig, jitter, linear_seeds, optimize
+    from datagen.collision.planning import PlanningChecker
+    from datagen.planning.optimizer import OptimizerConfig, jitter, linear_seeds, optimize
 
     scene, prob = problems()[0]
     checker = PlanningChecker(scene)
@@ -57,7 +57,7 @@ def optimizer_iteration():
 
 
 def _solve_all(config, use_graph=True):
-    from datagen.expert import solve
+    from datagen.planning.expert import solve
 
     rows = []
     for k, (scene, prob) in enumerate(problems()):
@@ -68,7 +68,7 @@ def _solve_all(config, use_graph=True):
 
 @bench("expert_solve")
 def expert_solve():
-    from datagen.expert import ExpertConfig
+    from datagen.planning.expert import ExpertConfig
 
     rows = _solve_all(ExpertConfig())
     t = np.array([r.solve_time for _, r in rows])
@@ -86,12 +86,12 @@ def expert_solve():
 def bitstar_fallback():
     """The graph path alone (attempts=0: BIT* seeds -> optimizer -> checks) on every problem, against
     BIT* alone (simplified and toppra-retimed, judged by the same ground truth) as the baseline."""
-    from datagen.bitstar import plan_bitstar
-    from datagen.collision import PlanningChecker
-    from datagen.expert import ExpertConfig
-    from datagen.robot import default_robot
-    from datagen.timing import retime
-    from datagen.types import Trajectory
+    from datagen.collision.planning import PlanningChecker
+    from datagen.planning.bitstar import plan_bitstar
+    from datagen.planning.expert import ExpertConfig
+    from datagen.planning.timing import retime
+    from datagen.robot.model import default_robot
+    from datagen.world.types import Trajectory
 
     rows = _solve_all(ExpertConfig(attempts=0))
     t = np.array([r.solve_time for _, r in rows])

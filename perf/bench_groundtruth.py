@@ -4,10 +4,10 @@ import time
 
 import numpy as np
 
-from datagen.groundtruth import GroundTruthChecker, place
-from datagen.robot import default_robot
+from datagen.collision.groundtruth import GroundTruthChecker, place
+from datagen.robot.model import default_robot
 from datagen.scenes import make_scene
-from datagen.types import T_WAYPOINTS
+from datagen.world.types import T_WAYPOINTS
 from perf import bench, median_time
 
 

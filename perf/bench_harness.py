@@ -9,10 +9,10 @@ from benchmark.cases import Case
 from benchmark.recording import RunSpec
 from benchmark.runner import run
 from benchmark.scoring import score_plan
-from datagen.groundtruth import GroundTruthChecker
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Cuboid, Scene
-from datagen.types import Problem
+from datagen.collision.groundtruth import GroundTruthChecker
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.world.scene import Cuboid, Scene
+from datagen.world.types import Problem
 from perf import bench
 
 

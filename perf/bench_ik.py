@@ -4,8 +4,8 @@ import time
 
 import numpy as np
 
-from datagen.ik import solve_ik, solve_ik_batch
-from datagen.robot import default_robot
+from datagen.robot.ik import solve_ik, solve_ik_batch
+from datagen.robot.model import default_robot
 from perf import bench, median_time
 
 

@@ -8,9 +8,9 @@ os.environ.setdefault("LP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from datagen.scene import KINDS  # noqa: E402
 from datagen.scenes import make_scene  # noqa: E402
-from datagen.types import View  # noqa: E402
+from datagen.world.scene import KINDS  # noqa: E402
+from datagen.world.types import View  # noqa: E402
 from perf import bench, median_time  # noqa: E402
 from render.cameras import sample_cameras  # noqa: E402
 from render.depth import DepthRenderer  # noqa: E402

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from datagen.robot import default_robot
+from datagen.robot.model import default_robot
 from perf import bench, median_time
 
 

@@ -9,9 +9,9 @@ import time
 
 import numpy as np
 
-from datagen.problems import make_problems
-from datagen.scene import KINDS
 from datagen.scenes import make_scene
+from datagen.scenes.problems import make_problems
+from datagen.world.scene import KINDS
 from perf import bench, median_time
 
 SCENES = 4  # scene indices timed per family (scenes differ a lot in cost)

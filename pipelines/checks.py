@@ -1,6 +1,6 @@
 """``seeder-data validate``'s deep checks: ground truth and re-rendering, on top of the schema checks.
 
-The structural checks (:func:`datagen.dataset.validate_structure`) need no geometry. Here every
+The structural checks (:func:`datagen.store.dataset.validate_structure`) need no geometry. Here every
 sampled trajectory is re-checked by the exact checker (FCL meshes vs primitives, self-collision,
 joint/velocity/acceleration/jerk limits), and every sampled view is re-rendered from its stored
 camera: the stored depth must match the re-render and each problem listing the view must see its
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.dataset import Dataset, validate_structure
+from datagen.store.dataset import Dataset, validate_structure
 
 DEPTH_MEDIAN_TOL = 0.002  # m: stored (mm-rounded) depth vs a fresh render of the same camera
 
@@ -23,7 +23,7 @@ def validate(ds: Dataset, rng: np.random.Generator, sample: int | None = 64, tol
     ``sample``: how many problems (and the views they list) get the ground-truth and render checks;
     ``None`` checks all of them. ``tol`` [m]: the goal-visibility tolerance used to build the data.
     """
-    from datagen.groundtruth import GroundTruthChecker
+    from datagen.collision.groundtruth import GroundTruthChecker
     from render.depth import DepthRenderer
     from render.visibility import goal_visible
 

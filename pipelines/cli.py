@@ -12,7 +12,7 @@ import pkgutil
 import typer
 
 import pipelines.commands
-from datagen.cli_errors import version_callback
+from datagen.runtime.cli_errors import version_callback
 
 app = typer.Typer(
     name="seeder-data",

@@ -18,8 +18,8 @@ import typing
 from dataclasses import dataclass, field
 
 from datagen import package_version
-from datagen.dataset import Layout
-from datagen.scene import KINDS
+from datagen.store.dataset import Layout
+from datagen.world.scene import KINDS
 
 
 class ConfigError(ValueError):
@@ -44,7 +44,7 @@ class ProblemsConfig:
 
 @dataclass(frozen=True)
 class SolveConfig:
-    """``expert``: overrides of ``datagen.expert.ExpertConfig`` fields; ``use_graph``: BIT* fallback;
+    """``expert``: overrides of ``datagen.planning.expert.ExpertConfig`` fields; ``use_graph``: BIT* fallback;
     ``isolate``: solve in a child process so a native crash loses one problem, not the batch."""
 
     expert: dict = field(default_factory=dict)
@@ -122,8 +122,8 @@ def _check(cfg: RunConfig) -> RunConfig:
 
 
 def expert_config(cfg: RunConfig):
-    """``datagen.expert.ExpertConfig`` with the overrides of ``solve.expert`` (nested sections allowed)."""
-    from datagen.expert import ExpertConfig
+    """``datagen.planning.expert.ExpertConfig`` with the overrides of ``solve.expert`` (nested sections allowed)."""
+    from datagen.planning.expert import ExpertConfig
 
     return _build(ExpertConfig, cfg.solve.expert, "solve.expert.")
 
@@ -188,7 +188,7 @@ def from_dict(data: dict) -> RunConfig:
 
 def load_config(path: str) -> RunConfig:
     """Parse and check a YAML file."""
-    from datagen.yamlio import read_yaml
+    from datagen.runtime.yamlio import read_yaml
 
     if not os.path.isfile(path):
         raise ConfigError(f"config file not found: {path}")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.dataset import scene_from_columns, scenes_to_columns
-from datagen.scene import Scene, TargetRegion
-from datagen.types import ORIGINS, Problem
+from datagen.store.dataset import scene_from_columns, scenes_to_columns
+from datagen.world.scene import Scene, TargetRegion
+from datagen.world.types import ORIGINS, Problem
 
 
 def scenes_to_batch(scenes: list[Scene]) -> dict[str, np.ndarray]:

@@ -3,7 +3,7 @@
 Import (MπNet HDF5, robometrics YAML, MoveIt scene / request YAML): the file's scenes and problems
 (broken input refused: :func:`datagen.interop.checked`), ground-truth collision and joint-limit flags
 for each start and goal (kept and flagged, never dropped), depth views rendered by the pipeline's own
-:func:`render.scene_views.render_scene`, written by :class:`datagen.dataset.DatasetWriter` with six
+:func:`render.scene_views.render_scene`, written by :class:`datagen.store.dataset.DatasetWriter` with six
 extra per-problem arrays (:func:`extra_arrays`). Imported
 problems have no expert solution: their ``problems/trajectory`` is the file's own solution resampled
 to 32 waypoints (MπNet), or the straight joint-space line start → ``goal_q`` (robometrics, MoveIt),
@@ -20,7 +20,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from datagen import package_version
-from datagen.dataset import (
+from datagen.interop import LIMIT_SLACK, ImportedSet, checked
+from datagen.store.dataset import (
     SCHEMA,
     VERSION,
     DatasetWriter,
@@ -30,9 +31,8 @@ from datagen.dataset import (
     normalization,
     robot_attrs,
 )
-from datagen.interop import LIMIT_SLACK, ImportedSet, checked
-from datagen.splits import SPLIT_OR_ALL, SPLITS
-from datagen.types import T_WAYPOINTS
+from datagen.store.splits import SPLIT_OR_ALL, SPLITS
+from datagen.world.types import T_WAYPOINTS
 from pipelines.config import RenderConfig, to_dict
 
 FORMATS = ("mpinets", "robometrics", "moveit")
@@ -111,9 +111,9 @@ def by_scene(data: ImportedSet) -> tuple[ImportedSet, np.ndarray]:
 def fill_goal_ik(data: ImportedSet, seed: int, robot=None) -> ImportedSet:
     """Problems without goal configurations (robometrics ``goal_ik`` empty) get IK solutions, free in
     ground truth where one exists; a pose no IK reaches is a one-line ValueError."""
-    from datagen.groundtruth import GroundTruthChecker
-    from datagen.ik import solve_ik
-    from datagen.robot import default_robot
+    from datagen.collision.groundtruth import GroundTruthChecker
+    from datagen.robot.ik import solve_ik
+    from datagen.robot.model import default_robot
 
     robot = robot or default_robot()
     problems = list(data.problems)
@@ -134,8 +134,8 @@ def fill_goal_ik(data: ImportedSet, seed: int, robot=None) -> ImportedSet:
 # ---------------------------------------------------------------------------------- the parts
 def end_collisions(data: ImportedSet, robot=None) -> np.ndarray:
     """Ground truth at each problem's start and ``goal_q``: ``(P, 2)`` bool, columns (start, goal)."""
-    from datagen.groundtruth import GroundTruthChecker
-    from datagen.robot import default_robot
+    from datagen.collision.groundtruth import GroundTruthChecker
+    from datagen.robot.model import default_robot
 
     robot = robot or default_robot()
     P = len(data.problems)
@@ -152,8 +152,8 @@ def end_collisions(data: ImportedSet, robot=None) -> np.ndarray:
 def outside_limits(data: ImportedSet, robot=None) -> np.ndarray:
     """Each problem's start and goal (any ``goal_ik`` row) outside the joint limits (beyond the
     validator's float32 tolerance): ``(P, 2)`` bool, columns (start, goal)."""
-    from datagen.groundtruth import POSITION_TOL
-    from datagen.robot import default_robot
+    from datagen.collision.groundtruth import POSITION_TOL
+    from datagen.robot.model import default_robot
 
     lim = (robot or default_robot()).limits
     return np.array([[not lim.within(p.start_q, POSITION_TOL), not lim.within(p.goal_ik, POSITION_TOL).all()]
@@ -168,8 +168,8 @@ def seed_trajectories(data: ImportedSet, robot=None) -> tuple[np.ndarray, np.nda
     (not clamped above, so the limits always hold).
     """
     from datagen.interop.mpinets import resample
-    from datagen.robot import default_robot
-    from datagen.timing import DT_BOUNDS, choose_dt
+    from datagen.planning.timing import DT_BOUNDS, choose_dt
+    from datagen.robot.model import default_robot
 
     robot = robot or default_robot()
     if data.trajectories is not None:
@@ -218,7 +218,7 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
 
     ``progress(done, total)`` is told after each scene rendered.
     """
-    from datagen.dataset import scenes_to_columns
+    from datagen.store.dataset import scenes_to_columns
 
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}: expected one of {', '.join(SPLITS)}")
@@ -351,10 +351,10 @@ def export_set(dataset: str, fmt: str, out: str, frame: str = "right_gripper", s
     """
     import shutil
 
-    from datagen.dataset import open_dataset
     from datagen.interop.moveit import write_moveit
     from datagen.interop.mpinets import write_mpinets
     from datagen.interop.robometrics import write_robometrics
+    from datagen.store.dataset import open_dataset
 
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}: expected one of {', '.join(FORMATS)}")

@@ -3,7 +3,7 @@
 Three rounds of tasks (:mod:`pipelines.pack_tasks`): a count pass over ranges of batches, reading
 only their small arrays (npz members load lazily: never the depth images); then, once this process
 has merged the counts and created the store's arrays and root attributes
-(:class:`datagen.dataset.DatasetWriter`), one task per shard of each group, which reads the batches
+(:class:`datagen.store.dataset.DatasetWriter`), one task per shard of each group, which reads the batches
 the shard overlaps and writes its rows, beside one task that streams the normalisation. This process
 holds per-batch counts, never the data, whatever the dataset's size.
 """
@@ -15,9 +15,10 @@ import time
 import numpy as np
 
 from datagen import package_version
-from datagen.dataset import SCHEMA, VERSION, DatasetWriter, robot_attrs
+from datagen.store.dataset import SCHEMA, VERSION, DatasetWriter, robot_attrs
 from pipelines.batches import STAGES, existing_batch, n_batches
 from pipelines.config import EXECUTION_KEYS, RunConfig, to_dict
+from pipelines.executor import Executor, for_workers
 from pipelines.pack_tasks import GROUPS, ShardTask, Survey, joint_normalization, survey, write_task
 
 SURVEY_BATCHES = 64  # batches per count-pass task: a fraction of a second each
@@ -63,12 +64,11 @@ def shard_tasks(sv: Survey, writer: ShardedWriter) -> list[ShardTask]:
 def pack(cfg: RunConfig, overwrite: bool = False, executor=None, progress=None) -> dict:
     """Build the zarr store at ``cfg.out`` from the finished batches; returns the ``counts`` attribute.
 
-    ``executor``: a :class:`pipelines.execution.Executor` whose workers run the tasks (default: one of
+    ``executor``: a :class:`pipelines.executor.Executor` whose workers run the tasks (default: one of
     ``cfg.workers`` local workers, or ``cfg.scheduler``; it must see the work folder and the store at
     the same paths); ``progress``: a rich progress display. The root attribute ``cost`` records the
     CPU seconds of every stage (the batch files' own figures) and of this pack (this process and its
     tasks), in all and per stored problem and view."""
-    from pipelines.execution import Executor, for_workers
 
     if executor is None:
         with Executor(cfg.workers, cfg.scheduler) as ex:

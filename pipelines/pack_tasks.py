@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from datagen.dataset import SCENE_KINDS, DatasetError, normalization, scene_split, scenes_to_columns
-from datagen.splits import SPLITS
-from datagen.types import T_WAYPOINTS
+from datagen.store.dataset import SCENE_KINDS, DatasetError, normalization, scene_split, scenes_to_columns
+from datagen.store.splits import SPLITS
+from datagen.world.types import T_WAYPOINTS
 from pipelines.batches import STAGES, batch_scenes, load
 from pipelines.config import RunConfig
 from pipelines.encoding import scenes_from_batch
@@ -127,14 +127,14 @@ def survey(cfg: RunConfig, lo: int, hi: int) -> Survey:
 def running_sum(total: np.ndarray | None, rows: np.ndarray) -> np.ndarray | None:
     """``total + rows.sum(0)`` for ``rows (n, 7)``, rounded as one numpy sum over every row so far:
     numpy reduces axis 0 of a C-contiguous array row after row, so the running total enters as the
-    first row. Batch by batch in order, this gives :func:`datagen.dataset.normalization`'s bits."""
+    first row. Batch by batch in order, this gives :func:`datagen.store.dataset.normalization`'s bits."""
     if len(rows) == 0:
         return total
     return (rows if total is None else np.concatenate([total[None], rows])).sum(0)
 
 
 def joint_normalization(cfg: RunConfig, train: list[np.ndarray]) -> dict:
-    """:func:`datagen.dataset.normalization` of every train trajectory, bit for bit, holding one batch at a
+    """:func:`datagen.store.dataset.normalization` of every train trajectory, bit for bit, holding one batch at a
     time: two passes over the solve batches in order (``train[b]``: which of batch ``b``'s solved
     problems are in the train split), the sum for the mean, then the squared deviations, as numpy's
     ``mean`` and ``std`` do over the concatenation. Adds ``cpu_seconds``, what it cost."""

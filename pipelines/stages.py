@@ -22,10 +22,10 @@ import traceback
 
 import numpy as np
 
-from datagen.dataset import depth_to_mm, scene_split
-from datagen.scene import Scene
-from datagen.threads import one_thread_per_process
-from datagen.types import ORIGINS, T_WAYPOINTS, Problem
+from datagen.runtime.threads import one_thread_per_process
+from datagen.store.dataset import depth_to_mm, scene_split
+from datagen.world.scene import Scene
+from datagen.world.types import ORIGINS, T_WAYPOINTS, Problem
 from pipelines.batches import batch_fingerprint, batch_path, batch_scenes, load, scene_kind, stage_rng, write_batch
 from pipelines.config import RunConfig, expert_config
 from pipelines.encoding import problems_from_batch, scenes_from_batch, scenes_to_batch
@@ -51,7 +51,7 @@ def scenes_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
 
 def problems_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
     """3N problems per scene of batch ``b``, with collision-free IK at both ends; drops counted."""
-    from datagen.problems import make_problems
+    from datagen.scenes.problems import make_problems
 
     sb = load(cfg, "scenes", b)
     problems, drop_rows = [], []
@@ -79,7 +79,7 @@ def problems_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
 def _solve_one(cfg: RunConfig, scene: Scene, problem: Problem, k: int, checker) -> dict:
     """One problem through the expert; ground truth accepts. ``k``: its rank within its scene;
     ``checker()`` gives the scene's ground-truth checker (built on first use)."""
-    from datagen.expert import solve
+    from datagen.planning.expert import solve
 
     rng = stage_rng(cfg, "solve", problem.scene, k)
     t0 = time.perf_counter()
@@ -99,7 +99,7 @@ def _solve_one(cfg: RunConfig, scene: Scene, problem: Problem, k: int, checker) 
 
 def _solve_problems(cfg: RunConfig, b: int, todo: list[int]):
     """Yield ``(j, result)`` for the batch's problems ``todo`` (indices into the problems batch)."""
-    from datagen.groundtruth import GroundTruthChecker
+    from datagen.collision.groundtruth import GroundTruthChecker
 
     scenes = dict(zip(load(cfg, "scenes", b)["index"].tolist(), scenes_from_batch(load(cfg, "scenes", b))))
     problems = problems_from_batch(load(cfg, "problems", b))
@@ -156,8 +156,8 @@ def _isolated_results(cfg: RunConfig, b: int, n: int) -> tuple[dict[int, dict], 
     ctx = multiprocessing.get_context(SOLVER_START_METHOD)
     if SOLVER_START_METHOD == "forkserver":
         # imported once in the fork server, not per child (trimesh alone takes seconds to import)
-        ctx.set_forkserver_preload(["pipelines.stages", "datagen.expert", "datagen.groundtruth", "trimesh",
-                                    "datagen.warm"])
+        ctx.set_forkserver_preload(["pipelines.stages", "datagen.planning.expert", "datagen.collision.groundtruth",
+                                    "trimesh", "datagen.planning.warm"])
     results: dict[int, dict] = {}
     cpu = 0.0
     while len(results) < n:

@@ -28,9 +28,9 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from datagen.dataset import open_dataset
-from datagen.loader import ShardLoader, collate
-from datagen.robot import Robot, default_robot
+from datagen.robot.model import Robot, default_robot
+from datagen.store.dataset import open_dataset
+from datagen.store.loader import ShardLoader, collate
 from diffusion.checkpoint import (
     CheckpointError,
     dataset_hash,
@@ -311,7 +311,7 @@ def _spawn(nproc: int, kw: dict) -> None:
     process are forwarded to them (each finishes its step, rank 0 checkpoints) and then raised here."""
     import torch.multiprocessing as mp
 
-    from pipelines.execution import PipelineError
+    from pipelines.executor import PipelineError
 
     ctx = mp.get_context("spawn")
     with tempfile.TemporaryDirectory(prefix="seeder-train-") as tmp:

@@ -9,9 +9,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from datagen.dataset import depth_from_mm
-from datagen.scene import Scene
-from datagen.types import Problem, View
+from datagen.store.dataset import depth_from_mm
+from datagen.world.scene import Scene
+from datagen.world.types import Problem, View
 from pipelines.batches import batch_path, batch_status, load, n_batches
 from pipelines.config import RunConfig
 from pipelines.encoding import problems_from_batch, scenes_from_batch

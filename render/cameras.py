@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.scene import Scene
+from datagen.world.scene import Scene
 
 AZIMUTH = (-np.pi / 4, np.pi / 4)  # grid range [rad]
 ELEVATION = (np.pi / 5, 2 * np.pi / 5)

@@ -12,8 +12,8 @@ import weakref
 
 import numpy as np
 
-from datagen.quiet import c_output_silenced, pybullet
-from datagen.scene import Scene
+from datagen.runtime.quiet import c_output_silenced, pybullet
+from datagen.world.scene import Scene
 
 NEAR, FAR = 0.02, 5.0  # clip planes [m]; returns beyond FAR read as 0 (no return)
 

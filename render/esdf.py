@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from datagen.sdf import check_points
-from datagen.types import View
+from datagen.world.sdf import check_points
+from datagen.world.types import View
 from render.cameras import backproject
 
 VOXEL = 0.015  # m
@@ -40,7 +40,7 @@ class ESDF:
     """Signed distances ``grid (X, Y, Z)`` float32 [m] at voxel centres ``origin + (i + 0.5) * voxel``.
 
     ``origin (3,)`` is the grid's lower corner. An empty grid (no surface observed) reads ``inf``
-    everywhere with zero gradient, as :func:`datagen.sdf.primitive_sdf` does for an empty scene.
+    everywhere with zero gradient, as :func:`datagen.world.sdf.primitive_sdf` does for an empty scene.
     """
 
     origin: np.ndarray

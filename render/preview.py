@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.types import View
+from datagen.world.types import View
 from render.cameras import project
 from render.visibility import goal_visible
 

@@ -7,8 +7,8 @@ import functools
 
 import numpy as np
 
-from datagen.scene import Scene
-from datagen.types import View
+from datagen.world.scene import Scene
+from datagen.world.types import View
 
 
 def render_scene(scene: Scene, goals: np.ndarray, rng: np.random.Generator, *, resolution: int, max_views: int,

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.types import View
+from datagen.world.types import View
 from render.cameras import project
 
 MAX_VIEWS = 4

@@ -17,8 +17,8 @@ import time
 import numpy as np
 import torch
 
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.types import View
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.world.types import View
 from diffusion.checkpoint import export_model, save_checkpoint
 from diffusion.config import PAPER_MODEL, TrainConfig
 from diffusion.seeder import Seeder

@@ -15,11 +15,11 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-from datagen.expert import ExpertConfig, solve
-from datagen.groundtruth import GroundTruthChecker
-from datagen.problems import make_problems
-from datagen.scene import KINDS
+from datagen.collision.groundtruth import GroundTruthChecker
+from datagen.planning.expert import ExpertConfig, solve
 from datagen.scenes import make_scene
+from datagen.scenes.problems import make_problems
+from datagen.world.scene import KINDS
 
 
 def main() -> None:

@@ -33,8 +33,8 @@ import os
 
 import numpy as np
 
-from datagen.robot import NEUTRAL_Q, RETRACT_Q, default_robot
-from datagen.spheres import SPHERES_FILE, SphereModel, sphere_centers
+from datagen.robot.model import NEUTRAL_Q, RETRACT_Q, default_robot
+from datagen.robot.spheres import SPHERES_FILE, SphereModel, sphere_centers
 
 SEED = 20241214
 MAX_EDGE = 0.008  # m, longest edge of the covering triangles
@@ -159,7 +159,7 @@ def fit_spheres(robot, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray
 def prune_self_pairs(robot, model: SphereModel, link_pairs: list[list[str]], rng: np.random.Generator,
                      samples: int) -> tuple[np.ndarray, dict]:
     """Sphere pairs ``(P, 2)`` kept for self-collision and a summary of the pruning (see module doc)."""
-    from datagen.groundtruth import link_pairs_in_collision, robot_geometry
+    from datagen.collision.groundtruth import link_pairs_in_collision, robot_geometry
 
     geom = robot_geometry(robot)
     slot = {n: k for k, n in enumerate(geom.names)}
@@ -203,7 +203,7 @@ def main() -> None:
     ap.add_argument("--self-samples", type=int, default=SELF_SAMPLES)
     ap.add_argument("--out", default=SPHERES_FILE)
     args = ap.parse_args()
-    from datagen.groundtruth import SELF_COLLISION_FILE
+    from datagen.collision.groundtruth import SELF_COLLISION_FILE
 
     robot = default_robot()
     rng = np.random.default_rng(np.random.SeedSequence(SEED))

@@ -38,7 +38,7 @@ def half_width(success: float, n: int) -> float:
 
 def point(dataset: str, results: str, quality: str | None = None) -> dict:
     from benchmark.report import load_columns, summary
-    from datagen.dataset import open_dataset
+    from datagen.store.dataset import open_dataset
 
     ds = open_dataset(dataset)
     out = {"dataset": dataset, "train_problems": int(len(ds.problems_in_split("train")))}

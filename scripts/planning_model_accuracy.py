@@ -20,12 +20,12 @@ import json
 
 import numpy as np
 
-from datagen.collision import PlanningChecker
-from datagen.dataset import open_dataset
-from datagen.expert import densify
-from datagen.groundtruth import GroundTruthChecker
-from datagen.robot import default_robot
-from datagen.scene import Scene
+from datagen.collision.groundtruth import GroundTruthChecker
+from datagen.collision.planning import PlanningChecker
+from datagen.planning.expert import densify
+from datagen.robot.model import default_robot
+from datagen.store.dataset import open_dataset
+from datagen.world.scene import Scene
 
 JITTER = 0.08  # rad, per joint
 NEAR = 0.02  # m: "near contact"

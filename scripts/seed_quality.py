@@ -36,9 +36,9 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
-    from datagen.dataset import DatasetError, open_dataset
-    from datagen.groundtruth import GroundTruthChecker
-    from datagen.transforms import quat_angle
+    from datagen.collision.groundtruth import GroundTruthChecker
+    from datagen.robot.transforms import quat_angle
+    from datagen.store.dataset import DatasetError, open_dataset
     from diffusion.checkpoint import CheckpointError
     from diffusion.seeder import Seeder
 

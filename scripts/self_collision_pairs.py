@@ -23,8 +23,8 @@ import json
 import fcl
 import numpy as np
 
-from datagen.groundtruth import SELF_COLLISION_FILE, link_pairs_in_collision, place, robot_geometry
-from datagen.robot import default_robot
+from datagen.collision.groundtruth import SELF_COLLISION_FILE, link_pairs_in_collision, place, robot_geometry
+from datagen.robot.model import default_robot
 
 SEED = 20241106
 ALWAYS = 0.95

@@ -9,10 +9,10 @@ from typer.testing import CliRunner
 
 from benchmark.cli import app
 from benchmark.results import DB_NAME
-from datagen.dataset import ARRAYS, DatasetWriter, scenes_to_columns
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Cuboid, Scene
-from datagen.splits import SPLITS
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.store.dataset import ARRAYS, DatasetWriter, scenes_to_columns
+from datagen.store.splits import SPLITS
+from datagen.world.scene import Cuboid, Scene
 
 CLI = CliRunner()
 

@@ -12,9 +12,9 @@ from benchmark.cases import Case
 from benchmark.recording import RunSpec
 from benchmark.results import DB_NAME
 from benchmark.runner import run
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Cuboid, Scene
-from datagen.types import Problem, View
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.world.scene import Cuboid, Scene
+from datagen.world.types import Problem, View
 from render.cameras import intrinsics, look_at
 from render.depth import DepthRenderer
 

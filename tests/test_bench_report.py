@@ -11,9 +11,9 @@ from benchmark.offline import load_trajectories, score_file
 from benchmark.recording import RunSpec
 from benchmark.report import load_columns, summary, tables, write_report
 from benchmark.results import DB_NAME
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Cuboid, Scene
-from datagen.types import Problem
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.world.scene import Cuboid, Scene
+from datagen.world.types import Problem
 
 ROBOT = default_robot()
 # The box sits beside the hand: turning joint 1 positive sweeps into it, negative moves away.
@@ -163,8 +163,8 @@ def test_failure_table_groups_no_solution_by_the_planners_reason():
 def labelled_store(path: str, labels: tuple[str, ...], codes: list[int]) -> str:
     """The four problems of :func:`cases` as a store in the layout `seeder-data import` writes: each
     problem's set in ``problems/label`` (codes; names in its ``labels`` attribute)."""
-    from datagen.dataset import ARRAYS, DatasetWriter, Spec, scenes_to_columns
-    from datagen.splits import SPLITS
+    from datagen.store.dataset import ARRAYS, DatasetWriter, Spec, scenes_to_columns
+    from datagen.store.splits import SPLITS
 
     cs, P = cases(), 4
     cols = {f"scenes/{k}": v for k, v in scenes_to_columns([SCENE]).items()}

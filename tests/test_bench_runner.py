@@ -11,9 +11,9 @@ from benchmark.cases import Case
 from benchmark.recording import RunSpec
 from benchmark.results import DB_NAME, decode_trajectory
 from benchmark.runner import RunError, choose_views, run
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Cuboid, Scene
-from datagen.types import Problem
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.world.scene import Cuboid, Scene
+from datagen.world.types import Problem
 
 PLANNERS = os.path.join(os.path.dirname(__file__), "bench_bad_planners.py")
 SCENE = Scene.from_primitives("tabletop", [Cuboid(np.array([-0.6, 0.0, 0.2]), np.array([0.1, 0.1, 0.1]))])

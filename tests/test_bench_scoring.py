@@ -17,11 +17,11 @@ from benchmark.scoring import (
     pose_errors,
     score_plan,
 )
-from datagen.groundtruth import GroundTruthChecker
-from datagen.optimizer import linear_seeds
-from datagen.robot import NEUTRAL_Q, default_robot, urdf_path
-from datagen.scene import Cuboid, Scene
-from datagen.transforms import matrix_to_pose, pose_to_matrix, rotation_about
+from datagen.collision.groundtruth import GroundTruthChecker
+from datagen.planning.optimizer import linear_seeds
+from datagen.robot.model import NEUTRAL_Q, default_robot, urdf_path
+from datagen.robot.transforms import matrix_to_pose, pose_to_matrix, rotation_about
+from datagen.world.scene import Cuboid, Scene
 
 ROBOT = default_robot()
 # Joint 1 sweeps the hand along a circle of radius ~0.31 m at z ~ 0.59 m (FK of NEUTRAL_Q).

@@ -7,11 +7,11 @@ import time
 
 import numpy as np
 
-from datagen.bitstar import GRACE_S, plan_bitstar, resample_path, shortcut
-from datagen.collision import PlanningChecker
-from datagen.expert import densify
-from datagen.optimizer import PIN, seed_profile
-from datagen.scene import Cuboid, Scene
+from datagen.collision.planning import PlanningChecker
+from datagen.planning.bitstar import GRACE_S, plan_bitstar, resample_path, shortcut
+from datagen.planning.expert import densify
+from datagen.planning.optimizer import PIN, seed_profile
+from datagen.world.scene import Cuboid, Scene
 
 WALL = Scene.from_primitives("test", [Cuboid(np.array([0.5, 0.0, 0.3]), np.array([0.3, 0.05, 0.6]))])
 START = np.array([-0.8, 0.3, 0.0, -1.8, 0.0, 2.1, 0.7])

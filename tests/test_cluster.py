@@ -17,8 +17,8 @@ import pytest
 import yaml
 import zarr
 
-from datagen.dataset import ARRAYS, MEASURED
-from datagen.threads import one_thread_env
+from datagen.runtime.threads import one_thread_env
+from datagen.store.dataset import ARRAYS, MEASURED
 from pipelines.batches import batch_path
 
 BIN = os.path.dirname(sys.executable)

@@ -7,12 +7,12 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from datagen.collision import PlanningChecker
-from datagen.robot import NEUTRAL_Q, RETRACT_Q, default_robot
-from datagen.scene import Cuboid, Cylinder, Scene
-from datagen.sdf import SceneSDF, WorldSDF, primitive_sdf
-from datagen.spheres import load_spheres, sphere_centers
-from datagen.transforms import make_transform, quat_to_matrix
+from datagen.collision.planning import PlanningChecker
+from datagen.robot.model import NEUTRAL_Q, RETRACT_Q, default_robot
+from datagen.robot.spheres import load_spheres, sphere_centers
+from datagen.robot.transforms import make_transform, quat_to_matrix
+from datagen.world.scene import Cuboid, Cylinder, Scene
+from datagen.world.sdf import SceneSDF, WorldSDF, primitive_sdf
 
 QUAT = np.array([0.9, 0.2, -0.3, 0.25]) / np.linalg.norm([0.9, 0.2, -0.3, 0.25])
 BOX = Cuboid(np.array([0.4, -0.1, 0.3]), np.array([0.3, 0.1, 0.2]), QUAT)
@@ -234,7 +234,7 @@ def test_bad_input_messages(checker):
 def _against_ground_truth(precise: bool) -> tuple[int, int, int, int]:
     """``(missed, false, free, colliding)`` over 20 000 random configurations in 100 random box/cylinder
     scenes, the FCL mesh checker as truth (world and self)."""
-    from datagen.groundtruth import GroundTruthChecker
+    from datagen.collision.groundtruth import GroundTruthChecker
 
     robot = default_robot()
     spheres = load_spheres(robot)

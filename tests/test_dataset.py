@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import zarr
 
-from datagen.dataset import (
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.store.dataset import (
     ARRAYS,
     SCHEMA,
     VERSION,
@@ -20,9 +21,8 @@ from datagen.dataset import (
     scenes_to_columns,
     validate_structure,
 )
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Cuboid, Cylinder, Scene
-from datagen.splits import SPLITS
+from datagen.store.splits import SPLITS
+from datagen.world.scene import Cuboid, Cylinder, Scene
 
 
 def make_columns(rng, S=6, per_scene=3, views_per_scene=2, res=16):
@@ -200,7 +200,7 @@ def test_fsspec_url_store():
 def test_reader_gives_the_same_rows_with_and_without_its_cache(dataset, monkeypatch):
     path, _, _ = dataset
     cached = open_dataset(str(path))
-    monkeypatch.setattr("datagen.dataset.CACHE_BYTES", 0)  # every read an item read
+    monkeypatch.setattr("datagen.store.dataset.CACHE_BYTES", 0)  # every read an item read
     direct = open_dataset(str(path))
     for j in (0, 7, 17):
         a, b = cached.problem(j), direct.problem(j)

@@ -7,7 +7,7 @@ import torch
 from test_diffusion_train import TINY, VIEW, handful
 from typer.testing import CliRunner
 
-from datagen.robot import default_robot
+from datagen.robot.model import default_robot
 from diffusion.checkpoint import CheckpointError, export_model, load_checkpoint, save_checkpoint
 from diffusion.config import TrainConfig
 from diffusion.seeder import Seeder

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from datagen.robot import default_robot
+from datagen.robot.model import default_robot
 from diffusion.kinematics import LinkPointsFK, link_surface_points
 from diffusion.loss import FKLoss
 from diffusion.normalise import Normalisation

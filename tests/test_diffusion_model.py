@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from datagen.robot import default_robot
-from datagen.transforms import make_transform, rotation_about
+from datagen.robot.model import default_robot
+from datagen.robot.transforms import make_transform, rotation_about
 from diffusion.config import ModelConfig, TrainConfig
 from diffusion.kinematics import LinkPointsFK, link_surface_points
 from diffusion.model import SeederNet, model_inputs

@@ -8,9 +8,9 @@ import torch
 from typer.testing import CliRunner
 
 from benchmark.protocol import PlanError, Query, as_plan
-from datagen.dataset import ARRAYS, DatasetWriter, open_dataset, scenes_to_columns
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Cuboid, Scene
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.store.dataset import ARRAYS, DatasetWriter, open_dataset, scenes_to_columns
+from datagen.world.scene import Cuboid, Scene
 from diffusion.checkpoint import CheckpointError
 from diffusion.config import ModelConfig, TrainConfig
 from pipelines.train import train

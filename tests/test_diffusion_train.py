@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from datagen.robot import default_robot
-from datagen.transforms import make_transform, rotation_about
-from datagen.types import View
+from datagen.robot.model import default_robot
+from datagen.robot.transforms import make_transform, rotation_about
+from datagen.world.types import View
 from diffusion.checkpoint import CheckpointError, save_checkpoint
 from diffusion.config import ModelConfig, TrainConfig
 from diffusion.seeder import Seeder

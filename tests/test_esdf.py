@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.ndimage import distance_transform_edt
 
-from datagen.scene import Cuboid, Cylinder, Scene
-from datagen.sdf import WorldSDF, primitive_sdf
-from datagen.types import View
+from datagen.world.scene import Cuboid, Cylinder, Scene
+from datagen.world.sdf import WorldSDF, primitive_sdf
+from datagen.world.types import View
 from render.cameras import backproject, intrinsics, look_at, sample_cameras
 from render.esdf import ESDF, _squared_edt
 
@@ -147,8 +147,8 @@ def test_is_a_world_sdf_and_handles_empty_and_bad_input(wall_view):
 
 
 def test_plugs_into_the_planning_checker(shelf_views):
-    from datagen.collision import PlanningChecker
-    from datagen.robot import default_robot
+    from datagen.collision.planning import PlanningChecker
+    from datagen.robot.model import default_robot
 
     robot = default_robot()
     exact = PlanningChecker(SHELF, robot)

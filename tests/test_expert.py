@@ -7,13 +7,13 @@ import time
 import numpy as np
 import pytest
 
-from datagen.expert import ExpertConfig, approach_seeds, densify, score, solve
-from datagen.groundtruth import GroundTruthChecker
-from datagen.robot import default_robot
-from datagen.scene import Cuboid, Scene
-from datagen.timing import DT_BOUNDS
-from datagen.transforms import quat_angle
-from datagen.types import Problem
+from datagen.collision.groundtruth import GroundTruthChecker
+from datagen.planning.expert import ExpertConfig, approach_seeds, densify, score, solve
+from datagen.planning.timing import DT_BOUNDS
+from datagen.robot.model import default_robot
+from datagen.robot.transforms import quat_angle
+from datagen.world.scene import Cuboid, Scene
+from datagen.world.types import Problem
 
 ROBOT = default_robot()
 WALL = Scene.from_primitives("test", [Cuboid(np.array([0.5, 0.0, 0.3]), np.array([0.3, 0.05, 0.6]))])

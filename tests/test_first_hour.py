@@ -17,8 +17,8 @@ from typer.testing import CliRunner
 
 from benchmark.cli import app as bench
 from datagen import package_version
-from datagen.dataset import ARRAYS, open_dataset, scene_split
-from datagen.splits import SPLITS
+from datagen.store.dataset import ARRAYS, open_dataset, scene_split
+from datagen.store.splits import SPLITS
 from pipelines.cli import app as data
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -159,8 +159,8 @@ def test_stats_and_info_of_a_store_print_drops_and_na_for_what_it_does_not_keep(
 
 
 def test_summarize_marks_unknown_cells_none():
-    from datagen.scene import Cuboid, Scene
-    from datagen.stats import columns, summarize
+    from datagen.store.stats import columns, summarize
+    from datagen.world.scene import Cuboid, Scene
 
     scenes = [Scene.from_primitives(k, [Cuboid(np.array([0.6, 0, 0.2]), np.array([0.1, 0.1, 0.1]))])
               for k in ("cubby", "tabletop")]
@@ -197,11 +197,11 @@ def _green(path) -> int:
     from PIL import Image
 
     img = np.asarray(Image.open(path).convert("RGB")).astype(int)
-    return int(np.sum(np.all(np.abs(img - [44, 160, 44]) < 50, axis=-1)))  # datagen.picture.EXTRA_COLOUR
+    return int(np.sum(np.all(np.abs(img - [44, 160, 44]) < 50, axis=-1)))  # datagen.store.picture.EXTRA_COLOUR
 
 
 def test_show_draws_the_trajectory_titles_views_and_never_overwrites(store, tmp_path):
-    from datagen.picture import draw_problem
+    from datagen.store.picture import draw_problem
 
     out = tmp_path / "pics"
     stdout = ok(runner.invoke(data, ["show", store, "--problem", "0", "--out", str(out)]))
@@ -267,7 +267,7 @@ def test_our_commands_print_no_pybullet_or_egl_banners(store):
 
 
 def test_c_output_silenced_hides_fd_writes_only_inside(capfd):
-    from datagen.quiet import c_output_silenced
+    from datagen.runtime.quiet import c_output_silenced
 
     with c_output_silenced((1, 2)):
         os.write(1, b"hidden out\n")

@@ -9,11 +9,11 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from datagen import groundtruth
-from datagen.groundtruth import GroundTruthChecker, place, robot_geometry, self_collision_pairs
-from datagen.robot import NEUTRAL_Q, Robot, default_robot
-from datagen.scene import Cuboid, Cylinder, Scene
-from datagen.types import Trajectory
+from datagen.collision import groundtruth
+from datagen.collision.groundtruth import GroundTruthChecker, place, robot_geometry, self_collision_pairs
+from datagen.robot.model import NEUTRAL_Q, Robot, default_robot
+from datagen.world.scene import Cuboid, Cylinder, Scene
+from datagen.world.types import Trajectory
 
 ROBOT = default_robot()
 LIM = ROBOT.limits

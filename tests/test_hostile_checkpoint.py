@@ -11,8 +11,8 @@ from test_dataset import make_columns, write
 from test_diffusion_train import TINY, VIEW, handful
 from typer.testing import CliRunner
 
-from datagen.dataset import open_dataset
-from datagen.robot import default_robot
+from datagen.robot.model import default_robot
+from datagen.store.dataset import open_dataset
 from diffusion.checkpoint import CheckpointError, dataset_hash, save_checkpoint
 from diffusion.config import TrainConfig
 from diffusion.seeder import Seeder

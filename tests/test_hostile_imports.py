@@ -11,8 +11,8 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from datagen.dataset import open_dataset
-from datagen.robot import NEUTRAL_Q, default_robot
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.store.dataset import open_dataset
 from pipelines.cli import app
 
 runner = CliRunner()

@@ -8,8 +8,8 @@ import pytest
 from test_dataset import make_columns, write
 from typer.testing import CliRunner
 
-from datagen.dataset import DatasetError, open_dataset, validate_structure
-from datagen.loader import ShardLoader
+from datagen.store.dataset import DatasetError, open_dataset, validate_structure
+from datagen.store.loader import ShardLoader
 from pipelines.cli import app
 
 

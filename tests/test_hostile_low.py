@@ -55,7 +55,7 @@ def test_a_plugin_exiting_at_import_is_an_error_not_a_silent_success(tmp_path):
 def test_the_local_dashboard_listens_on_loopback_only():
     from distributed import LocalCluster
 
-    from pipelines.execution import cluster_kwargs
+    from pipelines.executor import cluster_kwargs
 
     kw = {**cluster_kwargs(0), "processes": False, "silence_logs": logging.CRITICAL}  # no workers needed
     with LocalCluster(**kw) as cluster:

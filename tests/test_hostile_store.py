@@ -9,8 +9,8 @@ import zarr
 from test_dataset import make_columns, write
 from typer.testing import CliRunner
 
-from datagen import dataset as dataset_module
-from datagen.dataset import DatasetError, check_target, open_dataset, validate_structure
+from datagen.store import dataset as dataset_module
+from datagen.store.dataset import DatasetError, check_target, open_dataset, validate_structure
 from pipelines.cli import app
 
 runner = CliRunner()

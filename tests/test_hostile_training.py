@@ -14,7 +14,7 @@ import torch
 from test_diffusion_pipeline import CFG
 
 import pipelines.train
-from datagen.robot import default_robot
+from datagen.robot.model import default_robot
 from diffusion.checkpoint import load_checkpoint
 from pipelines.train import train
 

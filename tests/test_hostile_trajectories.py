@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from benchmark.scoring import score_plan
-from datagen.groundtruth import MAX_DENSE, GroundTruthChecker
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Cuboid, Scene
+from datagen.collision.groundtruth import MAX_DENSE, GroundTruthChecker
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.world.scene import Cuboid, Scene
 
 ROBOT = default_robot()
 

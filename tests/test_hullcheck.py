@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from datagen.collision import PlanningChecker
-from datagen.groundtruth import GroundTruthChecker
-from datagen.hullcheck import MARGIN, REACH, TOLERANCE, HullChecker
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Cuboid, Cylinder, Scene
-from datagen.sdf import Checker
+from datagen.collision.groundtruth import GroundTruthChecker
+from datagen.collision.hullcheck import MARGIN, REACH, TOLERANCE, HullChecker
+from datagen.collision.planning import PlanningChecker
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.world.scene import Cuboid, Cylinder, Scene
+from datagen.world.sdf import Checker
 
 
 def _board_before_hand(gap: float) -> Scene:
@@ -140,7 +140,7 @@ def test_surface_points_cover_every_hull_within_half_the_spacing():
     import trimesh
     from scipy.spatial import cKDTree
 
-    from datagen.hullcheck import SPACING, surface_points
+    from datagen.collision.hullcheck import SPACING, surface_points
 
     robot = default_robot()
     sp = surface_points(robot, SPACING)
@@ -157,8 +157,8 @@ def test_surface_points_cover_every_hull_within_half_the_spacing():
 
 
 def test_surface_tier_is_within_the_sample_gap_of_the_exact_distance(clutter):
-    from datagen.hullcheck import SPACING, SurfaceChecker
-    from datagen.sdf import SceneSDF
+    from datagen.collision.hullcheck import SPACING, SurfaceChecker
+    from datagen.world.sdf import SceneSDF
 
     rng = np.random.default_rng(1)
     robot = default_robot()
@@ -178,8 +178,8 @@ def test_surface_tier_is_within_the_sample_gap_of_the_exact_distance(clutter):
 
 
 def test_depth_worlds_get_the_surface_tier():
-    from datagen.hullcheck import SurfaceChecker
-    from datagen.sdf import SceneSDF
+    from datagen.collision.hullcheck import SurfaceChecker
+    from datagen.world.sdf import SceneSDF
 
     scene = _board_before_hand(0.006)  # 6 mm: inside the spheres' bulge
     pc = PlanningChecker(SceneSDF(scene))

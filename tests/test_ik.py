@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from datagen.ik import POS_TOL, ROT_TOL, error_twist, solve_ik, solve_ik_batch
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.transforms import make_transform, quat_angle, rotation_about
+from datagen.robot.ik import POS_TOL, ROT_TOL, error_twist, solve_ik, solve_ik_batch
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.robot.transforms import make_transform, quat_angle, rotation_about
 
 ROBOT = default_robot()
 LIM = ROBOT.limits

@@ -10,10 +10,10 @@ import yaml
 from datagen.interop import FormatError, ImportedSet, kind_of_label
 from datagen.interop.mpinets import read_mpinets, resample, write_mpinets
 from datagen.interop.robometrics import parse_robometrics, read_robometrics, write_robometrics
-from datagen.robot import NEUTRAL_Q, default_robot, hand_to_right_gripper, right_gripper_to_hand
-from datagen.scene import Scene
-from datagen.transforms import quat_angle
-from datagen.types import Problem
+from datagen.robot.model import NEUTRAL_Q, default_robot, hand_to_right_gripper, right_gripper_to_hand
+from datagen.robot.transforms import quat_angle
+from datagen.world.scene import Scene
+from datagen.world.types import Problem
 
 FIXTURES = Path(__file__).resolve().parent / "data"  # copies of shared/fixtures: MπNet-generated problems
 

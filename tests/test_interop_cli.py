@@ -8,7 +8,13 @@ import pytest
 import yaml
 from cli_checks import fails, ok
 
-from datagen.dataset import (
+from datagen.interop.mpinets import read_mpinets, resample
+from datagen.interop.robometrics import read_robometrics
+from datagen.robot.derivatives import finite_differences
+from datagen.robot.ik import solve_ik
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.robot.transforms import quat_angle
+from datagen.store.dataset import (
     SCHEMA,
     VERSION,
     DatasetWriter,
@@ -18,15 +24,9 @@ from datagen.dataset import (
     scenes_to_columns,
     validate_structure,
 )
-from datagen.derivatives import finite_differences
-from datagen.ik import solve_ik
-from datagen.interop.mpinets import read_mpinets, resample
-from datagen.interop.robometrics import read_robometrics
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Scene
-from datagen.splits import SPLITS
-from datagen.transforms import quat_angle
-from datagen.types import T_WAYPOINTS, Problem
+from datagen.store.splits import SPLITS
+from datagen.world.scene import Scene
+from datagen.world.types import T_WAYPOINTS, Problem
 from pipelines.interop import extra_arrays
 
 FIXTURES = Path(__file__).resolve().parent / "data"

@@ -10,11 +10,11 @@ import pytest
 import yaml
 from cli_checks import fails, ok
 
-from datagen.dataset import open_dataset, validate_structure
 from datagen.interop import FormatError, moveit
 from datagen.interop.moveit import ACM_LINKS, ACM_ROWS, parse_request, parse_scene, read_moveit, write_moveit
-from datagen.robot import default_robot
-from datagen.transforms import quat_angle
+from datagen.robot.model import default_robot
+from datagen.robot.transforms import quat_angle
+from datagen.store.dataset import open_dataset, validate_structure
 
 MBM = Path(__file__).resolve().parent / "data" / "mbm"  # 2 MotionBenchMaker sets x 2 problems
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from test_dataset import make_columns, write
 
-from datagen.dataset import open_dataset
-from datagen.loader import ShardLoader, collate
-from datagen.splits import SPLITS
+from datagen.store.dataset import open_dataset
+from datagen.store.loader import ShardLoader, collate
+from datagen.store.splits import SPLITS
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from datagen.derivatives import finite_differences
-from datagen.groundtruth import GroundTruthChecker
-from datagen.optimizer import PIN, Objective, OptimizerConfig, jitter, linear_seeds, optimize, seed_profile
-from datagen.robot import NEUTRAL_Q, default_robot
-from datagen.scene import Scene
-from datagen.timing import DT_BOUNDS, choose_dt, required_dt, retime, toppra_duration
-from datagen.transforms import quat_angle
+from datagen.collision.groundtruth import GroundTruthChecker
+from datagen.planning.optimizer import PIN, Objective, OptimizerConfig, jitter, linear_seeds, optimize, seed_profile
+from datagen.planning.timing import DT_BOUNDS, choose_dt, required_dt, retime, toppra_duration
+from datagen.robot.derivatives import finite_differences
+from datagen.robot.model import NEUTRAL_Q, default_robot
+from datagen.robot.transforms import quat_angle
+from datagen.world.scene import Scene
 
 ROBOT = default_robot()
 START = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.7])

@@ -16,13 +16,14 @@ import yaml
 import zarr
 from typer.testing import CliRunner
 
-from datagen.dataset import ARRAYS, DatasetWriter, Layout, normalization
-from datagen.splits import SPLITS
+from datagen.store.dataset import ARRAYS, DatasetWriter, Layout, normalization
+from datagen.store.splits import SPLITS
 from pipelines import batches
 from pipelines.batches import STAGES, batch_cpu_seconds, load, n_batches
 from pipelines.cli import app
 from pipelines.config import from_dict, override
-from pipelines.execution import PipelineError, up_to_date
+from pipelines.execution import up_to_date
+from pipelines.executor import PipelineError
 from pipelines.pack import pack
 from pipelines.pack_tasks import running_sum
 

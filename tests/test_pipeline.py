@@ -12,11 +12,12 @@ import pytest
 import zarr
 from typer.testing import CliRunner
 
-from datagen.dataset import ARRAYS, MEASURED
+from datagen.store.dataset import ARRAYS, MEASURED
 from pipelines import batches, encoding, stages
 from pipelines.cli import app
 from pipelines.config import ConfigError, RunConfig, from_dict, load_config, override, stage_fingerprint
-from pipelines.execution import Executor, run_stage
+from pipelines.execution import run_stage
+from pipelines.executor import Executor
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 runner = CliRunner()
@@ -84,8 +85,8 @@ def test_stage_code_is_what_the_stages_import():
 
     from pipelines.config import STAGE_CODE
 
-    code = ("import sys, pipelines.stages, datagen.scenes, datagen.problems, datagen.expert, "
-            "datagen.groundtruth, render.scene_views; "
+    code = ("import sys, pipelines.stages, datagen.scenes, datagen.scenes.problems, datagen.planning.expert, "
+            "datagen.collision.groundtruth, render.scene_views; "
             "print(' '.join(sorted(m for m in sys.modules if m.startswith('pipelines.'))))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     hashed = {e.removesuffix(".py").replace("/", ".") for e in STAGE_CODE if e.startswith("pipelines/")}
@@ -252,7 +253,7 @@ def test_main_hidden_puts_the_main_modules_names_back():
 
 
 def _box_scene():
-    from datagen.scene import Cuboid, Scene
+    from datagen.world.scene import Cuboid, Scene
 
     return Scene.from_primitives("cubby", [Cuboid(np.array([0.6, 0, 0.2]), np.array([0.1, 0.1, 0.1]))])
 

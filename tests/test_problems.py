@@ -7,15 +7,15 @@ the robot's FK (which matches pybullet to 1e-7).
 import numpy as np
 import pytest
 
-from datagen import problems as P
-from datagen.groundtruth import GroundTruthChecker
-from datagen.picture import draw_problem
-from datagen.robot import default_robot, hand_to_right_gripper
-from datagen.scene import KINDS, Scene
+from datagen.collision.groundtruth import GroundTruthChecker
+from datagen.robot.model import default_robot, hand_to_right_gripper
+from datagen.robot.transforms import quat_angle, quat_to_matrix
 from datagen.scenes import make_scene
-from datagen.stats import columns, summarize
-from datagen.transforms import quat_angle, quat_to_matrix
-from datagen.types import ORIGINS
+from datagen.scenes import problems as P
+from datagen.store.picture import draw_problem
+from datagen.store.stats import columns, summarize
+from datagen.world.scene import KINDS, Scene
+from datagen.world.types import ORIGINS
 
 N = 4
 

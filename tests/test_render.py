@@ -6,9 +6,9 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from datagen.scene import Cuboid, Cylinder, Scene
-from datagen.transforms import quat_to_matrix
-from datagen.types import View
+from datagen.robot.transforms import quat_to_matrix
+from datagen.world.scene import Cuboid, Cylinder, Scene
+from datagen.world.types import View
 from render.cameras import (
     AZIMUTH,
     ELEVATION,

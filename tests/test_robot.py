@@ -10,7 +10,7 @@ import pybullet as pb
 import pytest
 import yaml
 
-from datagen.robot import (
+from datagen.robot.model import (
     NEUTRAL_Q,
     Robot,
     check_q,
@@ -18,7 +18,7 @@ from datagen.robot import (
     hand_to_right_gripper,
     right_gripper_to_hand,
 )
-from datagen.transforms import matrix_to_quat, quat_angle
+from datagen.robot.transforms import matrix_to_quat, quat_angle
 
 ROBOT = default_robot()
 LIM = ROBOT.limits

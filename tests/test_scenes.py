@@ -10,10 +10,10 @@ import sys
 import numpy as np
 import pytest
 
-from datagen.scene import KINDS
+from datagen.robot.transforms import quat_to_matrix
 from datagen.scenes import cubby, dresser, make_scene, tabletop
 from datagen.scenes.common import BASE_KEEPOUT_RADIUS, base_clearance
-from datagen.transforms import quat_to_matrix
+from datagen.world.scene import KINDS
 
 N = 300
 EPS = 1e-9

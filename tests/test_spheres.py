@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.robot import default_robot
-from datagen.spheres import SphereModel, load_spheres, sphere_centers
+from datagen.robot.model import default_robot
+from datagen.robot.spheres import SphereModel, load_spheres, sphere_centers
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

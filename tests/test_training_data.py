@@ -6,9 +6,9 @@ import pytest
 import torch
 from test_dataset import make_columns, write
 
-from datagen.dataset import Layout
-from datagen.loader import ShardLoader
-from datagen.robot import default_robot
+from datagen.robot.model import default_robot
+from datagen.store.dataset import Layout
+from datagen.store.loader import ShardLoader
 from diffusion.config import ModelConfig
 from diffusion.data import LoaderPosition, TrainingSamples, buffer_order, data_loader, rank_pieces
 from diffusion.normalise import Normalisation, depth_points

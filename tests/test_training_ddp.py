@@ -16,8 +16,8 @@ from test_diffusion_pipeline import CFG
 from typer.testing import CliRunner
 
 from benchmark.protocol import Query, as_plan
-from datagen.dataset import open_dataset
-from datagen.robot import default_robot
+from datagen.robot.model import default_robot
+from datagen.store.dataset import open_dataset
 from diffusion.checkpoint import load_checkpoint
 from diffusion.data import LoaderPosition
 from diffusion.trainer import Trainer

@@ -9,7 +9,7 @@ import torch
 from test_diffusion_pipeline import CFG
 from test_diffusion_train import handful
 
-from datagen.robot import default_robot
+from datagen.robot.model import default_robot
 from diffusion.checkpoint import load_checkpoint
 from diffusion.trainer import Trainer
 from pipelines.train import train

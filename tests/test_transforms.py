@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from datagen.transforms import pose_error
+from datagen.robot.transforms import pose_error
 
 
 def random_poses(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:

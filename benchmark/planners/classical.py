@@ -12,7 +12,7 @@ import numpy as np
 from benchmark.observation import planning_world
 from benchmark.protocol import Plan, Query, no_solution
 from benchmark.registry import forwards
-from datagen.types import T_WAYPOINTS, Problem
+from datagen.world.types import T_WAYPOINTS, Problem
 
 
 class _Classical:
@@ -39,8 +39,8 @@ class _IKFirst(_Classical):
         self.ik_starts, self.ik_solutions = int(ik_starts), int(ik_solutions)
 
     def _solve(self, query, world, rng):
-        from datagen.collision import PlanningChecker
-        from datagen.ik import goal_solutions, no_goal_reason
+        from datagen.collision.planning import PlanningChecker
+        from datagen.robot.ik import goal_solutions, no_goal_reason
 
         checker = PlanningChecker(world, query.robot)
         goals = goal_solutions(query.robot, query.goal_pose, checker, rng, self.ik_starts, self.ik_solutions)
@@ -58,7 +58,7 @@ class _Linear(_IKFirst):
         self.n_waypoints = int(n_waypoints)
 
     def _from_goals(self, query, goals, checker, rng):
-        from datagen.timing import choose_dt
+        from datagen.planning.timing import choose_dt
 
         goal = goals[np.argmin(np.linalg.norm(goals - query.start_q, axis=1))]
         q = np.linspace(query.start_q, goal, self.n_waypoints)
@@ -74,9 +74,9 @@ class _BITstar(_IKFirst):
         self.time_limit = float(time_limit)
 
     def _from_goals(self, query, goals, checker, rng):
-        from datagen.bitstar import plan_bitstar
-        from datagen.expert import ExpertConfig, densify
-        from datagen.timing import retime
+        from datagen.planning.bitstar import plan_bitstar
+        from datagen.planning.expert import ExpertConfig, densify
+        from datagen.planning.timing import retime
 
         start_invalid = checker.explain(query.start_q)
         if start_invalid:
@@ -93,14 +93,14 @@ class _BITstar(_IKFirst):
 
 
 class _Expert(_Classical):
-    """:func:`datagen.expert.solve` with no acceptance test (a planner never sees ground truth). The
+    """:func:`datagen.planning.expert.solve` with no acceptance test (a planner never sees ground truth). The
     problem carries no IK: the solver solves IK for the goal pose itself. ``overrides`` are
     ``ExpertConfig`` fields (``time_limit`` is its ``graph_time_limit``); the rest are the dataset's defaults."""
 
-    @forwards("datagen.expert:ExpertConfig")
+    @forwards("datagen.planning.expert:ExpertConfig")
     def __init__(self, use_graph: bool, voxel: float | None = None, time_limit: float | None = None, **overrides):
         super().__init__(voxel=voxel)
-        from datagen.expert import ExpertConfig
+        from datagen.planning.expert import ExpertConfig
 
         if time_limit is not None:
             overrides["graph_time_limit"] = float(time_limit)
@@ -108,7 +108,7 @@ class _Expert(_Classical):
         self.config = ExpertConfig(**overrides)
 
     def _solve(self, query, world, rng):
-        from datagen.expert import solve
+        from datagen.planning.expert import solve
 
         problem = Problem(scene=-1, start_q=query.start_q, goal_pose=query.goal_pose, goal_q=np.full(7, np.nan),
                           goal_ik=np.zeros((0, 7)), origin="base")

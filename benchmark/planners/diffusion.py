@@ -61,9 +61,9 @@ class _Seeded(_Diffusion):
         self.goal_ik, self.early_stop = bool(goal_ik), bool(early_stop)
 
     def plan(self, query: Query) -> Plan:
-        from datagen.expert import ExpertConfig, refine
-        from datagen.ik import goal_solutions, no_goal_reason
-        from datagen.optimizer import OptimizerConfig
+        from datagen.planning.expert import ExpertConfig, refine
+        from datagen.planning.optimizer import OptimizerConfig
+        from datagen.robot.ik import goal_solutions, no_goal_reason
 
         checker, t_perception = planning_checker(query, self.voxel)
         phases = {"perception": t_perception}
@@ -91,7 +91,7 @@ class _Seeded(_Diffusion):
 
 class _SamplesOnly(_Diffusion):
     def plan(self, query: Query) -> Plan:
-        from datagen.timing import choose_dt
+        from datagen.planning.timing import choose_dt
 
         q, t_sample = self._samples(query)
         err = np.linalg.norm(query.robot.ee_pose(q[:, -1])[:, :3] - np.asarray(query.goal_pose)[:3], axis=1)

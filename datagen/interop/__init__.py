@@ -10,8 +10,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from datagen.scene import KINDS, Scene
-from datagen.types import Problem
+from datagen.world.scene import KINDS, Scene
+from datagen.world.types import Problem
 
 # Other tools' Panda models differ from our joint limits by a few hundredths of a radian (MotionBenchMaker's
 # table_under_pick 0003 has a goal joint 4 at -0.0428 rad, 0.027 rad past our -0.0698): such a
@@ -78,8 +78,8 @@ def checked(data: ImportedSet, path: str, robot=None) -> ImportedSet:
     :data:`LIMIT_SLACK` outside the joint limits, or a goal_ik row missing goal_pose by more than
     :data:`GOAL_TOL`. Configurations outside the limits by less are kept (the importer flags them).
     """
-    from datagen.robot import default_robot
-    from datagen.transforms import pose_error
+    from datagen.robot.model import default_robot
+    from datagen.robot.transforms import pose_error
 
     robot = robot or default_robot()
     lim = robot.limits

@@ -19,10 +19,10 @@ from pathlib import PurePosixPath
 import numpy as np
 
 from datagen.interop import FormatError, ImportedSet, group_scenes, kind_of_label, numbers
-from datagen.robot import Robot, default_robot
-from datagen.scene import Cuboid, Cylinder, Scene
-from datagen.transforms import matrix_to_pose, pose_to_matrix
-from datagen.types import Problem
+from datagen.robot.model import Robot, default_robot
+from datagen.robot.transforms import matrix_to_pose, pose_to_matrix
+from datagen.world.scene import Cuboid, Cylinder, Scene
+from datagen.world.types import Problem
 
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")

@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from datagen.interop import FormatError, ImportedSet, group_scenes, kind_of_label, numbers
-from datagen.robot import hand_to_right_gripper, right_gripper_to_hand
-from datagen.scene import Scene
-from datagen.types import Problem
+from datagen.robot.model import hand_to_right_gripper, right_gripper_to_hand
+from datagen.world.scene import Scene
+from datagen.world.types import Problem
 
 FRAMES = ("panda_hand", "right_gripper")
 

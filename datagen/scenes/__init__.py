@@ -1,4 +1,4 @@
-"""MπNet's scene families as pure functions of (root seed, scene index).
+"""MπNet's scene families as pure functions of (root seed, scene index), and problem sampling above them.
 
 ``make_scene(kind, root_seed, index)`` draws scene ``index`` of ``kind`` from its own seed
 ``SeedSequence([root_seed, index, KIND_CODES[kind], attempt])``: the same call gives the same scene
@@ -13,9 +13,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from datagen.scene import KINDS, Scene
 from datagen.scenes import cubby, dresser, tabletop
 from datagen.scenes.common import BASE_KEEPOUT_RADIUS, base_clearance
+from datagen.world.scene import KINDS, Scene
 
 # Stable codes mixed into each family's seed (never reorder: they define the datasets).
 KIND_CODES = {"cubby": 1, "merged_cubby": 2, "tabletop": 3, "dresser": 4}
@@ -48,7 +48,7 @@ def make_scene(kind: str, root_seed: int, index: int, check_reach: bool = True, 
 
     With ``check_reach`` the scene keeps only target regions where a sampled pose has a
     collision-free IK solution, and is redrawn when too few remain
-    (:func:`datagen.problems.reachable_scene`); without it only the geometry is checked (fast).
+    (:func:`datagen.scenes.problems.reachable_scene`); without it only the geometry is checked (fast).
     """
     check_kind(kind)
     root_seed, index = _check_seed("root_seed", root_seed), _check_seed("index", index)
@@ -58,7 +58,7 @@ def make_scene(kind: str, root_seed: int, index: int, check_reach: bool = True, 
         if scene is None or base_clearance(scene) < BASE_KEEPOUT_RADIUS:
             continue
         if check_reach:
-            from datagen.problems import reachable_scene
+            from datagen.scenes.problems import reachable_scene
 
             scene = reachable_scene(scene, rng, robot)
             if scene is None:

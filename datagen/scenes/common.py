@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.scene import Scene, TargetRegion
-from datagen.transforms import matrix_to_quat, quat_to_matrix, rotation_about
+from datagen.robot.transforms import matrix_to_quat, quat_to_matrix, rotation_about
+from datagen.world.scene import Scene, TargetRegion
 
 # Reference right_gripper orientations (rotation matrices, columns = gripper axes in the base frame).
 # Pocket: fingers' approach axis z along +x (into a shelf in front of the robot), x pointing down.

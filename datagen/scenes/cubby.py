@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.scene import Cuboid, Scene
+from datagen.robot.transforms import rotation_about
 from datagen.scenes.common import POCKET_FRAME, region, uniform, yaw_about, yaw_quat
-from datagen.transforms import rotation_about
+from datagen.world.scene import Cuboid, Scene
 
 LEFT_Y = (0.6, 0.8)
 RIGHT_Y = (-0.8, -0.6)

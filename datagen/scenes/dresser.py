@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.scene import Cuboid, Scene
+from datagen.robot.transforms import rotation_about
 from datagen.scenes.common import TOP_DOWN_FRAME, region, uniform, yaw_quat
-from datagen.transforms import rotation_about
+from datagen.world.scene import Cuboid, Scene
 
 WIDTH = (0.8, 1.2)
 DEPTH = (0.2, 0.4)

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.scene import Cuboid, Cylinder, Scene
 from datagen.scenes.common import TOP_DOWN_FRAME, region, uniform, yaw_quat
+from datagen.world.scene import Cuboid, Cylinder, Scene
 
 TABLE_HEIGHT = (0.0, 0.4)
 P_RAISED = 0.65  # probability that the tables are raised to U(TABLE_HEIGHT), else at 0

@@ -14,12 +14,12 @@ SCHEDULER_HELP = ("tcp://host:port of a running dask scheduler, or inline (this 
 @contextlib.contextmanager
 def cli_errors() -> Iterator[None]:
     """In a command: expected failures become ``error: <one line>`` on stderr and exit code 1
-    (:mod:`datagen.cli_errors`)."""
-    from datagen.cli_errors import failing_on
-    from datagen.dataset import DatasetError
+    (:mod:`datagen.runtime.cli_errors`)."""
+    from datagen.runtime.cli_errors import failing_on
+    from datagen.store.dataset import DatasetError
     from pipelines.batches import BatchInvalid
     from pipelines.config import ConfigError
-    from pipelines.execution import PipelineError
+    from pipelines.executor import PipelineError
 
     with failing_on(ConfigError, DatasetError, BatchInvalid, PipelineError, FileExistsError, FileNotFoundError,
                     PermissionError, NotADirectoryError, ValueError):

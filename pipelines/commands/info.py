@@ -10,9 +10,8 @@ def dataset_info(ds) -> dict:
     by reason, what it cost to make (pure over the store)."""
     import numpy as np
 
-    from datagen.dataset import SCENE_KINDS
-    from datagen.splits import SPLITS
-    from pipelines.execution import store_bytes
+    from datagen.store.dataset import SCENE_KINDS, store_bytes
+    from datagen.store.splits import SPLITS
 
     cols = ds.scene_columns()
     pk = cols["kind"][ds.problem_scene]
@@ -62,8 +61,8 @@ def register(app: typer.Typer) -> None:
         """
         import json
 
-        from datagen.dataset import open_dataset
-        from datagen.splits import SPLITS
+        from datagen.store.dataset import open_dataset
+        from datagen.store.splits import SPLITS
         from pipelines.commands import cli_errors
 
         with cli_errors():

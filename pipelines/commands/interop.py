@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from datagen.splits import SPLIT_OR_ALL, SPLITS
+from datagen.store.splits import SPLIT_OR_ALL, SPLITS
 
 SOLUTIONS_HELP = "MπNet solution dataset: global_solutions | hybrid_solutions"
 IMPORT_SPLIT_HELP = "split of every imported scene: " + " | ".join(SPLITS)
@@ -20,8 +20,9 @@ def _import_app() -> typer.Typer:
     def run(fmt: str, file: str, out: str, solutions: str, split: str, seed: int, overwrite: bool) -> None:
         import os
 
+        from datagen.store.dataset import check_writable
         from pipelines.commands import cli_errors
-        from pipelines.execution import check_writable, make_progress
+        from pipelines.execution import make_progress
         from pipelines.interop import import_set
 
         with cli_errors():

@@ -25,11 +25,12 @@ def register(app: typer.Typer) -> None:
         \b
         Example: seeder-data pack --work data/work --out data/dataset.zarr --workers 2
         """
-        from datagen.dataset import check_target
+        from datagen.store.dataset import check_target, check_writable, store_bytes
         from pipelines.commands import cli_errors
         from pipelines.commands.info import cost_line, store_cost
         from pipelines.config import override, save_config, work_config
-        from pipelines.execution import Executor, check_writable, for_workers, make_progress, setup_log, store_bytes
+        from pipelines.execution import make_progress, setup_log
+        from pipelines.executor import Executor, for_workers
         from pipelines.pack import pack as pack_batches
 
         with cli_errors():

@@ -11,8 +11,8 @@ def split_line(seed: int, n_scenes: int) -> str:
     """Scenes per split, and a warning where a split is empty (the benchmark runs on the test split)."""
     import numpy as np
 
-    from datagen.dataset import scene_split
-    from datagen.splits import SPLITS
+    from datagen.store.dataset import scene_split
+    from datagen.store.splits import SPLITS
 
     n = np.bincount(scene_split(seed, np.arange(n_scenes)), minlength=len(SPLITS))
     empty = [s for s, k in zip(SPLITS, n) if k == 0]
@@ -23,9 +23,8 @@ def split_line(seed: int, n_scenes: int) -> str:
 def summary_lines(cfg, reports, counts, freed: int | None = None) -> list[str]:
     """What a run made and where, for the terminal and the log; ``freed``: bytes of the batch files
     dropped after packing (None: kept, ``--keep-work``)."""
-    from datagen.dataset import is_store
+    from datagen.store.dataset import is_store, store_bytes
     from pipelines.commands.info import cost_line, store_cost
-    from pipelines.execution import store_bytes
     from pipelines.workfolder import DROPPED_STAGES
 
     P = counts["problems"]
@@ -80,10 +79,10 @@ def register(app: typer.Typer) -> None:
         \b
         Example: seeder-data run --scenes 32 --workers 2 --seed 0 --out data/dataset.zarr
         """
-        from datagen.dataset import check_target
+        from datagen.store.dataset import check_target, check_writable
         from pipelines.commands import cli_errors
         from pipelines.config import run_config
-        from pipelines.execution import check_writable, run_pipeline, up_to_date
+        from pipelines.execution import run_pipeline, up_to_date
         from pipelines.workfolder import drop_batches
 
         with cli_errors():

@@ -22,8 +22,9 @@ def register(app: typer.Typer) -> None:
         \b
         Example: seeder-data scenes --count 8 --kinds cubby,tabletop --seed 0 --out data/work
         """
+        from datagen.store.dataset import check_writable
         from pipelines.commands import cli_errors
-        from pipelines.execution import check_writable, run_stages
+        from pipelines.execution import run_stages
 
         with cli_errors():
             from pipelines.config import work_config

@@ -27,12 +27,12 @@ def register(app: typer.Typer) -> None:
         """
         import os
 
+        from datagen.store.dataset import check_writable
         from pipelines.commands import cli_errors
-        from pipelines.execution import check_writable
 
         with cli_errors():
-            from datagen.dataset import open_dataset
-            from datagen.picture import draw_problem
+            from datagen.store.dataset import open_dataset
+            from datagen.store.picture import draw_problem
             from pipelines.workfolder import Shown
             from render.preview import depth_picture
 

@@ -18,7 +18,7 @@ def register(app: typer.Typer) -> None:
         import json
         import os
 
-        from datagen.stats import columns, summarize
+        from datagen.store.stats import columns, summarize
         from pipelines.commands import cli_errors
 
         with cli_errors():
@@ -34,7 +34,7 @@ def register(app: typer.Typer) -> None:
                                             f"{batch_status(cfg, 'scenes', 0)})")
                 table = summarize(scenes, problems, drops)
             else:
-                from datagen.dataset import open_dataset
+                from datagen.store.dataset import open_dataset
 
                 ds = open_dataset(path)
                 counts = ds.attrs.get("counts", {})

@@ -64,8 +64,8 @@ def register(app: typer.Typer) -> None:
         """
         import dataclasses
 
+        from datagen.store.dataset import check_writable
         from pipelines.commands import cli_errors
-        from pipelines.execution import check_writable
 
         with cli_errors():
             import os
@@ -96,13 +96,13 @@ def register(app: typer.Typer) -> None:
         Example: seeder-data export-model --checkpoint models/diffusion.pt --out models/diffusion.model.pt
         then:    seeder-bench run --planner diffusion --planner-arg checkpoint=models/diffusion.model.pt ...
         """
+        from datagen.store.dataset import check_writable
         from pipelines.commands import cli_errors
-        from pipelines.execution import check_writable
 
         with cli_errors():
             import os
 
-            from datagen.robot import default_robot
+            from datagen.robot.model import default_robot
             from diffusion.checkpoint import export_model as export
             from diffusion.seeder import Seeder
 

@@ -21,7 +21,7 @@ def register(app: typer.Typer) -> None:
         """
         import numpy as np
 
-        from datagen.dataset import open_dataset
+        from datagen.store.dataset import open_dataset
         from pipelines.checks import validate as check_all
         from pipelines.commands import cli_errors
 

@@ -1,10 +1,10 @@
 """The planning collision checker: robot spheres against a world SDF, fast and differentiable, with a
 precise tier for validity near contact.
 
-Against a :class:`~datagen.scene.Scene` everything runs in one fused numba kernel per batch
+Against a :class:`~datagen.world.scene.Scene` everything runs in one fused numba kernel per batch
 (forward kinematics, a per-link broad phase that skips far primitives, the analytic SDF, the
 activated cost and its gradient through the sphere-centre Jacobians). Against any other
-:class:`~datagen.sdf.WorldSDF` (e.g. an ESDF from depth) the kernel computes sphere centres,
+:class:`~datagen.world.sdf.WorldSDF` (e.g. an ESDF from depth) the kernel computes sphere centres,
 the world's ``.sdf`` is called once on all of them, and the kernel back-propagates.
 
 The cost of one configuration (cuRobo-style) is ``sum_m h(activation - d_m)`` over spheres with
@@ -17,8 +17,8 @@ through a thin obstacle between two waypoints unnoticed as easily).
 The spheres cover the links, so they never call a colliding configuration free, but they bulge
 1–2.5 cm out of them. Validity (``config_free`` / ``config_valid`` / ``path_valid``) therefore has two
 tiers: what the spheres call clear is clear; what they flag is decided by the links' convex hulls
-against the exact primitives of a Scene (:class:`~datagen.hullcheck.HullChecker`), or by points on
-those hulls against any other world's SDF (:class:`~datagen.hullcheck.SurfaceChecker`). The cost
+against the exact primitives of a Scene (:class:`~datagen.collision.hullcheck.HullChecker`), or by points on
+those hulls against any other world's SDF (:class:`~datagen.collision.hullcheck.SurfaceChecker`). The cost
 stays on the spheres.
 """
 
@@ -29,11 +29,11 @@ import functools
 import numba
 import numpy as np
 
-from datagen.hullcheck import REACH, TOLERANCE, HullChecker, SurfaceChecker
-from datagen.robot import Robot, check_q, default_robot
-from datagen.scene import Scene
-from datagen.sdf import Primitives, WorldSDF, check_points, primitive_point_sdf
-from datagen.spheres import SphereModel, load_spheres
+from datagen.collision.hullcheck import REACH, TOLERANCE, HullChecker, SurfaceChecker
+from datagen.robot.model import Robot, check_q, default_robot
+from datagen.robot.spheres import SphereModel, load_spheres
+from datagen.world.scene import Scene
+from datagen.world.sdf import Primitives, WorldSDF, check_points, primitive_point_sdf
 
 DOF = 7
 COARSE = 8  # path_valid looks at every COARSE-th configuration of a path first
@@ -189,7 +189,7 @@ class PlanningChecker:
 
     @functools.cached_property
     def _lever(self) -> np.ndarray:
-        from datagen.groundtruth import robot_geometry
+        from datagen.collision.groundtruth import robot_geometry
 
         return robot_geometry(self.robot).lever
 

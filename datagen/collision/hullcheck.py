@@ -2,7 +2,7 @@
 and the checked self pairs, in pybullet; for a world known only as an SDF (an ESDF from depth), points
 on the hulls against that SDF.
 
-The spheres of :mod:`datagen.collision` bulge 1–2.5 cm out of the links, so near contact they call free
+The spheres of :mod:`datagen.collision.planning` bulge 1–2.5 cm out of the links, so near contact they call free
 configurations colliding. This checker decides validity there (the planning checker asks it only about
 configurations the spheres flag). It uses pybullet's GJK/EPA on convex hull shapes, an engine apart
 from the ground truth's FCL, so the benchmark never scores a planner with its own checker.
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.robot import Robot, check_q, default_robot
-from datagen.scene import Scene
-from datagen.transforms import matrix_to_quat
+from datagen.robot.model import Robot, check_q, default_robot
+from datagen.robot.transforms import matrix_to_quat
+from datagen.world.scene import Scene
 
 MARGIN = 2e-4  # m: a configuration closer than this to contact counts as colliding (twice TOLERANCE)
 SPACING = 0.02  # m: surface points against an SDF, at the ESDF's own resolution (voxel 1.5 cm)
@@ -40,10 +40,10 @@ class HullChecker:
     name = "link hulls"
 
     def __init__(self, scene: Scene, robot: Robot | None = None, margin: float = MARGIN):
-        from datagen.groundtruth import self_collision_pairs
+        from datagen.collision.groundtruth import self_collision_pairs
 
         if not isinstance(scene, Scene):
-            raise TypeError(f"expected a datagen.scene.Scene, got {type(scene).__name__}")
+            raise TypeError(f"expected a datagen.world.scene.Scene, got {type(scene).__name__}")
         self.robot = robot or default_robot()
         self.margin = float(margin)
         self._pb, self._client, links, self._ball_c, self._ball_r = _robot_bodies(self.robot)
@@ -148,7 +148,7 @@ def _robot_bodies(robot: Robot) -> tuple:
     """``(pybullet, client, link bodies (L,), ball centres (L, 3), ball radii (L,))`` of ``robot`` in this
     thread's shared client: one body per collision link, its mesh's convex hull, and a ball around each
     hull (link frame) for the broad phase."""
-    from datagen.quiet import pybullet
+    from datagen.runtime.quiet import pybullet
 
     cache = _THREAD.__dict__.setdefault("bodies", {})
     key = (robot.urdf_hash, robot.finger_width)
@@ -174,7 +174,7 @@ def _body(pb, client: int, shape: int, center=(0.0, 0.0, 0.0), quat_wxyz=(1.0, 0
 
 
 class SurfaceChecker:
-    """The precise tier in a world known only through ``sdf`` (:class:`~datagen.sdf.WorldSDF`, e.g. an ESDF):
+    """The precise tier in a world known only through ``sdf`` (:class:`~datagen.world.sdf.WorldSDF`, e.g. an ESDF):
     points on every moving link's convex hull, at most ``spacing`` [m] apart, against the world's signed
     distance, at its own resolution; self pairs as :class:`HullChecker` in an empty scene.
 

@@ -15,12 +15,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from datagen.optimizer import seed_profile
-from datagen.robot import Robot, check_q, default_robot
-from datagen.types import T_WAYPOINTS
+from datagen.planning.optimizer import seed_profile
+from datagen.robot.model import Robot, check_q, default_robot
+from datagen.world.types import T_WAYPOINTS
 
 if TYPE_CHECKING:
-    from datagen.collision import PlanningChecker
+    from datagen.collision.planning import PlanningChecker
 
 # Extra wall time [s] the child gets beyond the planner's own time limit (fork, setup, the reply).
 GRACE_S = 1.0
@@ -35,7 +35,7 @@ def plan_bitstar(start_q: np.ndarray, goal_qs: np.ndarray, checker: PlanningChec
     ``motion_valid`` checks every edge and shortcut at ``resolution`` [rad] steps (collision-free to
     that resolution: a seed, not a certificate). The first solution is kept, shortcut ``shortcuts``
     times (random pairs drawn from ``rng``) and resampled by arc length along
-    :func:`datagen.optimizer.seed_profile`.
+    :func:`datagen.planning.optimizer.seed_profile`.
     None when the start or every goal is invalid, or BIT* finds nothing in ``time_limit`` seconds.
     """
     robot = robot or default_robot()

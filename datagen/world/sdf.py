@@ -13,11 +13,11 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numba
 import numpy as np
 
-from datagen.scene import Scene
-from datagen.transforms import quat_to_matrix
+from datagen.robot.transforms import quat_to_matrix
+from datagen.world.scene import Scene
 
 if TYPE_CHECKING:
-    from datagen.robot import Robot
+    from datagen.robot.model import Robot
 
 BOX, CYLINDER = 0, 1
 
@@ -34,8 +34,8 @@ class WorldSDF(Protocol):
 class Checker(Protocol):
     """A collision model of one world: ``config_free(q (N, 7)) -> (N,)`` bool, True where no checked
     pair of bodies (link–obstacle, link–link) touches; joint limits are not its business. The planning
-    checker (spheres, then its precise tier), the precise tier alone (:class:`~datagen.hullcheck.HullChecker`,
-    pybullet) and the ground truth (:class:`~datagen.groundtruth.GroundTruthChecker`, FCL) are each one."""
+    checker (spheres, then its precise tier), the precise tier alone (:class:`~datagen.collision.hullcheck.HullChecker`,
+    pybullet) and the ground truth (:class:`~datagen.collision.groundtruth.GroundTruthChecker`, FCL) are each one."""
 
     robot: Robot
 
@@ -60,7 +60,7 @@ class Primitives:
     @staticmethod
     def of(scene: Scene) -> Primitives:
         if not isinstance(scene, Scene):
-            raise TypeError(f"expected a datagen.scene.Scene, got {type(scene).__name__}")
+            raise TypeError(f"expected a datagen.world.scene.Scene, got {type(scene).__name__}")
         half = np.concatenate([0.5 * scene.cuboid_dims.reshape(-1, 3),
                                np.stack([scene.cylinder_radii, 0.5 * scene.cylinder_heights,
                                          np.zeros(scene.n_cylinders)], -1).reshape(-1, 3)])

@@ -23,16 +23,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from datagen.bitstar import plan_bitstar, resample_path
-
 # at module level, not per call: the solver's fork server preloads this module, so its children
 # inherit the checker's modules instead of importing them per batch (~0.3 s each)
-from datagen.collision import PlanningChecker
-from datagen.derivatives import finite_differences
-from datagen.optimizer import OptimizerConfig, OptimizeResult, jitter, linear_seeds, optimize, seed_profile
-from datagen.robot import Robot, default_robot
-from datagen.timing import DT_BOUNDS, required_dt
-from datagen.types import Problem, Trajectory
+from datagen.collision.planning import PlanningChecker
+from datagen.planning.bitstar import plan_bitstar, resample_path
+from datagen.planning.optimizer import OptimizerConfig, OptimizeResult, jitter, linear_seeds, optimize, seed_profile
+from datagen.planning.timing import DT_BOUNDS, required_dt
+from datagen.robot.derivatives import finite_differences
+from datagen.robot.model import Robot, default_robot
+from datagen.world.types import Problem, Trajectory
 
 
 @dataclass(frozen=True)
@@ -76,7 +75,7 @@ Accept = Callable[[Trajectory], tuple[bool, str]]
 
 def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfig = ExpertConfig(),
           accept: Accept | None = None, use_graph: bool = True, robot: Robot | None = None) -> SolveResult:
-    """Solve ``problem`` in ``world`` (a :class:`~datagen.scene.Scene` or any WorldSDF).
+    """Solve ``problem`` in ``world`` (a :class:`~datagen.world.scene.Scene` or any WorldSDF).
 
     ``accept(trajectory) -> (ok, reason)`` is the final judge (e.g. the ground-truth check). Never
     raises for an infeasible problem: it ends as ``reason = "unsolved: ..."``.
@@ -102,7 +101,7 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     if len(goals) < config.n_goals:
         goals = _more_goals(robot, goal_pose, goals, checker, rng, config.n_goals)
     if len(goals) == 0:
-        from datagen.ik import no_goal_reason
+        from datagen.robot.ik import no_goal_reason
 
         return done(None, f"unsolved: {no_goal_reason(robot, goal_pose, checker, rng)}")
     why = "no straight-line attempts"
@@ -268,8 +267,8 @@ def _reach(robot: Robot) -> float:
 def _more_goals(robot: Robot, goal_pose: np.ndarray, goals: np.ndarray, checker: PlanningChecker,
                 rng: np.random.Generator, n: int) -> np.ndarray:
     """``goals (G, 7)`` plus fresh collision-free IK solutions, distinct ones first -> ``(G', 7)``; with no
-    goals yet, more rounds of fresh starts until one is found (:func:`~datagen.ik.goal_solutions`)."""
-    from datagen.ik import GOAL_IK_ROUNDS, goal_solutions
+    goals yet, more rounds of fresh starts until one is found (:func:`~datagen.robot.ik.goal_solutions`)."""
+    from datagen.robot.ik import GOAL_IK_ROUNDS, goal_solutions
 
     fresh = goal_solutions(robot, goal_pose, checker, rng, max_solutions=n, rounds=1 if len(goals) else GOAL_IK_ROUNDS)
     both = np.concatenate([goals, np.asarray(fresh, dtype=np.float64).reshape(-1, 7)])

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from datagen.transforms import quat_to_matrix
+from datagen.robot.transforms import quat_to_matrix
 
 KINDS = ("cubby", "merged_cubby", "tabletop", "dresser")
 
@@ -126,7 +126,7 @@ class Scene:
         sides; for pictures and rendering only)."""
         import trimesh
 
-        from datagen.transforms import make_transform
+        from datagen.robot.transforms import make_transform
 
         parts = []
         for c in self.cuboids():

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.robot import Robot, check_q, default_robot
+from datagen.robot.model import Robot, check_q, default_robot
 
-SPHERES_FILE = os.path.join(os.path.dirname(__file__), "data", "spheres.json")
+SPHERES_FILE = os.path.join(os.path.dirname(os.path.dirname(__file__)), "data", "spheres.json")
 
 
 @dataclass(frozen=True)

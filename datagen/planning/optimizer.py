@@ -2,7 +2,7 @@
 
 Structure of a trajectory ``Q (T, 7)``: the first three waypoints are the start and the last three
 are one free goal configuration, so velocity and acceleration (backward differences, as in
-:mod:`datagen.derivatives`) are zero at both ends. The free variables per seed are waypoints
+:mod:`datagen.robot.derivatives`) are zero at both ends. The free variables per seed are waypoints
 3..T-4 and the goal block, ``x (T-5, 7)``.
 
 Costs: the goal pose of the last waypoint (pseudo-Huber of the position error and of the rotation
@@ -25,13 +25,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from datagen.robot import Robot, check_q, default_robot
-from datagen.timing import DT_BOUNDS, choose_dt
-from datagen.transforms import pose_error, quat_to_matrix
-from datagen.types import T_WAYPOINTS
+from datagen.planning.timing import DT_BOUNDS, choose_dt
+from datagen.robot.model import Robot, check_q, default_robot
+from datagen.robot.transforms import pose_error, quat_to_matrix
+from datagen.world.types import T_WAYPOINTS
 
 if TYPE_CHECKING:
-    from datagen.collision import PlanningChecker
+    from datagen.collision.planning import PlanningChecker
 
 PIN = 3  # waypoints equal to the start (and to the goal) at each end
 
@@ -72,7 +72,7 @@ class OptimizerConfig:
 
 @dataclass(frozen=True)
 class OptimizeResult:
-    """Per seed: ``q (B, T, 7)``, ``dt (B,)`` from :func:`datagen.timing.choose_dt`, final
+    """Per seed: ``q (B, T, 7)``, ``dt (B,)`` from :func:`datagen.planning.timing.choose_dt`, final
     ``position_error (B,)`` m and ``rotation_error (B,)`` rad of the last waypoint, ``cost (B,)``
     total, ``collision (B,)`` the collision part, ``iterations (B,)`` steps taken; ``finite (B,)``
     False where the seed's own cost or gradient was non-finite. A step to a non-finite cost is never

@@ -26,9 +26,8 @@ from collections import Counter
 
 import numpy as np
 
-from datagen.robot import NEUTRAL_Q, Robot, default_robot, right_gripper_to_hand
-from datagen.scene import Scene, TargetRegion
-from datagen.transforms import (
+from datagen.robot.model import NEUTRAL_Q, Robot, default_robot, right_gripper_to_hand
+from datagen.robot.transforms import (
     invert_transform,
     matrix_to_pose,
     pose_error,
@@ -36,7 +35,8 @@ from datagen.transforms import (
     quat_to_matrix,
     rotation_about,
 )
-from datagen.types import Problem
+from datagen.world.scene import Scene, TargetRegion
+from datagen.world.types import Problem
 
 NEAR_BOX = 0.3  # m, side of the box around the base start / goal position
 FREE_CUBE = 0.6  # m, side of the free-space cube
@@ -113,8 +113,8 @@ class ProblemChecks:
     """The collision tests a problem's ends must pass in one scene (built once per scene)."""
 
     def __init__(self, scene: Scene, robot: Robot | None = None):
-        from datagen.collision import PlanningChecker
-        from datagen.groundtruth import GroundTruthChecker
+        from datagen.collision.groundtruth import GroundTruthChecker
+        from datagen.collision.planning import PlanningChecker
 
         self.scene = scene
         self.robot = robot or default_robot()
@@ -132,7 +132,7 @@ class ProblemChecks:
     def gripper_free(self, poses: np.ndarray) -> np.ndarray:
         """``(P, 7)`` hand poses -> ``(P,)``: the hand's and fingers' planning spheres clear the
         obstacles — a cheap test before IK that rejects nothing ``valid`` would accept."""
-        from datagen.sdf import primitive_sdf
+        from datagen.world.sdf import primitive_sdf
 
         T = pose_to_matrix(poses)
         pts = np.einsum("pij,gj->pgi", T[:, :3, :3], self.gripper_centers) + T[:, None, :3, 3]
@@ -143,7 +143,7 @@ class ProblemChecks:
               screened: bool = False, n_starts: int = IK_STARTS) -> list[np.ndarray]:
         """Collision-free IK of hand poses ``(P, 7)`` -> list of ``(S_i, 7)`` (S_i = 0 when none).
         Poses whose gripper collides are not solved (``screened``: the caller already filtered)."""
-        from datagen.ik import solve_ik_batch
+        from datagen.robot.ik import solve_ik_batch
 
         out = [np.zeros((0, 7)) for _ in range(len(poses))]
         free = np.arange(len(poses)) if screened else np.flatnonzero(self.gripper_free(poses))
@@ -230,7 +230,7 @@ def _meets(pose: np.ndarray, goal: np.ndarray) -> bool:
 
 def _check_inputs(scene, scene_index, n) -> None:
     if not isinstance(scene, Scene):
-        raise ValueError(f"expected a datagen.scene.Scene, got {type(scene).__name__}")
+        raise ValueError(f"expected a datagen.world.scene.Scene, got {type(scene).__name__}")
     if not scene.targets:
         raise ValueError(f"scene of kind {scene.kind!r} has no target regions to draw problems from")
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:

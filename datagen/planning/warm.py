@@ -5,10 +5,10 @@ oriented boxes), ≈ 0.045 core-s per stored problem at 22 problems a batch."""
 
 import numpy as np
 
-from datagen.collision import PlanningChecker
-from datagen.groundtruth import robot_geometry
-from datagen.robot import default_robot
-from datagen.scene import Scene
+from datagen.collision.groundtruth import robot_geometry
+from datagen.collision.planning import PlanningChecker
+from datagen.robot.model import default_robot
+from datagen.world.scene import Scene
 
 _checker = PlanningChecker(Scene.from_primitives("empty"))
 _checker.config_distance(np.zeros((1, 7)))

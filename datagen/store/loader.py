@@ -13,8 +13,8 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from datagen.dataset import depth_from_mm, open_dataset
-from datagen.splits import SPLITS
+from datagen.store.dataset import depth_from_mm, open_dataset
+from datagen.store.splits import SPLITS
 
 PROBLEM_FIELDS = ("start_q", "goal_pose", "trajectory", "dt", "graph_planner")
 

@@ -13,9 +13,9 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from datagen.problems import DROP_REASONS
-from datagen.scene import Scene
-from datagen.types import ORIGINS, Problem
+from datagen.scenes.problems import DROP_REASONS
+from datagen.world.scene import Scene
+from datagen.world.types import ORIGINS, Problem
 
 
 def columns() -> list[str]:

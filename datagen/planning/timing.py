@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.derivatives import finite_differences
-from datagen.robot import Limits
+from datagen.robot.derivatives import finite_differences
+from datagen.robot.model import Limits
 
 DT_BOUNDS = (0.02, 0.15)  # s, cuRobo's clamp
 # Relative slack so the limit check (same finite differences) passes despite rounding.

@@ -19,11 +19,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from datagen.robot import Robot, check_q
-from datagen.transforms import pose_to_matrix
+from datagen.robot.model import Robot, check_q
+from datagen.robot.transforms import pose_to_matrix
 
 if TYPE_CHECKING:
-    from datagen.collision import PlanningChecker
+    from datagen.collision.planning import PlanningChecker
 
 POS_TOL = 1e-4  # m
 ROT_TOL = np.radians(0.05)  # rad
@@ -143,7 +143,7 @@ def error_twist(T: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Error twist from ``T (N, 4, 4)`` to ``target (N, 4, 4)``: ``(N, 6)`` = position difference [m]
     and rotation vector of ``R_target R^T`` [rad], both in the base frame. The residual each
     Levenberg–Marquardt step solves ``J dq = e`` for; its two norms equal
-    :func:`datagen.transforms.pose_error` up to rounding."""
+    :func:`datagen.robot.transforms.pose_error` up to rounding."""
     dp = target[:, :3, 3] - T[:, :3, 3]
     R = target[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2)
     w = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)

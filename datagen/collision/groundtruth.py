@@ -23,12 +23,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from datagen.derivatives import REST_PAD, at_rest, finite_differences
-from datagen.robot import Robot, check_q, default_robot
-from datagen.scene import Scene
-from datagen.transforms import quat_to_matrix
+from datagen.robot.derivatives import REST_PAD, at_rest, finite_differences
+from datagen.robot.model import Robot, check_q, default_robot
+from datagen.robot.transforms import quat_to_matrix
+from datagen.world.scene import Scene
 
-SELF_COLLISION_FILE = os.path.join(os.path.dirname(__file__), "data", "self_collision.json")
+SELF_COLLISION_FILE = os.path.join(os.path.dirname(os.path.dirname(__file__)), "data", "self_collision.json")
 REASONS = ("", "collision", "self_collision", "joint_limits", "velocity", "acceleration", "jerk", "too_long")
 # Configurations one dense check may test (5x the 3204 that bound the worst of 5185 expert trajectories): a
 # trajectory needing more fails as ``too_long`` where the budget runs out, so a hostile one (every
@@ -284,7 +284,7 @@ class GroundTruthChecker:
         import fcl
 
         if not isinstance(scene, Scene):
-            raise TypeError(f"expected a datagen.scene.Scene, got {type(scene).__name__}")
+            raise TypeError(f"expected a datagen.world.scene.Scene, got {type(scene).__name__}")
         self.robot = robot or default_robot()
         self.geometry = robot_geometry(robot)
         self.link_objects = self.geometry.objects()
@@ -338,8 +338,8 @@ class GroundTruthChecker:
 
     # ------------------------------------------------------------------ trajectories
     def accepts(self, trajectory) -> tuple[bool, str]:
-        """The expert's acceptance test of a :class:`~datagen.types.Trajectory` at its own dt:
-        ``(passes, reason)``, as :func:`datagen.expert.solve` takes it."""
+        """The expert's acceptance test of a :class:`~datagen.world.types.Trajectory` at its own dt:
+        ``(passes, reason)``, as :func:`datagen.planning.expert.solve` takes it."""
         check = self.check_trajectory(trajectory.q, trajectory.dt)
         return check.ok, check.reason
 
@@ -351,7 +351,7 @@ class GroundTruthChecker:
         The cost is bounded: the dense check ends where the path first leaves the joint limits and
         after :data:`MAX_DENSE` configurations (then ``too_long``). ``rest_to_rest``: the
         derivatives include leaving rest at the start and coming to rest at the end
-        (:func:`datagen.derivatives.at_rest`), as a robot executes the trajectory."""
+        (:func:`datagen.robot.derivatives.at_rest`), as a robot executes the trajectory."""
         q = np.asarray(q, dtype=np.float64)
         if q.ndim != 2 or q.shape[1] != 7 or len(q) < 2:
             raise ValueError(f"expected a trajectory of shape (T>=2, 7), got {q.shape}")

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.transforms import (
+from datagen.robot.transforms import (
     invert_transform,
     make_transform,
     matrix_to_pose,

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.robot import Robot, default_robot
-from datagen.scene import Scene
-from datagen.transforms import pose_to_matrix, quat_to_matrix
-from datagen.types import Problem
+from datagen.robot.model import Robot, default_robot
+from datagen.robot.transforms import pose_to_matrix, quat_to_matrix
+from datagen.world.scene import Scene
+from datagen.world.types import Problem
 
 START_COLOUR = "#1f77b4"
 GOAL_COLOUR = "#ff7f0e"

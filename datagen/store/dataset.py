@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.scene import KINDS, Scene
-from datagen.splits import SPLITS
-from datagen.types import ORIGINS, T_WAYPOINTS, Problem, Trajectory, View
+from datagen.store.splits import SPLITS
+from datagen.world.scene import KINDS, Scene
+from datagen.world.types import ORIGINS, T_WAYPOINTS, Problem, Trajectory, View
 
 SCHEMA = "seeder-dataset"
 VERSION = 1
@@ -208,6 +208,33 @@ def local_path(path: str) -> str:
     return str(path)[len("file://"):] if str(path).startswith("file://") else str(path)
 
 
+def store_bytes(path: str) -> int:
+    """Bytes on disk of a local store or folder (a path or ``file://`` URL; 0 for remote URLs)."""
+    if not is_local(path):
+        return 0
+    path = local_path(path)
+    return sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(path) for f in fs)
+
+
+def check_writable(folder: str, store: str | None = None) -> None:
+    """Create ``folder`` and the parent folder of ``store`` and prove we can write there, else a
+    one-line PermissionError."""
+    targets = [folder]
+    if store is not None and is_local(store):
+        targets.append(os.path.dirname(os.path.abspath(local_path(store))))
+    for path in targets:
+        if "://" in path:
+            continue  # remote stores report their own errors
+        try:
+            os.makedirs(path, exist_ok=True)
+            probe = os.path.join(path, f".write-test-{os.getpid()}")
+            with open(probe, "w"):
+                pass
+            os.remove(probe)
+        except OSError as e:
+            raise PermissionError(f"cannot write to {path}: {e.strerror or e}") from None
+
+
 def _protected(path: str) -> str | None:
     """Why local ``path`` must never be replaced (the root, the home folder, the working folder or one
     of its parents), or None."""
@@ -378,7 +405,7 @@ class DatasetWriter:
 
 def robot_attrs(robot=None) -> dict:
     """The ``robot`` root attribute: name, URDF hash, end-effector frame, finger width [m]."""
-    from datagen.robot import EE_LINK, default_robot
+    from datagen.robot.model import EE_LINK, default_robot
 
     robot = robot or default_robot()
     return {"name": "franka_panda", "urdf_hash": robot.urdf_hash, "ee_frame": EE_LINK,
@@ -421,7 +448,7 @@ class Dataset:
     """Read access to a store. Small per-row arrays are held in memory; images are read per item.
 
     Random single-item reads from a sharded store cost milliseconds; to train, use
-    :class:`datagen.loader.ShardLoader`, which reads whole shards. Opening refuses a store whose
+    :class:`datagen.store.loader.ShardLoader`, which reads whole shards. Opening refuses a store whose
     in-memory index arrays fail :func:`index_errors` (every later read would trust them), unless
     ``check`` is False, as for the validator, which lists every defect.
     """
@@ -566,7 +593,7 @@ def validate_structure(ds: Dataset, robot=None) -> list[str]:
 
     Returns one message per problem found (empty = valid). Reads every array once, whole.
     """
-    from datagen.robot import default_robot
+    from datagen.robot.model import default_robot
 
     robot = robot or default_robot()
     errors: list[str] = []
