@@ -8,7 +8,6 @@ record through the same :class:`Recorder`, so a plan is scored the same wherever
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Callable
@@ -19,20 +18,9 @@ from benchmark.protocol import Plan, split_times
 from benchmark.registry import default_label
 from benchmark.results import ResultsDB, encode_trajectory, experiment_name
 from benchmark.scoring import DELTA, DELTA_LOOSE, Thresholds, score_plan
+from datagen.store.fingerprint import dataset_hash
 
 OBSERVATIONS = ("depth", "mesh")
-
-
-def dataset_hash(path: str) -> str:
-    """A cheap fingerprint of the store at ``path``: 16 hex digits of the sha256 of its root attributes
-    (generation config, seed, counts) and every array's name, shape and dtype."""
-    import zarr
-
-    root = zarr.open_group(path, mode="r")
-    arrays = sorted((name, list(a.shape), str(a.dtype)) for name, a in root.members(max_depth=None)
-                    if isinstance(a, zarr.Array))
-    text = json.dumps({"attrs": dict(root.attrs), "arrays": arrays}, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)

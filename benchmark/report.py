@@ -523,7 +523,7 @@ def plot_failures(picks: list[tuple[Column, int]], path: str) -> None:
 def labelled_sets(cols: list[Column], notes: list[str]) -> dict[str, tuple[np.ndarray, list[str]]]:
     """:func:`problem_sets` of the columns' datasets that have them and are still the dataset the runs
     were made on (the hash their sessions recorded); a note says why one is left out."""
-    from benchmark.recording import dataset_hash
+    from datagen.store.fingerprint import dataset_hash
 
     out = {}
     for path in dict.fromkeys(c.setup.get("dataset", "") for c in cols):

@@ -2,7 +2,8 @@
 
 Two kinds of file. A *training checkpoint* (``seeder-data train --out``) holds the resume state: weights,
 EMA weights, optimizer, learning-rate schedule, step and loader position, plus its training config, the
-normalisation, the hash of the dataset it was trained on, the robot's URDF hash, the package version and
+normalisation, the hash of the dataset it was trained on
+(:func:`datagen.store.fingerprint.dataset_hash`), the robot's URDF hash, the package version and
 the loss history. A *model export* (``seeder-data export-model``) holds what inference needs: the EMA
 weights, the model config and the normalisation (and the same provenance hashes). The planners load
 either; training resumes only from a checkpoint. Loading refuses a file of another format, robot or
@@ -15,8 +16,6 @@ runs code, and one that tries is refused unread.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import pickle
 
@@ -40,11 +39,6 @@ EXPORT_REQUIRED = frozenset({"format", "format_version", "package_version", "mod
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, unreadable or does not match what loads it."""
-
-
-def dataset_hash(attrs: dict) -> str:
-    """Stable hash of a dataset's root attributes (generation config, seed, counts, robot)."""
-    return hashlib.sha256(json.dumps(attrs, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def _read(path: str, map_location) -> dict:

@@ -7,7 +7,7 @@ import math
 import typing
 from dataclasses import dataclass, field
 
-import yaml
+from datagen.runtime.yamlio import read_yaml
 
 
 def _need(ok: bool, msg: str) -> None:
@@ -145,12 +145,13 @@ class TrainConfig:
     def from_yaml(path: str) -> TrainConfig:
         """Load a YAML file of TrainConfig fields (``model:`` a mapping of ModelConfig fields, or ``paper``)."""
         try:
-            with open(path) as fh:
-                d = yaml.safe_load(fh) or {}
+            d = read_yaml(path) or {}
         except FileNotFoundError:
             raise FileNotFoundError(f"training config not found: {path}") from None
-        except yaml.YAMLError as e:
-            raise ValueError(f"training config {path} is not valid YAML: {e}") from None
+        except UnicodeDecodeError:  # a ValueError too, but not read_yaml's: not text at all
+            raise
+        except ValueError as e:  # read_yaml's "<path> is not valid YAML at line N: ...": say which file it is
+            raise ValueError(f"training config {e}") from None
         if not isinstance(d, dict):
             raise ValueError(f"training config {path} must be a mapping of TrainConfig fields")
         if d.get("model") == "paper":

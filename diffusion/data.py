@@ -176,7 +176,7 @@ class TrainingSamples(torch.utils.data.IterableDataset):
                 g = int(seg_of[i])
                 s, a, b = segs[g]
                 k, first, _ = self.loader.shards[s]
-                for pos, sample in enumerate(self.loader._shard_samples(k, first + a, first + b), int(seg_start[g])):
+                for pos, sample in enumerate(self.loader.shard_samples(k, first + a, first + b), int(seg_start[g])):
                     if when[pos] >= j:
                         held[pos] = sample
             yield held.pop(i)

@@ -10,7 +10,13 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-import numpy as np
+from datagen.runtime.threads import one_thread_per_process
+
+# One core, as the figures are stated: set before numpy, numba or torch starts its pool. Here, not in
+# __main__.py: `python -m perf` imports this package (and numpy, below) before it runs __main__.py.
+one_thread_per_process(override=False)
+
+import numpy as np  # noqa: E402
 
 REGISTRY: dict[str, Callable[[], dict]] = {}
 

@@ -7,12 +7,7 @@ import json
 import pkgutil
 import sys
 
-from datagen.runtime.threads import one_thread_per_process
-
-# One core, as the targets are stated; must be set before numpy/numba/torch start their pools.
-one_thread_per_process(override=False)
-
-import perf  # noqa: E402
+import perf  # sets one thread per process before anything imports numpy
 
 
 def main(argv: list[str]) -> int:

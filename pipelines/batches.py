@@ -3,7 +3,7 @@ settings fingerprint it carries, and the per-stage random streams.
 
 A batch file carries a checksum of its arrays and a fingerprint of the settings that made it;
 :func:`batch_status` tells apart done, missing, corrupt (truncated, checksum mismatch) and stale
-(other settings) outputs. Every random choice of a stage comes from :func:`stage_rng`, keyed by
+(other code or settings) outputs. Every random choice of a stage comes from :func:`stage_rng`, keyed by
 (stage, scene index[, problem]) under the root seed, never by worker, batch size or order.
 """
 
@@ -88,7 +88,7 @@ def read_batch(path: str, fingerprint: str | None = None, names: tuple[str, ...]
         with np.load(path, allow_pickle=False) as z:
             if names is not None:
                 if fingerprint is not None and str(z["__fingerprint__"]) != fingerprint:
-                    raise BatchInvalid("made with other settings")
+                    raise BatchInvalid("made with other code or settings")
                 return {k: z[k] for k in (*names, "__cpu_seconds__") if k in names or k in z.files}
             arrays = {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
@@ -98,7 +98,7 @@ def read_batch(path: str, fingerprint: str | None = None, names: tuple[str, ...]
     if checksum is None or str(checksum) != _checksum(arrays):
         raise BatchInvalid("checksum mismatch")
     if fingerprint is not None and str(fp) != fingerprint:
-        raise BatchInvalid("made with other settings")
+        raise BatchInvalid("made with other code or settings")
     return arrays
 
 

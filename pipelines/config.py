@@ -3,7 +3,7 @@
 Loading is strict — an unknown key, a wrong type or a value out of range is a :class:`ConfigError`
 with a one-line message naming the key — because a silently ignored typo costs a cluster-day.
 ``stage_fingerprint`` hashes what a stage's output depends on, so a work folder made with other
-settings is recomputed rather than reused.
+code or settings is recomputed rather than reused.
 """
 
 from __future__ import annotations

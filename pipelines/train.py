@@ -30,10 +30,10 @@ import numpy as np
 
 from datagen.robot.model import Robot, default_robot
 from datagen.store.dataset import open_dataset
+from datagen.store.fingerprint import attrs_hash, dataset_hash
 from datagen.store.loader import ShardLoader, collate
 from diffusion.checkpoint import (
     CheckpointError,
-    dataset_hash,
     load_checkpoint,
     save_checkpoint,
 )
@@ -78,11 +78,15 @@ def val_batches(path: str, n: int, size: int) -> list[dict]:
     return [collate(samples[i:i + size]) for i in range(0, len(samples), size)]
 
 
-def _resume_state(out: str, cfg: TrainConfig, dhash: str, robot: Robot, overwrite: bool) -> dict | None:
+def _resume_state(out: str, cfg: TrainConfig, dhash: str, robot: Robot, overwrite: bool,
+                  old_hash: str | None = None) -> dict | None:
+    """The checkpoint at ``out`` to resume, or None (none there, or ``overwrite``); refused unless it was
+    trained on the dataset of hash ``dhash`` (or ``old_hash``, the same dataset's hash as checkpoints
+    recorded it before: :func:`~datagen.store.fingerprint.attrs_hash`) with ``cfg`` (``steps`` aside)."""
     if overwrite or not os.path.exists(out):
         return None
     ck = load_checkpoint(out, robot.urdf_hash, map_location="cpu")
-    if ck["dataset_hash"] != dhash:
+    if ck["dataset_hash"] not in (dhash, old_hash):
         raise CheckpointError(f"{out} was trained on another dataset (hash {ck['dataset_hash']} != {dhash}); "
                               f"pass --overwrite to start over")
     try:
@@ -136,8 +140,9 @@ def _prepare(dataset: str, out: str, cfg: TrainConfig, overwrite: bool, robot: R
     if workers < 0:
         raise ValueError(f"loader workers must be >= 0, got {workers}")
     ds = open_dataset(dataset)
-    dhash = dataset_hash(ds.attrs)
-    ck = _resume_state(out, cfg, dhash, robot, overwrite)
+    dhash = dataset_hash(dataset)
+    # an old checkpoint resumes on its dataset, and is saved on with dhash from then on
+    ck = _resume_state(out, cfg, dhash, robot, overwrite, old_hash=attrs_hash(ds.attrs))
     loader = ShardLoader(dataset, "train", shuffle_buffer=0)
     if len(loader) == 0:
         raise ValueError(f"dataset {dataset} has no samples in split 'train'")

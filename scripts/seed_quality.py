@@ -37,7 +37,7 @@ def main() -> int:
     args = ap.parse_args()
 
     from datagen.collision.groundtruth import GroundTruthChecker
-    from datagen.robot.transforms import quat_angle
+    from datagen.robot.transforms import pose_error
     from datagen.store.dataset import DatasetError, open_dataset
     from diffusion.checkpoint import CheckpointError
     from diffusion.seeder import Seeder
@@ -61,9 +61,7 @@ def main() -> int:
         oracle = np.linspace(p.start_q, traj.q[-1], len(traj.q))
         d = distance(s, traj.q)
         collides = not GroundTruthChecker(ds.scene(p.scene), seeder.robot).check_trajectory(line).ok
-        ee = seeder.robot.ee_pose(s[:, -1])
-        dp = np.linalg.norm(ee[:, :3] - p.goal_pose[:3], axis=1)
-        dr = quat_angle(ee[:, 3:], np.broadcast_to(p.goal_pose[3:], ee[:, 3:].shape))
+        dp, dr = pose_error(seeder.robot.ee_pose(s[:, -1]), p.goal_pose)  # (n,) [m], (n,) [rad]
         b = np.argmin(dp / 0.005 + dr / np.radians(2.86))
         rows.append((traj.graph_planner, d.mean(), d.min(), distance(line, traj.q), distance(oracle, traj.q),
                      collides, dp[b], np.degrees(dr[b])))

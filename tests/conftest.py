@@ -14,6 +14,20 @@ def training_store(tmp_path_factory):
     return path
 
 
+@pytest.fixture(scope="session")
+def loader_store(tmp_path_factory):
+    """``(path, columns)`` of a store of 20 scenes, 3 problems and 2 views each (test_dataset.make_columns),
+    4 views a shard: 10 shards of unequal sample counts. Written once and only read, by the loader tests
+    (test_loader, test_training_data)."""
+    import numpy as np
+    from test_dataset import make_columns, write
+
+    cols, _ = make_columns(np.random.default_rng(2), S=20, per_scene=3, views_per_scene=2)
+    path = str(tmp_path_factory.mktemp("loader") / "d.zarr")
+    write(path, cols)
+    return path, cols
+
+
 @pytest.fixture(scope="module")
 def renderer():
     """A 256² depth renderer (EGL where it loads), one per test module."""

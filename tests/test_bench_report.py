@@ -189,8 +189,8 @@ def labelled_store(path: str, labels: tuple[str, ...], codes: list[int]) -> str:
 
 
 def test_report_by_problem_set_with_provenance_and_names(tmp_path):
-    from benchmark.recording import dataset_hash
     from benchmark.results import machine
+    from datagen.store.fingerprint import dataset_hash
 
     store = labelled_store(str(tmp_path / "sets.zarr"), ("global_solvable", "hybrid_solvable", "unused"), [0, 0, 1, 1])
     good = write_npz(tmp_path / "good.npz", problem=np.arange(4), waypoints=lines(), dt=np.full(4, 0.1),
@@ -221,6 +221,30 @@ def test_a_changed_dataset_is_not_resumed(tmp_path):
     zarr.open_group(store, mode="r+").attrs["seed"] = 1  # regenerated in place: another dataset
     with pytest.raises(ValueError, match="is not the dataset this folder's experiment"):
         score_file(f, cases(), str(tmp_path / "res"), spec)
+
+
+def test_a_results_folder_of_an_earlier_version_still_resumes(tmp_path):
+    """Sessions record the store's hash as benchmark.recording computed it before the store had one fingerprint
+    (datagen.store.fingerprint): root attributes and every array's name, shape and dtype. Such a folder resumes."""
+    import hashlib
+    import json
+
+    import zarr
+
+    store = labelled_store(str(tmp_path / "sets.zarr"), ("a", "b"), [0, 1, 0, 1])
+    spec, res = RunSpec("good", {}, split="all", dataset=store), str(tmp_path / "res")
+    half = write_npz(tmp_path / "half.npz", problem=np.arange(2), waypoints=lines()[:2], dt=np.full(2, 0.1))
+    assert score_file(half, cases(), res, spec) == 2
+    root = zarr.open_group(store, mode="r")
+    arrays = sorted((name, list(a.shape), str(a.dtype)) for name, a in root.members(max_depth=None)
+                    if isinstance(a, zarr.Array))
+    text = json.dumps({"attrs": dict(root.attrs), "arrays": arrays}, sort_keys=True, default=str)
+    conn = sqlite3.connect(os.path.join(res, DB_NAME))
+    with conn:
+        conn.execute("UPDATE sessions SET dataset_hash = ?", (hashlib.sha256(text.encode()).hexdigest()[:16],))
+    conn.close()
+    every = write_npz(tmp_path / "all.npz", problem=np.arange(4), waypoints=lines(), dt=np.full(4, 0.1))
+    assert score_file(every, cases(), res, spec) == 2  # resumed: only the two problems not scored yet
 
 
 def test_report_on_an_experiment_without_successes(tmp_path):

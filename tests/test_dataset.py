@@ -1,5 +1,7 @@
 """The zarr format: writer ↔ reader round trip, layout, splits, validator messages."""
 
+import os
+
 import numpy as np
 import pytest
 import zarr
@@ -7,6 +9,8 @@ import zarr
 from datagen.robot.model import NEUTRAL_Q, default_robot
 from datagen.store.dataset import (
     ARRAYS,
+    CONVENTIONS,
+    INTEGRITY,
     SCHEMA,
     VERSION,
     DatasetError,
@@ -209,3 +213,13 @@ def test_reader_gives_the_same_rows_with_and_without_its_cache(dataset, monkeypa
         assert [v.depth.tobytes() for v in cached.views_of(j)] == [v.depth.tobytes() for v in direct.views_of(j)]
     cached.problem(0).start_q[:] = 99  # a caller's write does not reach the cache
     assert cached.problem(0).start_q[0] != 99
+
+
+def test_the_docs_list_every_array_with_its_attributes():
+    """docs/dataset.md gives each array's dtype, ``units`` and ``description`` attributes as the writer stores
+    them, and the root's ``conventions`` and ``integrity``."""
+    doc = open(os.path.join(os.path.dirname(__file__), "..", "docs", "dataset.md")).read()
+    for name, spec in ARRAYS.items():
+        units = f" {spec.units} " if spec.units else " "
+        assert f"| `{name}` |" in doc and f"| {spec.dtype} |{units}| {spec.description} |" in doc, name
+    assert f"`\"{CONVENTIONS}\"`" in doc and f"`\"{INTEGRITY}\"`" in doc

@@ -65,14 +65,12 @@ def write_store(path: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    root = tmp_path_factory.mktemp("diffusion")
-    store = str(root / "ds.zarr")
-    write_store(store)
-    out = str(root / "models" / "m.pt")
+def trained(training_store, tmp_path_factory):
+    """A model trained on the shared store (conftest.training_store, written by :func:`write_store`)."""
+    out = str(tmp_path_factory.mktemp("diffusion") / "models" / "m.pt")
     logs = []
-    history = train(store, out, CFG, device="cpu", progress=False, log=logs.append)
-    return store, out, history, logs
+    history = train(training_store, out, CFG, device="cpu", progress=False, log=logs.append)
+    return training_store, out, history, logs
 
 
 def test_training_writes_checkpoint_curve_and_validation(trained):
@@ -185,3 +183,17 @@ def test_planner_errors(tmp_path, trained):
     assert err.value.reason == "no_view"
     with pytest.raises(ValueError, match=r"denoising steps must be in \[1, 100\]"):
         diffusion(checkpoint=out, denoise_steps=0)
+
+
+def test_the_seeded_planner_says_why_a_start_is_invalid(trained):
+    """Before any sampling, in the expert's words (datagen.planning.expert.start_invalid)."""
+    from benchmark.planners.diffusion import diffusion
+
+    store, out, _, _ = trained
+    start = NEUTRAL_Q.copy()
+    start[3] = 0.5  # joint 4's range ends below 0
+    q = Query(problem=0, start_q=start, goal_pose=default_robot().ee_pose(NEUTRAL_Q), robot=default_robot(),
+              views=(), scene=open_dataset(store).scene(0))
+    with pytest.raises(PlanError, match=r"start outside the joint limits \(joint 4 at 0.5000 rad") as err:
+        diffusion(checkpoint=out, device="cpu").plan(q)
+    assert err.value.reason == "no_solution"

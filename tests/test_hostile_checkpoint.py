@@ -12,8 +12,8 @@ from test_diffusion_train import TINY, VIEW, handful
 from typer.testing import CliRunner
 
 from datagen.robot.model import default_robot
-from datagen.store.dataset import open_dataset
-from diffusion.checkpoint import CheckpointError, dataset_hash, save_checkpoint
+from datagen.store.fingerprint import dataset_hash
+from diffusion.checkpoint import CheckpointError, save_checkpoint
 from diffusion.config import TrainConfig
 from diffusion.seeder import Seeder
 from diffusion.trainer import Trainer
@@ -60,7 +60,7 @@ def test_a_checkpoint_that_would_run_code_is_refused_unrun(tmp_path):
     assert not marker.exists()
     # weights-only, of this dataset and config, but a state that is not what we write: refused too
     garbled = tmp_path / "garbled.pt"
-    torch.save({**ck, "dataset_hash": dataset_hash(open_dataset(data).attrs),
+    torch.save({**ck, "dataset_hash": dataset_hash(data),
                 "state": {**ck["state"], "net": {"bogus": torch.zeros(1)}}}, garbled)
     with pytest.raises(CheckpointError, match="its training state does not load"):
         train(data, str(garbled), CFG, device="cpu", progress=False)

@@ -2,19 +2,10 @@
 
 import numpy as np
 import pytest
-from test_dataset import make_columns, write
 
 from datagen.store.dataset import open_dataset
 from datagen.store.loader import ShardLoader, collate
 from datagen.store.splits import SPLITS
-
-
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    cols, _ = make_columns(np.random.default_rng(2), S=20, per_scene=3, views_per_scene=2)
-    path = tmp_path_factory.mktemp("loader") / "d.zarr"
-    write(path, cols)
-    return str(path), cols
 
 
 def expected_pairs(cols, split):
@@ -24,16 +15,16 @@ def expected_pairs(cols, split):
 
 
 @pytest.mark.parametrize("split", SPLITS)
-def test_epoch_covers_each_sample_once(store, split):
-    path, cols = store
+def test_epoch_covers_each_sample_once(loader_store, split):
+    path, cols = loader_store
     loader = ShardLoader(path, split, shuffle_buffer=8, rng=np.random.default_rng(0))
     got = [(s["problem"], s["view"]) for s in loader]
     assert len(got) == len(set(got)) == len(loader)
     assert set(got) == expected_pairs(cols, split)
 
 
-def test_sample_contents_match_the_store(store):
-    path, cols = store
+def test_sample_contents_match_the_store(loader_store):
+    path, cols = loader_store
     s = next(iter(ShardLoader(path, "train", shuffle_buffer=0)))
     p, v = s["problem"], s["view"]
     np.testing.assert_allclose(s["depth"], cols["views/depth"][v] / 1000.0, rtol=1e-6)
@@ -45,8 +36,8 @@ def test_sample_contents_match_the_store(store):
     assert s["depth"].dtype == np.float32
 
 
-def test_shuffling_is_seeded_and_changes_per_epoch(store):
-    path, _ = store
+def test_shuffling_is_seeded_and_changes_per_epoch(loader_store):
+    path, _ = loader_store
     order = lambda loader: [(s["problem"], s["view"]) for s in loader]  # noqa: E731
     a = ShardLoader(path, "train", shuffle_buffer=16, rng=np.random.default_rng(5))
     b = ShardLoader(path, "train", shuffle_buffer=16, rng=np.random.default_rng(5))
@@ -57,8 +48,8 @@ def test_shuffling_is_seeded_and_changes_per_epoch(store):
     assert plain == sorted(plain, key=lambda pv: (pv[1], pv[0])) and e1 != plain
 
 
-def test_collate_stacks(store):
-    path, _ = store
+def test_collate_stacks(loader_store):
+    path, _ = loader_store
     it = iter(ShardLoader(path, "train", shuffle_buffer=0))
     batch = collate([next(it) for _ in range(5)])
     assert batch["depth"].shape == (5, 16, 16) and batch["trajectory"].shape == (5, 32, 7)
@@ -67,8 +58,8 @@ def test_collate_stacks(store):
         collate([])
 
 
-def test_bad_arguments(store):
-    path, _ = store
+def test_bad_arguments(loader_store):
+    path, _ = loader_store
     with pytest.raises(ValueError, match="unknown split 'dev'"):
         ShardLoader(path, "dev")
     with pytest.raises(ValueError, match="needs rng"):

@@ -101,7 +101,7 @@ def test_batch_file_detects_truncation_and_corruption(tmp_path):
     got = batches.read_batch(path, "fp")
     assert got.keys() == arrays.keys() and np.array_equal(got["a"], arrays["a"])
     assert os.listdir(tmp_path / "s") == ["batch_00000.npz"]  # no temporary left behind
-    with pytest.raises(batches.BatchInvalid, match="made with other settings"):
+    with pytest.raises(batches.BatchInvalid, match="made with other code or settings"):
         batches.read_batch(path, "other")
     data = open(path, "rb").read()
     with open(path, "wb") as fh:  # one byte flipped inside an array: the zip CRC notices
@@ -128,7 +128,7 @@ def test_reading_some_arrays_of_a_batch_checks_its_fingerprint_and_names(tmp_pat
     assert np.array_equal(got["a"], arrays["a"])
     with pytest.raises(batches.BatchInvalid, match=f"{path}: unreadable.*rerun the solve stage"):
         batches.load(cfg, "solve", 0, ("nope",))
-    with pytest.raises(batches.BatchInvalid, match="made with other settings; rerun the solve stage"):
+    with pytest.raises(batches.BatchInvalid, match="made with other code or settings; rerun the solve stage"):
         batches.load(override(cfg, **{"solve.use_graph": False}), "solve", 0, ("a",))
     with pytest.raises(FileNotFoundError, match="missing: run the render stage first"):
         batches.load(cfg, "render", 0, ("a",))
@@ -152,7 +152,7 @@ def test_stage_skips_done_batches_and_recomputes_corrupt_ones(tmp_path, monkeypa
         rep = run_stage(ex, cfg, "scenes")
         assert calls == [0, 1, 2, 1] and rep.recomputed == ["batch 1: unreadable (BadZipFile: File is not a zip file)"]
         rep = run_stage(ex, override(cfg, seed=1), "scenes")  # other settings: all stale
-        assert len(rep.recomputed) == 3 and all("other settings" in r for r in rep.recomputed)
+        assert len(rep.recomputed) == 3 and all("other code or settings" in r for r in rep.recomputed)
 
 
 def test_seeds_depend_on_stage_and_key_only():

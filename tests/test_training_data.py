@@ -4,10 +4,8 @@ ranks and workers with every sample once, seeded epochs, a resumable position, v
 import numpy as np
 import pytest
 import torch
-from test_dataset import make_columns, write
 
 from datagen.robot.model import default_robot
-from datagen.store.dataset import Layout
 from datagen.store.loader import ShardLoader
 from diffusion.config import ModelConfig
 from diffusion.data import LoaderPosition, TrainingSamples, buffer_order, data_loader, rank_pieces
@@ -16,15 +14,6 @@ from diffusion.normalise import Normalisation, depth_points
 torch.set_num_threads(1)
 MODEL = ModelConfig(image_size=8, patch=4, vit_dim=8, vit_heads=2, unet_channels=(8,))
 NORM = Normalisation.for_robot(default_robot())
-
-
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    """20 scenes, 3 problems and 2 views each, 4 views a shard: 10 shards of unequal sample counts."""
-    cols, _ = make_columns(np.random.default_rng(2), S=20, per_scene=3, views_per_scene=2)
-    path = tmp_path_factory.mktemp("training_data") / "d.zarr"
-    write(path, cols, layout=Layout(chunk_rows=4, shard_rows=8, view_chunk_rows=2, view_shard_rows=4))
-    return str(path), cols
 
 
 def stream(path, world, workers, batch, rank, step=0, first_epoch=0, buffer=8, seed=3):
@@ -37,8 +26,8 @@ def pairs(batch):
     return list(zip(batch["problem"].tolist(), batch["view"].tolist()))
 
 
-def test_two_ranks_two_workers_see_every_sample_once_an_epoch(store):
-    path, _ = store
+def test_two_ranks_two_workers_see_every_sample_once_an_epoch(loader_store):
+    path, _ = loader_store
     everything = ShardLoader(path, "train", 0)
     n = len(everything)
     assert n % 4 == 3  # so 3 samples an epoch are dropped: every rank and worker gets the same count
@@ -60,8 +49,8 @@ def test_two_ranks_two_workers_see_every_sample_once_an_epoch(store):
     assert [p for _ in range(n // 4 * 2) for p in pairs(next(again))] == epochs[0][0]
 
 
-def test_a_resumed_stream_continues_where_the_steps_left_it(store):
-    path, _ = store
+def test_a_resumed_stream_continues_where_the_steps_left_it(loader_store):
+    path, _ = loader_store
     for workers in (0, 2):
         _, it = stream(path, world=2, workers=workers, batch=3, rank=1)
         straight = [next(it) for _ in range(12)]  # 36 samples: past the rank's 34-sample epoch
@@ -72,8 +61,8 @@ def test_a_resumed_stream_continues_where_the_steps_left_it(store):
             np.testing.assert_array_equal(r["points"], b["points"])
 
 
-def test_views_are_decoded_for_the_model_in_the_loader(store):
-    path, cols = store
+def test_views_are_decoded_for_the_model_in_the_loader(loader_store):
+    path, cols = loader_store
     _, it = stream(path, world=1, workers=1, batch=5, rank=0)
     b = next(it)
     assert {"points", "valid", "camera"} <= set(b) and not {"depth", "K", "T_base_cam"} & set(b)
@@ -107,8 +96,8 @@ def test_a_changed_layout_restarts_at_an_unread_epoch():
     assert LoaderPosition.resumed(None, 0, 100, 1, 1, 8)[1] is None
 
 
-def test_refusals(store):
-    path, _ = store
+def test_refusals(loader_store):
+    path, _ = loader_store
     with pytest.raises(ValueError, match=r"71 samples, fewer than the 2 process\(es\) x 40 loader worker"):
         stream(path, world=2, workers=40, batch=1, rank=0)
     samples = TrainingSamples(ShardLoader(path, "train", 0), 8, 0, LoaderPosition(0, 0, 1, 2, 1), 0)
@@ -118,8 +107,8 @@ def test_refusals(store):
         stream(path, world=2, workers=1, batch=1, rank=2)
 
 
-def test_zero_and_one_worker_read_the_same_stream(store):
-    path, _ = store
+def test_zero_and_one_worker_read_the_same_stream(loader_store):
+    path, _ = loader_store
     _, a = stream(path, world=1, workers=0, batch=4, rank=0)
     _, b = stream(path, world=1, workers=1, batch=4, rank=0)
     for _ in range(20):  # past an epoch
@@ -128,10 +117,10 @@ def test_zero_and_one_worker_read_the_same_stream(store):
         (LoaderPosition(1, 5, 1, 0, 4), None)
 
 
-def test_shard_loader_refuses_several_dataloader_workers(store):
+def test_shard_loader_refuses_several_dataloader_workers(loader_store):
     """The single-stream loader, wrapped as an IterableDataset for a 2-worker DataLoader, would repeat
     every sample per worker: it refuses, naming the loader that shares the shards out."""
-    loader = ShardLoader(store[0], "train", 0)
+    loader = ShardLoader(loader_store[0], "train", 0)
 
     class Wrapped(torch.utils.data.IterableDataset):
         def __iter__(self):

@@ -3,13 +3,17 @@ loader position and per-step randomness are in the checkpoint); a checkpoint fro
 existed still resumes; the bf16 autocast path trains."""
 
 import dataclasses
+import hashlib
+import json
 
 import numpy as np
 import torch
+import zarr
 from test_diffusion_pipeline import CFG
 from test_diffusion_train import handful
 
 from datagen.robot.model import default_robot
+from datagen.store.fingerprint import dataset_hash
 from diffusion.checkpoint import load_checkpoint
 from diffusion.trainer import Trainer
 from pipelines.train import train
@@ -54,6 +58,23 @@ def test_a_checkpoint_without_loader_position_resumes(training_store, tmp_path):
     assert history["step"] == 3
     assert logs[0] == (f"resuming {out} at step 2 of 3 (the checkpoint has no loader position: the data "
                        f"restarts at epoch 0)")
+
+
+def test_a_checkpoint_with_the_old_dataset_hash_resumes(training_store, tmp_path):
+    """Checkpoints recorded the hash of the store's root attributes alone before the store had one fingerprint
+    (datagen.store.fingerprint): such a checkpoint resumes on its dataset, and is saved on with the new hash."""
+    out = str(tmp_path / "old.pt")
+    train(training_store, out, dataclasses.replace(RUN, steps=2), device="cpu", progress=False, log=lambda _: None,
+          workers=0)
+    ck = torch.load(out, weights_only=True)
+    attrs = dict(zarr.open_group(training_store, mode="r").attrs)
+    old = hashlib.sha256(json.dumps(attrs, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    assert old != ck["dataset_hash"]
+    torch.save({**ck, "dataset_hash": old}, out)  # as written before
+    history = train(training_store, out, dataclasses.replace(RUN, steps=3), device="cpu", progress=False,
+                    log=lambda _: None, workers=0)
+    assert history["step"] == 3
+    assert load_checkpoint(out, ROBOT.urdf_hash, map_location="cpu")["dataset_hash"] == dataset_hash(training_store)
 
 
 def test_bf16_autocast_runs_the_network_in_bf16_and_the_loss_in_float32():

@@ -75,12 +75,11 @@ class _BITstar(_IKFirst):
 
     def _from_goals(self, query, goals, checker, rng):
         from datagen.planning.bitstar import plan_bitstar
-        from datagen.planning.expert import ExpertConfig, densify
+        from datagen.planning.expert import ExpertConfig, densify, start_invalid
         from datagen.planning.timing import retime
 
-        start_invalid = checker.explain(query.start_q)
-        if start_invalid:
-            raise no_solution(f"start {start_invalid}")
+        if why := start_invalid(checker, query.start_q):
+            raise no_solution(why)
         path = plan_bitstar(query.start_q, goals, checker, self.time_limit, rng=rng, robot=query.robot)
         if path is None:
             raise no_solution(f"BIT* found no path in {self.time_limit:g} s ({len(goals)} goal IK states)")

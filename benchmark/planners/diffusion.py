@@ -61,15 +61,14 @@ class _Seeded(_Diffusion):
         self.goal_ik, self.early_stop = bool(goal_ik), bool(early_stop)
 
     def plan(self, query: Query) -> Plan:
-        from datagen.planning.expert import ExpertConfig, refine
+        from datagen.planning.expert import ExpertConfig, refine, start_invalid
         from datagen.planning.optimizer import OptimizerConfig
         from datagen.robot.ik import goal_solutions, no_goal_reason
 
         checker, t_perception = planning_checker(query, self.voxel)
         phases = {"perception": t_perception}
-        start_invalid = checker.explain(query.start_q)
-        if start_invalid:
-            raise no_solution(f"start {start_invalid}")
+        if why := start_invalid(checker, query.start_q):
+            raise no_solution(why)
         goal_q = None
         if self.goal_ik:
             t0 = time.perf_counter()

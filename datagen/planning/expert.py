@@ -90,9 +90,8 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
         return SolveResult(traj, bool(traj is not None and traj.graph_planner), time.perf_counter() - t0,
                            iterations, reason)
 
-    start_invalid = checker.explain(start)
-    if start_invalid:
-        return done(None, f"unsolved: start {start_invalid}")
+    if why := start_invalid(checker, start):
+        return done(None, f"unsolved: {why}")
     if np.linalg.norm(goal_pose[:3] - _shoulder(robot)) > _reach(robot):
         return done(None, "unsolved: goal out of reach")
     goals = np.asarray(problem.goal_ik, dtype=np.float64).reshape(-1, 7)
@@ -127,6 +126,14 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     traj, gwhy, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=True)
     iterations += n
     return done(traj, "" if traj is not None else f"unsolved: {why}; from BIT* seeds: {gwhy}")
+
+
+def start_invalid(checker: PlanningChecker, start_q: np.ndarray) -> str:
+    """Why no plan can start at ``start_q (7,)`` [rad] under ``checker``: ``"start <reason>"`` (a joint
+    outside its limits, a collision: :meth:`PlanningChecker.explain`), or '' when it is valid. The expert
+    and the benchmark's planners that check the start report it in these words."""
+    why = checker.explain(start_q)
+    return f"start {why}" if why else ""
 
 
 def refine(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, checker: PlanningChecker, robot: Robot,

@@ -51,12 +51,16 @@ class ShardLoader:
         self.shard_rows = self.ds["views/depth"].shards[0] if self.ds.n_views else 1
         n_shards = -(-self.ds.n_views // self.shard_rows)
         bounds = np.searchsorted(self.pairs_view, np.arange(n_shards + 1) * self.shard_rows)
+        # (view shard k, first pair, end pair) of each shard holding pairs of this split
         self.shards = [(k, bounds[k], bounds[k + 1]) for k in range(n_shards) if bounds[k + 1] > bounds[k]]
 
     def __len__(self) -> int:
         return len(self.pairs_view)
 
-    def _shard_samples(self, k: int, lo: int, hi: int) -> Iterator[dict]:
+    def shard_samples(self, k: int, lo: int, hi: int) -> Iterator[dict]:
+        """The samples of this split's (problem, view) pairs ``[lo, hi)``, in pair order (sorted by view), from
+        one read of view shard ``k`` (whole) and one of the block of problems they belong to. The pairs must
+        lie in that shard: an entry ``(k, lo, hi)`` of :attr:`shards`, or a sub-range of one."""
         r = self.ds.root
         v0, v1 = k * self.shard_rows, min((k + 1) * self.shard_rows, self.ds.n_views)
         depth = r["views/depth"][v0:v1]
@@ -76,7 +80,7 @@ class ShardLoader:
         order = self.rng.permutation(len(self.shards)) if self.rng is not None else range(len(self.shards))
         buf: list[dict] = []
         for s in order:
-            for sample in self._shard_samples(*self.shards[s]):
+            for sample in self.shard_samples(*self.shards[s]):
                 if len(buf) < self.buffer:
                     buf.append(sample)
                     continue
