@@ -52,7 +52,8 @@ def extra_arrays(labels: list[str]) -> dict[str, Spec]:
 
 @dataclass(frozen=True)
 class ImportSummary:
-    """What an import wrote: counts, problems per label, flagged ends, views."""
+    """What an import wrote: counts, problems per label, flagged ends, views (and problems without one,
+    per label)."""
 
     out: str
     problems: int
@@ -64,6 +65,9 @@ class ImportSummary:
     goal_outside: int
     views: int
     no_view: int
+    no_view_per_label: dict[str, int]
+    no_line_of_sight: int  # of no_view: no view rendered shows the goal (the others: seen, not kept)
+    renders: int
     trajectory_source: str
     render_backend: str
 
@@ -73,8 +77,9 @@ class ImportSummary:
                 f"flagged (kept): start collides {self.start_collides}, goal collides {self.goal_collides} "
                 "(ground truth; the fixed base resting on a mount is not a collision); outside the joint "
                 f"limits by < {LIMIT_SLACK} rad: start {self.start_outside}, goal {self.goal_outside}",
-                f"views kept: {self.views} ({self.render_backend}); problems with no view showing the goal: "
-                f"{self.no_view}",
+                f"views kept: {self.views} of {self.renders} rendered ({self.render_backend}); problems with no "
+                f"view showing the goal: {self.no_view}" + (f" ({self.no_line_of_sight} seen by no view rendered; "
+                + ", ".join(f"{k} {v}" for k, v in self.no_view_per_label.items() if v) + ")" if self.no_view else ""),
                 f"problems/trajectory: {self.trajectory_source}"]
 
 
@@ -182,22 +187,27 @@ def seed_trajectories(data: ImportedSet, robot=None) -> tuple[np.ndarray, np.nda
 
 def render_views(data: ImportedSet, rc: RenderConfig, seed: int, progress=None) -> dict[str, np.ndarray]:
     """Each scene's kept views (as our render stage keeps them) and per problem the views showing its goal:
-    ``views/*`` arrays and ``problems/views (P, rc.max_views)`` (store indices, -1 padded).
-    ``progress(done, total)`` is told after each scene."""
+    ``views/*`` arrays and ``problems/views (P, rc.max_views)`` (store indices, -1 padded), besides
+    ``unseen (P,)`` (no view rendered shows the goal), ``renders`` (views rendered) and ``backend``, which
+    are not store arrays. ``progress(done, total)`` is told after each scene."""
     from render.scene_views import render_scene, view_renderer
 
     scene_of = np.array([p.scene for p in data.problems])
     goals = np.stack([p.goal_pose[:3] for p in data.problems]).reshape(-1, 3)
     views_of = np.full((len(scene_of), rc.max_views), -1, np.int32)
+    unseen = np.zeros(len(scene_of), bool)
+    renders = 0
     view_scene, depth, Ks, Ts = [], [], [], []
     used = np.unique(scene_of)
     for done, s in enumerate(used, 1):
         mine = np.flatnonzero(scene_of == s)
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_RENDER_KEY, int(s))))
-        kept, local = render_scene(data.scenes[s], goals[mine], rng, resolution=rc.resolution,
-                                   max_views=rc.max_views, tol=rc.tol)
-        views_of[mine] = np.where(local >= 0, local + len(view_scene), -1)
-        for v in kept:
+        sv = render_scene(data.scenes[s], goals[mine], rng, resolution=rc.resolution, max_views=rc.max_views,
+                          tol=rc.tol)
+        views_of[mine] = np.where(sv.problem_views >= 0, sv.problem_views + len(view_scene), -1)
+        unseen[mine] = sv.unseen
+        renders += sv.renders
+        for v in sv.views:
             view_scene.append(int(s))
             depth.append(depth_to_mm(v.depth))
             Ks.append(v.K)
@@ -207,7 +217,8 @@ def render_views(data: ImportedSet, rc: RenderConfig, seed: int, progress=None) 
     n = rc.resolution
     return {"views/scene": np.array(view_scene, np.int32), "views/depth": np.array(depth, np.uint16).reshape(-1, n, n),
             "views/K": np.array(Ks, float).reshape(-1, 3, 3), "views/T_base_cam": np.array(Ts, float).reshape(-1, 4, 4),
-            "problems/views": views_of, "backend": view_renderer(rc.resolution).backend}
+            "problems/views": views_of, "unseen": unseen, "renders": renders,
+            "backend": view_renderer(rc.resolution).backend}
 
 
 # --------------------------------------------------------------------------------------- import
@@ -230,9 +241,11 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
     traj, dt = seed_trajectories(data)
     S, P = len(data.scenes), len(data.problems)
     views = render_views(data, render, seed, progress)
-    backend = str(views.pop("backend"))
+    backend, unseen, renders = str(views.pop("backend")), views.pop("unseen"), int(views.pop("renders"))
     names = list(dict.fromkeys(data.labels))
     per_label = dict(Counter(data.labels))
+    no_view = views["problems/views"].max(axis=1) < 0
+    no_view_per_label = {k: int(np.sum(no_view & (np.array(data.labels) == k))) for k in per_label}
     gmax = max(len(p.goal_ik) for p in data.problems)
     goal_ik = np.zeros((P, gmax, 7))
     for j, p in enumerate(data.problems):
@@ -241,7 +254,8 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
                             start_collides=int(collides[:, 0].sum()), goal_collides=int(collides[:, 1].sum()),
                             start_outside=int(outside[:, 0].sum()), goal_outside=int(outside[:, 1].sum()),
                             views=len(views["views/scene"]),
-                            no_view=int(np.sum(views["problems/views"].max(axis=1) < 0)),
+                            no_view=int(no_view.sum()), no_view_per_label=no_view_per_label,
+                            no_line_of_sight=int(unseen.sum()), renders=renders,
                             trajectory_source=source, render_backend=backend)
     cols = {f"scenes/{k}": v for k, v in scenes_to_columns(data.scenes).items()}
     cols["scenes/split"] = np.full(S, SPLITS.index(split), np.int8)
@@ -253,7 +267,7 @@ def import_set(fmt: str, path: str, out: str, solutions: str = "global_solutions
              "counts": {"scenes": S, "problems": P, "views": summary.views, "per_label": per_label,
                         "start_collides": summary.start_collides, "goal_collides": summary.goal_collides,
                         "start_outside_limits": summary.start_outside, "goal_outside_limits": summary.goal_outside,
-                        "no_view": summary.no_view},
+                        "no_view": summary.no_view, "no_view_per_label": no_view_per_label},
              "render_backend": backend,
              "normalization": normalization(traj if split == "train" else np.zeros((0, T_WAYPOINTS, 7))),
              "trajectory_source": source}

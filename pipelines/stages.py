@@ -213,8 +213,9 @@ def solve_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
 
 
 def render_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
-    """12 cameras per scene, keep up to ``max_views`` that show solved goals; per solved problem the
-    kept views (batch-local indices, -1 padded) that show its goal."""
+    """Per scene with solved problems the views :func:`render.scene_views.render_scene` keeps (up to
+    ``max_views`` covering the solved goals); per solved problem the kept views (batch-local indices, -1
+    padded) that show its goal."""
     from render.scene_views import render_scene, view_renderer
 
     sb, pb, vb = load(cfg, "scenes", b), load(cfg, "problems", b), load(cfg, "solve", b)
@@ -227,10 +228,10 @@ def render_stage(cfg: RunConfig, b: int) -> dict[str, np.ndarray]:
         mine = np.flatnonzero(solved_scene == i)
         if len(mine) == 0:  # nothing solved here: no problem needs a view of this scene
             continue
-        kept, local = render_scene(scene, goals[mine], stage_rng(cfg, "render", i), resolution=rc.resolution,
-                                   max_views=rc.max_views, tol=rc.tol)
-        views_of[mine] = np.where(local >= 0, local + len(view_scene), -1)
-        for v in kept:
+        sv = render_scene(scene, goals[mine], stage_rng(cfg, "render", i), resolution=rc.resolution,
+                          max_views=rc.max_views, tol=rc.tol)
+        views_of[mine] = np.where(sv.problem_views >= 0, sv.problem_views + len(view_scene), -1)
+        for v in sv.views:
             view_scene.append(i)
             depth.append(depth_to_mm(v.depth))
             Ks.append(v.K)

@@ -10,6 +10,10 @@ shells, and unobserved space counts as free (as nvblox does). Measured at 1.5 cm
 families: within 4 mm (median) of the exact distance in observed free space, a few mm conservative
 on slanted surfaces (the voxel staircase sticks out), and blind, of course, to what no view saw.
 
+The ESDF is the optimizer's smooth cost; validity near contact is decided against the views' samples
+themselves, each with the patch of surface its pixel's error bound gives (``surface``,
+:mod:`render.surface_bound`): the zero level of the grid is only good to about half a voxel.
+
 Lookup is trilinear between voxel centres, with its analytic gradient. Outside the grid it adds the
 distance to the grid's edge: continuous there, and since the grid covers every observed point plus
 ``margin``, such points are at least ``margin`` from any surface anyway.
@@ -17,15 +21,17 @@ distance to the grid's edge: continuous there, and since the grid covers every o
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
+from datagen.world.observed import ObservedSurface
 from datagen.world.sdf import check_points
 from datagen.world.types import View
-from render.cameras import backproject
+from render.surface_bound import sample_patches
 
 VOXEL = 0.015  # m
 # Where planning happens: the box around the Panda's reach (≤ 1.15 m from its shoulder at z = 0.333,
@@ -41,11 +47,13 @@ class ESDF:
 
     ``origin (3,)`` is the grid's lower corner. An empty grid (no surface observed) reads ``inf``
     everywhere with zero gradient, as :func:`datagen.world.sdf.primitive_sdf` does for an empty scene.
+    ``surface``: the samples with their error balls when the ESDF was made from views.
     """
 
     origin: np.ndarray
     voxel: float
     grid: np.ndarray
+    surface: ObservedSurface | None = None
 
     @staticmethod
     def from_views(views: Sequence[View], voxel: float = VOXEL, workspace=WORKSPACE,
@@ -56,8 +64,12 @@ class ESDF:
         for i, v in enumerate(views):
             if np.ndim(v.depth) != 2 or not np.all(np.isfinite(v.depth)):
                 raise ValueError(f"view {i}: expected a finite depth image (H, W), got shape {np.shape(v.depth)}")
-        points = np.concatenate([backproject(np.asarray(v.depth), v.K, v.T_base_cam) for v in views])
-        return ESDF.from_points(points, voxel, workspace, margin)
+        points, *patch = (np.concatenate(a) for a in
+                          zip(*(sample_patches(v.depth, v.K, v.T_base_cam) for v in views)))
+        inside = np.all((points >= workspace[0]) & (points <= workspace[1]), axis=1)
+        esdf = ESDF.from_points(points[inside], voxel, workspace, margin)
+        surface = ObservedSurface.of(points[inside], *(a[inside] for a in patch))
+        return dataclasses.replace(esdf, surface=surface)
 
     @staticmethod
     def from_points(points: np.ndarray, voxel: float = VOXEL, workspace=WORKSPACE,

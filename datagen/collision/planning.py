@@ -17,9 +17,10 @@ through a thin obstacle between two waypoints unnoticed as easily).
 The spheres cover the links, so they never call a colliding configuration free, but they bulge
 1–2.5 cm out of them. Validity (``config_free`` / ``config_valid`` / ``path_valid``) therefore has two
 tiers: what the spheres call clear is clear; what they flag is decided by the links' convex hulls
-against the exact primitives of a Scene (:class:`~datagen.collision.hullcheck.HullChecker`), or by points on
-those hulls against any other world's SDF (:class:`~datagen.collision.hullcheck.SurfaceChecker`). The cost
-stays on the spheres.
+against the exact primitives of a Scene (:class:`~datagen.collision.hullcheck.HullChecker`), against the
+error balls of the samples a depth view took (:class:`~datagen.collision.observed.ObservedChecker`), or by
+points on those hulls against any other world's SDF (:class:`~datagen.collision.hullcheck.SurfaceChecker`).
+The cost stays on the spheres.
 """
 
 from __future__ import annotations
@@ -30,8 +31,10 @@ import numba
 import numpy as np
 
 from datagen.collision.hullcheck import REACH, TOLERANCE, HullChecker, SurfaceChecker
+from datagen.collision.observed import ObservedChecker
 from datagen.robot.model import Robot, check_q, default_robot
 from datagen.robot.spheres import SphereModel, load_spheres
+from datagen.world.observed import ObservedSurface
 from datagen.world.scene import Scene
 from datagen.world.sdf import Primitives, WorldSDF, check_points, primitive_point_sdf
 
@@ -179,13 +182,18 @@ class PlanningChecker:
         return False
 
     @functools.cached_property
-    def precise(self) -> HullChecker | SurfaceChecker | None:
-        """The precise tier, built on first use: link hulls against the primitives of a Scene, hull surface
-        points against any other world's SDF; None when turned off."""
+    def precise(self) -> HullChecker | ObservedChecker | SurfaceChecker | None:
+        """The precise tier, built on first use: link hulls against the primitives of a Scene, or against
+        the error balls of an observed surface (an ESDF made from views), hull surface points against any
+        other world's SDF; None when turned off."""
         if not self._has_precise:
             return None
-        tier = HullChecker if self.primitives is not None else SurfaceChecker
-        return tier(self.world, self.robot)
+        if self.primitives is not None:
+            return HullChecker(self.world, self.robot)
+        surface = getattr(self.world, "surface", None)
+        if isinstance(surface, ObservedSurface):
+            return ObservedChecker(surface, self.robot)
+        return SurfaceChecker(self.world, self.robot)
 
     @functools.cached_property
     def _lever(self) -> np.ndarray:

@@ -23,32 +23,37 @@ def columns() -> list[str]:
     cols = ["scenes"]
     for name in ("cuboids", "cylinders", "targets"):
         cols += [f"{name}_min", f"{name}_mean", f"{name}_max"]
-    cols += [f"extent_{a}_mean" for a in "xyz"] + ["problems"] + [f"origin_{o}" for o in ORIGINS]
+    cols += [f"extent_{a}_mean" for a in "xyz"] + ["problems", "problems_no_view"] + [f"origin_{o}" for o in ORIGINS]
     return cols + [f"drop_{r}" for r in DROP_REASONS]
 
 
 def summarize(scenes: Mapping[int, Scene] | Sequence[Scene], problems: Sequence[Problem] = (),
               drops: Mapping[int, Mapping[str, int]] | None = None, *, drop_totals: Mapping[str, int] | None = None,
-              has_targets: bool = True) -> dict[str, dict[str, float | None]]:
+              has_targets: bool = True, no_view: Sequence[bool] | None = None) -> dict[str, dict[str, float | None]]:
     """Per-family table of obstacle counts, extents, problems by origin and drops by reason.
 
     ``scenes`` by scene index (a sequence is indexed from 0); ``problems`` refer to them through
     ``Problem.scene``; ``drops`` maps a scene index to its ``make_problems`` drop counts. Where only
     totals are known (a dataset store's ``counts.dropped``), ``drop_totals`` (reason -> count) fills
     the ``all`` row and the families' drop cells are None; ``has_targets=False`` (scenes read back
-    from a store) makes the target cells None. Extents are the mean size [m] of the scenes'
+    from a store) makes the target cells None. ``no_view`` (one bool per problem: no kept view shows
+    its goal, as a store's ``problems/views`` says) fills ``problems_no_view``; None where views are not
+    known (a work folder's problems, most not rendered). Extents are the mean size [m] of the scenes'
     axis-aligned bounds.
     """
+    if no_view is not None and len(no_view) != len(problems):
+        raise ValueError(f"no_view has {len(no_view)} entries for {len(problems)} problems")
     scenes = dict(enumerate(scenes)) if not isinstance(scenes, Mapping) else dict(scenes)
     kinds = sorted({s.kind for s in scenes.values()})
     groups = {k: [i for i, s in scenes.items() if s.kind == k] for k in kinds}
     groups["all"] = list(scenes)
-    by_scene = Counter()
+    by_scene, blind = Counter(), Counter()
     origin_of = {}
-    for p in problems:
+    for j, p in enumerate(problems):
         if p.scene not in scenes:
             raise ValueError(f"problem refers to scene {p.scene}, which is not among the {len(scenes)} scenes given")
         by_scene[p.scene] += 1
+        blind[p.scene] += bool(no_view is not None and no_view[j])
         origin_of.setdefault(p.scene, Counter())[p.origin] += 1
     drops = drops or {}
     table = {}
@@ -65,6 +70,7 @@ def summarize(scenes: Mapping[int, Scene] | Sequence[Scene], problems: Sequence[
         for a, axis in zip(range(3), "xyz"):
             row[f"extent_{axis}_mean"] = float(sizes[:, a].mean()) if len(sizes) else 0.0
         row["problems"] = sum(by_scene[i] for i in idx)
+        row["problems_no_view"] = None if no_view is None else sum(blind[i] for i in idx)
         for o in ORIGINS:
             row[f"origin_{o}"] = sum(origin_of.get(i, Counter())[o] for i in idx)
         for r in DROP_REASONS:

@@ -6,8 +6,9 @@ import typer
 
 
 def dataset_info(ds) -> dict:
-    """Counts per family and split, graph-planner share, bytes per problem, unsolved and dropped problems
-    by reason, what it cost to make (pure over the store)."""
+    """Counts per family and split, graph-planner share, problems without a view (per family, and per
+    label in an imported store), bytes per problem, unsolved and dropped problems by reason, what it cost
+    to make (pure over the store)."""
     import numpy as np
 
     from datagen.store.dataset import SCENE_KINDS, store_bytes
@@ -17,6 +18,13 @@ def dataset_info(ds) -> dict:
     pk = cols["kind"][ds.problem_scene]
     ps = cols["split"][ds.problem_scene]
     graph = ds["problems/graph_planner"][...]
+    no_view = ds.problem_views.max(axis=1) < 0
+    if "problems/label" in ds.root:  # an imported store: its own set names
+        label = ds.root["problems/label"]
+        codes, names = label[...], list(label.attrs["labels"])
+        per_label = {name: int(np.sum(no_view & (codes == c))) for c, name in enumerate(names)}
+    else:
+        per_label = None
     size = store_bytes(ds.path)
     table = {kind: {split: int(np.sum((pk == k) & (ps == s))) for s, split in enumerate(SPLITS)}
              for k, kind in enumerate(SCENE_KINDS)}
@@ -25,7 +33,10 @@ def dataset_info(ds) -> dict:
     return {"scenes": ds.n_scenes, "problems": ds.n_problems, "views": ds.n_views,
             "problems_per_kind_split": table, "scenes_per_kind_split": scenes,
             "graph_planner_share": float(graph.mean()) if len(graph) else 0.0,
-            "problems_without_view": int(np.sum(ds.problem_views.max(axis=1) < 0)),
+            "problems_without_view": int(no_view.sum()),
+            "problems_without_view_per_kind": {kind: int(np.sum(no_view & (pk == k))) for k, kind in
+                                               enumerate(SCENE_KINDS) if np.any(pk == k)},
+            "problems_without_view_per_label": per_label,
             "bytes": size, "bytes_per_problem": size / max(ds.n_problems, 1),
             "unsolved": ds.attrs.get("counts", {}).get("unsolved", {}),
             "dropped": ds.attrs.get("counts", {}).get("dropped", {}),
@@ -78,7 +89,11 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"{kind:<16}" + "".join(f"{row[s]:>7} ({d['scenes_per_kind_split'][kind][s]:>2})"
                                               for s in SPLITS))
         typer.echo(f"graph-planner labels: {100 * d['graph_planner_share']:.1f} %; "
-                   f"problems without a view: {d['problems_without_view']}")
+                   f"problems without a view: {d['problems_without_view']} ("
+                   + ", ".join(f"{k} {n}" for k, n in d["problems_without_view_per_kind"].items()) + ")")
+        if d["problems_without_view_per_label"] is not None:
+            typer.echo("without a view per label: " + ", ".join(
+                f"{k} {n}" for k, n in d["problems_without_view_per_label"].items()))
         for what, key in (("unsolved (left out)", "unsolved"), ("dropped at sampling", "dropped")):
             typer.echo(f"{what}: " + (", ".join(f"{k} {v}" for k, v in d[key].items()) or "none"))
         typer.echo(cost_line(d["cost"]))

@@ -1,4 +1,5 @@
-"""``seeder-data stats``: per family, obstacle counts, extents, problems by origin, drop reasons."""
+"""``seeder-data stats``: per family, obstacle counts, extents, problems by origin and without a view, drop
+reasons."""
 
 from __future__ import annotations
 
@@ -41,7 +42,8 @@ def register(app: typer.Typer) -> None:
                 # a store keeps no target regions, and its drops as totals only (root attribute counts)
                 table = summarize([ds.scene(i) for i in range(ds.n_scenes)],
                                   [ds.problem(j) for j in range(ds.n_problems)],
-                                  drop_totals=counts.get("dropped", {}), has_targets=False)
+                                  drop_totals=counts.get("dropped", {}), has_targets=False,
+                                  no_view=ds.problem_views.max(axis=1) < 0)
                 unsolved = counts.get("unsolved", {})
         if as_json:
             typer.echo(json.dumps(table, indent=1))
@@ -55,3 +57,6 @@ def register(app: typer.Typer) -> None:
             typer.echo("n/a: not kept in a dataset store (drops as totals only; the work folder has them per "
                        "scene); unsolved (left out): " + (", ".join(f"{k} {v}" for k, v in unsolved.items())
                                                           or "none"))
+        else:
+            typer.echo("n/a: problems_no_view is counted in the dataset store (a work folder's problems are "
+                       "not all solved and rendered)")

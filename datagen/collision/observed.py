@@ -1,0 +1,182 @@
+"""The precise tier in depth mode: the links' convex hulls against the patches of an observed surface
+(:class:`~datagen.world.observed.ObservedSurface`), so what it calls free is free for every surface
+point the views saw, however the reconstruction between the samples looks.
+
+A patch ``D`` (sample ``p``, support ``h`` about it) is clear of a link by at least
+``max_f (n_f · p − b_f − h(−n_f))``: each face plane of the link's convex hull bounds the hull, and the
+patch lies that far beyond it; where that does not clear it, the gap between the two along the patch's
+own normal may (separating axes: any axis's gap is a lower bound of the distance). The bound is exact
+where a face of either is nearest and smaller near the hull's edges and corners (conservative).
+The robot's spheres cover its links, so a patch whose bounding ball (radius ``ε``) is farther than
+``r + ε + d`` from every sphere of a link is more than ``d`` from it: the spheres are the broad phase,
+on a grid of the samples. Self pairs are the mesh tier's (link hulls in pybullet, an empty scene).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numba
+import numpy as np
+
+from datagen.collision.hullcheck import MARGIN, REACH, HullChecker
+from datagen.robot.model import Robot, check_q, default_robot
+from datagen.robot.spheres import load_spheres
+from datagen.world.observed import ObservedSurface
+from datagen.world.scene import Scene
+
+
+class ObservedChecker:
+    """``config_free(q (N, 7)) -> (N,)`` bool and ``distances(q) -> (world (N,), self (N,))`` [m]: the
+    world distance is a lower bound of the links' distance to the seen surface (see the module doc)."""
+
+    robot: Robot
+    name = "link hulls against the observed surface"
+
+    def __init__(self, surface: ObservedSurface, robot: Robot | None = None, margin: float = MARGIN):
+        if not isinstance(surface, ObservedSurface):
+            raise TypeError(f"expected a datagen.world.observed.ObservedSurface, got {type(surface).__name__}")
+        self.surface, self.robot = surface, robot or default_robot()
+        self.margin = float(margin)
+        self._self = HullChecker(Scene.from_primitives("empty"), self.robot, margin)
+        spheres = load_spheres(self.robot)
+        moving = self.robot.moved_by[spheres.link].any(axis=1)  # the base rests on its mount
+        self._spheres = (spheres.link[moving], spheres.center[moving], spheres.radius[moving])
+        self._hull = hull_geometry(self.robot)
+        start = self._hull[0]
+        if np.any(start[self._spheres[0] + 1] == start[self._spheres[0]]):
+            raise ValueError("sphere model: a moving sphere sits on a link without a collision mesh")
+
+    def _world(self, q: np.ndarray, limit: float) -> np.ndarray:
+        s = self.surface
+        out = np.empty(len(q))
+        if len(q):
+            _observed_distance(np.ascontiguousarray(self.robot.fk(q)), *self._spheres, *self._hull, s.points,
+                               s.corners, s.normal, s.across, s.ball, s.radius, s.origin, s.cell, s.dims,
+                               s.start, s.max_radius, float(limit), out)
+        return out
+
+    def distances(self, q: np.ndarray, limit: float = REACH) -> tuple[np.ndarray, np.ndarray]:
+        """Smallest distance [m] to the seen surface (a lower bound, see the class) and of the self pairs,
+        each capped at ``limit``: ``q (N, 7)`` -> ``(N,)``, ``(N,)``."""
+        q = check_q(q, batch=True)
+        return self._world(q, float(limit)), self._self.distances(q, limit)[1]
+
+    def config_free(self, q: np.ndarray, margin: float | None = None) -> np.ndarray:
+        """``q (N, 7)`` -> ``(N,)`` bool: every link farther than ``margin`` [m] (default ``self.margin``)
+        from every patch of the surface, and the self pairs apart (joint limits not checked)."""
+        q = check_q(q, batch=True)
+        margin = self.margin if margin is None else float(margin)
+        ok = self._world(q, margin + 1e-4) > margin
+        ok[ok] = self._self.config_free(q[ok], margin)
+        return ok
+
+
+@functools.lru_cache(maxsize=4)
+def hull_geometry(robot: Robot) -> tuple[np.ndarray, ...]:
+    """The convex hull of every collision link, link frame: ``plane_start (F + 1,)`` (frame f's face planes
+    are rows ``plane_start[f]:plane_start[f + 1]``; frames without a mesh have none), outward unit normals
+    ``normal (P, 3)`` and offsets ``offset (P,)`` [m], so ``normal · x − offset`` is the signed distance of
+    ``x`` to a face's plane (coplanar faces merged); ``vertex_start (F + 1,)`` and ``vertices (V, 3)`` [m]."""
+    links = {int(i) for i in robot.collision_links()}
+    planes, vertices = [], []
+    for f in range(len(robot.frames)):
+        if f not in links:
+            planes.append(np.zeros((0, 4)))
+            vertices.append(np.zeros((0, 3)))
+            continue
+        hull = robot.collision_meshes[f].convex_hull
+        n = np.asarray(hull.face_normals, float)
+        b = np.einsum("ij,ij->i", n, np.asarray(hull.vertices, float)[hull.faces[:, 0]])
+        planes.append(np.unique(np.round(np.column_stack([n, b]), 9), axis=0))
+        vertices.append(np.asarray(hull.vertices, float))
+    plane_start = np.concatenate([[0], np.cumsum([len(p) for p in planes])]).astype(np.int64)
+    vertex_start = np.concatenate([[0], np.cumsum([len(v) for v in vertices])]).astype(np.int64)
+    plane = np.concatenate(planes)
+    return (plane_start, np.ascontiguousarray(plane[:, :3]), np.ascontiguousarray(plane[:, 3]), vertex_start,
+            np.ascontiguousarray(np.concatenate(vertices)))
+
+
+@numba.njit(cache=True)
+def _observed_distance(T, sphere_link, sphere_center, sphere_radius, plane_start, normal, offset, vertex_start,
+                       vertices, points, corners, patch_normal, across, ball, radius, origin, cell, dims, start,
+                       max_radius, limit, out):
+    """Fill ``out (N,)``: per configuration (link frames ``T (N, F, 4, 4)``), the smallest separation of a
+    link's hull from a patch in reach of the link's spheres, capped at ``limit``: the largest gap along the
+    hull's face normals, ``max_f (n_f · p − b_f − h(−n_f))`` with ``h`` the patch's support about its sample
+    (corners, thickness along its normal, ball), and, where that is not enough, along the patch's normal."""
+    nc = corners.shape[1]
+    local = np.empty((nc + 1, 3))
+    for n in range(T.shape[0]):
+        best = limit
+        for m in range(sphere_link.shape[0]):
+            f = sphere_link[m]
+            R = np.ascontiguousarray(T[n, f, :3, :3])
+            t = T[n, f, :3, 3]
+            c = R @ sphere_center[m] + t
+            reach = sphere_radius[m] + max_radius + best
+            lo = np.empty(3, np.int64)
+            hi = np.empty(3, np.int64)
+            empty = False
+            for a in range(3):
+                lo[a] = max(int(np.floor((c[a] - reach - origin[a]) / cell)), 0)
+                hi[a] = min(int(np.floor((c[a] + reach - origin[a]) / cell)), dims[a] - 1)
+                empty = empty or lo[a] > hi[a]
+            if empty:
+                continue
+            for i in range(lo[0], hi[0] + 1):
+                for j in range(lo[1], hi[1] + 1):
+                    for k in range(lo[2], hi[2] + 1):
+                        key = (i * dims[1] + j) * dims[2] + k
+                        for s in range(start[key], start[key + 1]):
+                            dx = points[s, 0] - c[0]
+                            dy = points[s, 1] - c[1]
+                            dz = points[s, 2] - c[2]
+                            near = sphere_radius[m] + radius[s] + best
+                            if dx * dx + dy * dy + dz * dz >= near * near:
+                                continue
+                            # the sample and its normal in the link frame: R^T (p - t), R^T n
+                            px, py, pz = points[s, 0] - t[0], points[s, 1] - t[1], points[s, 2] - t[2]
+                            lx = R[0, 0] * px + R[1, 0] * py + R[2, 0] * pz
+                            ly = R[0, 1] * px + R[1, 1] * py + R[2, 1] * pz
+                            lz = R[0, 2] * px + R[1, 2] * py + R[2, 2] * pz
+                            for a in range(nc + 1):  # the patch's normal and corners in the link frame: R^T x
+                                g = patch_normal[s] if a == 0 else corners[s, a - 1]
+                                for b in range(3):
+                                    local[a, b] = R[0, b] * g[0] + R[1, b] * g[1] + R[2, b] * g[2]
+                            h = -np.inf
+                            for e in range(plane_start[f], plane_start[f + 1]):
+                                ex, ey, ez = normal[e, 0], normal[e, 1], normal[e, 2]
+                                low = 0.0  # the patch's lowest corner along the plane's normal
+                                for a in range(1, nc + 1):
+                                    low = min(low, ex * local[a, 0] + ey * local[a, 1] + ez * local[a, 2])
+                                thick = abs(ex * local[0, 0] + ey * local[0, 1] + ez * local[0, 2])
+                                v = ex * lx + ey * ly + ez * lz - offset[e] + low - across[s] * thick - ball[s]
+                                if v > h:
+                                    h = v
+                                    if h >= best:  # the max only grows: this patch cannot lower best
+                                        break
+                            if h < best and (local[0, 0] != 0.0 or local[0, 1] != 0.0 or local[0, 2] != 0.0):
+                                h = max(h, _normal_gap(local, lx, ly, lz, across[s], ball[s], vertices,
+                                                       vertex_start[f], vertex_start[f + 1]))
+                            if h < best:
+                                best = h
+        out[n] = best
+
+
+@numba.njit(cache=True)
+def _normal_gap(local, lx, ly, lz, across, ball, vertices, v0, v1):
+    """The gap between a patch (sample ``(lx, ly, lz)``, normal ``local[0]`` and corners ``local[1:]``, link
+    frame) and the hull ``vertices[v0:v1]`` along the patch's normal (negative: they overlap there)."""
+    gx, gy, gz = local[0, 0], local[0, 1], local[0, 2]
+    mid = gx * lx + gy * ly + gz * lz
+    lo, hi = 0.0, 0.0
+    for a in range(1, local.shape[0]):
+        c = gx * local[a, 0] + gy * local[a, 1] + gz * local[a, 2]
+        lo, hi = min(lo, c), max(hi, c)
+    lo, hi = mid + lo - across - ball, mid + hi + across + ball
+    vlo, vhi = np.inf, -np.inf
+    for k in range(v0, v1):
+        c = gx * vertices[k, 0] + gy * vertices[k, 1] + gz * vertices[k, 2]
+        vlo, vhi = min(vlo, c), max(vhi, c)
+    return max(lo - vhi, vlo - hi)
