@@ -35,8 +35,9 @@ from render.surface_bound import sample_patches
 
 VOXEL = 0.015  # m
 # Where planning happens: the box around the Panda's reach (≤ 1.15 m from its shoulder at z = 0.333,
-# fingertips included); surfaces beyond it cannot touch the robot and would only grow the grid.
-WORKSPACE = (np.array([-1.15, -1.15, -0.3]), np.array([1.15, 1.15, 1.5]))
+# fingertips included, so down to z = -0.82: MotionBenchMaker's table_under_pick reaches below the base);
+# surfaces beyond it cannot touch the robot and would only grow the grid.
+WORKSPACE = (np.array([-1.15, -1.15, -0.82]), np.array([1.15, 1.15, 1.5]))
 MAX_VOXELS = 40_000_000  # ~1 GB of working arrays
 MARGIN = 0.1  # m of free space kept around the observed points (larger than any activation distance)
 

@@ -12,8 +12,10 @@ in every direction by :func:`depth_error`: the depth buffer's step and the milli
 
 Neighbours count as the same surface when they are closer than ``JUMP`` times the spacing a
 fronto-parallel surface would have: a surface seen at more than ~80° from its normal reads as a depth
-discontinuity. A corner with no such neighbour on its diagonal (a sample alone on that line) falls back to
-a ball of half the largest spacing still counted as one surface, about the sample. At an edge (a line
+discontinuity. A corner with no such neighbour on its diagonal goes where its ray meets the sample's
+tangent plane; where there is none (no normal, or a grazing ray) it goes on its ray at the sample's depth,
+and the patch is a sliver of the pixel's cone reaching half the largest spacing still counted as one
+surface in front of the sample and behind it. At an edge (a line
 with a neighbour missing) the surface may turn away within the pixel, as a cylinder does at its
 silhouette: the patch also reaches that far behind the sample along its ray.
 
@@ -37,21 +39,22 @@ BUFFER_BITS = 16
 
 def sample_patches(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray) -> tuple[np.ndarray, ...]:
     """The sample of every pixel of ``depth (H, W)`` [m] with a return, in the order of
-    :func:`render.cameras.backproject`, with its patch, base frame: ``points (M, 3)`` [m], ``corners (M, 5, 3)``
-    [m] the quadrilateral's corners less the sample, then the reach behind an edge sample (else zero), unit ``normal (M, 3)`` (zero where none could be
-    estimated), ``across (M,)`` [m] the thickness along it, ``ball (M,)`` [m] the thickness in every
-    direction."""
+    :func:`render.cameras.backproject`, with its patch, base frame: ``points (M, 3)`` [m]; ``corners (M, 5, 3)``
+    [m] the quadrilateral's corners less the sample, then the reach behind an edge sample and in front of
+    a sliver (else zero); unit
+    ``normal (M, 3)`` (zero where none could be estimated); ``across (M,)`` [m] the thickness along it;
+    ``ball (M,)`` [m] the thickness in every direction."""
     depth = np.ascontiguousarray(depth, np.float64)
     if depth.ndim != 2:
         raise ValueError(f"expected a depth image (H, W), got shape {depth.shape}")
     v, u = np.nonzero(depth > 0)
-    out = np.empty((len(v), 24))
+    out = np.empty((len(v), 27))
     _patches(depth, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), v, u, JUMP, out)
     R, t = T_base_cam[:3, :3], T_base_cam[:3, 3]
-    corners = out[:, 6:21].reshape(-1, 5, 3) @ R.T
+    corners = out[:, 6:24].reshape(-1, 6, 3) @ R.T
     # an extrapolated corner doubles the depth error it inherits (1.5 / z - 0.5 / z')
-    ball = out[:, 22] + depth_error(depth[v, u]) * (1.0 + out[:, 23])
-    return out[:, :3] @ R.T + t, corners, out[:, 3:6] @ R.T, out[:, 21], ball
+    ball = out[:, 25] + depth_error(depth[v, u]) * (1.0 + out[:, 26])
+    return out[:, :3] @ R.T + t, corners, out[:, 3:6] @ R.T, out[:, 24], ball
 
 
 def depth_error(z: np.ndarray) -> np.ndarray:
@@ -67,9 +70,9 @@ def depth_error(z: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def _patches(depth, fx, fy, cx, cy, rows, cols, jump, out):
-    """Fill ``out (M, 24)`` for the pixels ``(rows, cols)``, camera frame: sample (3), unit normal (3), the
-    four corners less the sample and the reach behind an edge (15), thickness along the normal, ball radius
-    before the depth error, 1 where a corner was extrapolated (else 0)."""
+    """Fill ``out (M, 27)`` for the pixels ``(rows, cols)``, camera frame: sample (3), unit normal (3), the
+    four corners less the sample, the reach behind an edge and in front of a sliver (18), thickness along
+    the normal, ball radius before the depth error, 1 where a corner was extrapolated (else 0)."""
     H, W = depth.shape
     # the 8 neighbours as pairs of opposites: - | and the diagonals; the diagonals are the corners' lines
     dvs = np.array([0, 0, 1, -1, 1, -1, 1, -1])
@@ -116,27 +119,41 @@ def _patches(depth, fx, fy, cx, cy, rows, cols, jump, out):
             edge = edge or not (ok[k] and ok[k + 1])
         # an edge sample's surface may turn away from the camera within its pixel, as steeply as a surface
         # still counted as one: its patch reaches that far behind it along the ray
-        scale = reach / np.sqrt(px * px + py * py + pz * pz) if edge else 0.0
+        ray = reach / np.sqrt(px * px + py * py + pz * pz)
+        scale = ray if edge else 0.0
         out[m, 18], out[m, 19], out[m, 20] = px * scale, py * scale, pz * scale
+        sliver = False
         for c in range(4):  # corners (u ± ½, v ± ½) on the diagonals: neighbours 4..7
             k = 4 + c
             opposite = k + 1 if k % 2 == 0 else k - 1
+            cu, cv = u + 0.5 * dus[k], v + 0.5 * dvs[k]
             inv = -1.0
             if ok[k]:
                 inv = 0.5 * (1.0 / z + 1.0 / nb[k, 2])
             elif ok[opposite]:
                 inv = 1.5 / z - 0.5 / nb[opposite, 2]
                 extrapolated = 1.0
-            cu, cv = u + 0.5 * dus[k], v + 0.5 * dvs[k]
+            elif size > 1e-12:  # no neighbour on this diagonal: the corner ray meets the tangent plane
+                rx, ry = (cu - cx) / fx, (cv - cy) / fy
+                along_ray = (rx * nx + ry * ny + nz) / np.sqrt(rx * rx + ry * ry + 1.0)
+                if abs(along_ray) > 1.0 / jump:  # not grazing
+                    inv = (rx * nx + ry * ny + nz) / (px * nx + py * ny + pz * nz)
+                    extrapolated = 1.0
             zc = 1.0 / inv if inv > 0 else 0.0
             ox, oy, oz = (cu - cx) * zc / fx - px, (cv - cy) * zc / fy - py, zc - pz
             if inv <= 0 or ox * ox + oy * oy + oz * oz > reach * reach:
-                ox, oy, oz = 0.0, 0.0, 0.0  # no plane to put this corner on: a ball about the sample
-                ball = reach
+                # no plane to put this corner on: the corner ray at the sample's depth, and the patch is a
+                # sliver of the pixel's cone that far in front of the sample and behind it
+                ox, oy, oz = (cu - cx) * z / fx - px, (cv - cy) * z / fy - py, 0.0
+                sliver = True
             out[m, 6 + 3 * c], out[m, 7 + 3 * c], out[m, 8 + 3 * c] = ox, oy, oz
+        scale = -ray if sliver else 0.0
+        out[m, 21], out[m, 22], out[m, 23] = px * scale, py * scale, pz * scale
+        if sliver:
+            out[m, 18], out[m, 19], out[m, 20] = px * ray, py * ray, pz * ray
         out[m, 0], out[m, 1], out[m, 2] = px, py, pz
         out[m, 3], out[m, 4], out[m, 5] = nx, ny, nz
-        out[m, 21], out[m, 22], out[m, 23] = across, ball, extrapolated
+        out[m, 24], out[m, 25], out[m, 26] = across, ball, extrapolated
 
 
 @njit(cache=True)

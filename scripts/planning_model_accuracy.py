@@ -8,7 +8,9 @@ self-collision. Truth is the ground-truth checker (FCL, link hulls against the e
 Each model is the planning checker's ``config_free``: the spheres alone, and the two tiers.
 
 With ``--observation depth`` the planning checker sees what a depth-mode planner sees: the ESDF and the
-error discs of the problem's view(s), chosen as ``seeder-bench run --views K`` chooses them. A miss is
+error patches of the problem's view(s), chosen as ``seeder-bench run --views K`` chooses them; beside it,
+the same views' ESDF alone (its spheres, then points on the link hulls against it: the depth tier
+before the patches). A miss is
 then *seen* when FCL's contact points lie on a surface one of those views saw (the observed depth at a
 contact's pixel within ``SEEN_TOL`` of the contact's own), else *unseen*: nothing the camera saw.
 
@@ -33,12 +35,16 @@ from datagen.planning.expert import densify
 from datagen.robot.model import default_robot
 from datagen.store.dataset import open_dataset
 from datagen.world.scene import Scene
+from render.cameras import backproject
 from render.esdf import ESDF
 
 JITTER = 0.08  # rad, per joint
 NEAR = 0.02  # m: "near contact"
 MISS = 1e-3  # m: a miss is a configuration penetrating at least this deep that the model calls free
 MODELS = {"spheres": False, "two-tier": True}
+# depth mode: the views' ESDF alone (spheres; spheres then hull points, the tier before the patches) and the
+# two tiers against the views' patches
+DEPTH_MODELS = ("ESDF spheres", "ESDF hull points", "patches")
 SEEN_TOL = 0.01  # m
 
 
@@ -86,8 +92,13 @@ def tally(rows: list, store: str, name: str, world, q: np.ndarray, d: np.ndarray
     within = default_robot().limits.within(q)
     q, d = q[within], d[within]
     free, deep = d > 0, d <= -MISS
-    for model, precise in MODELS.items():
-        valid = PlanningChecker(world, precise=precise).config_free(q)
+    models = {m: PlanningChecker(world, precise=p) for m, p in MODELS.items()}
+    if views is not None:
+        voxels = ESDF.from_points(np.concatenate([backproject(v.depth, v.K, v.T_base_cam) for v in views]))
+        models = {"ESDF spheres": PlanningChecker(voxels, precise=False), "ESDF hull points": PlanningChecker(voxels),
+                  "patches": PlanningChecker(world)}
+    for model, checker in models.items():
+        valid = checker.config_free(q)
         row = {"store": store, "set": name, "model": model, "n": int(len(q)), "free": int(free.sum()),
                "false_positive": int((free & ~valid).sum()), "penetrating_1mm": int(deep.sum()),
                "missed": int((deep & valid).sum()), "missed_seen": 0}
@@ -143,12 +154,12 @@ def main() -> None:
         empty = Scene.from_primitives("empty")
         q = rng.uniform(robot.limits.lower, robot.limits.upper, (args.self_samples, 7))
         tally(rows, "(empty world)", "random, self-collision", empty, q, truth(GroundTruthChecker(empty), q))
-    print(f"{'store':40} {'set':24} {'model':9} {'n':>6} {'free':>6} {'false pos':>14} {'pen>=1mm':>8} "
+    print(f"{'store':40} {'set':24} {'model':16} {'n':>6} {'free':>6} {'false pos':>14} {'pen>=1mm':>8} "
           f"{'missed':>12} {'seen':>5}")
     for r in rows:
         fp = f"{r['false_positive']} ({100 * r['false_positive'] / max(r['free'], 1):.1f}%)"
         miss = f"{r['missed']} ({100 * r['missed'] / max(r['penetrating_1mm'], 1):.1f}%)"
-        print(f"{r['store'][-40:]:40} {r['set']:24} {r['model']:9} {r['n']:6d} {r['free']:6d} {fp:>14} "
+        print(f"{r['store'][-40:]:40} {r['set']:24} {r['model']:16} {r['n']:6d} {r['free']:6d} {fp:>14} "
               f"{r['penetrating_1mm']:8d} {miss:>12} {r['missed_seen'] if depth else '':>5}")
     if args.json:
         with open(args.json, "w") as fh:

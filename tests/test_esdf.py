@@ -153,9 +153,12 @@ def test_plugs_into_the_planning_checker(shelf_views):
     robot = default_robot()
     exact = PlanningChecker(SHELF, robot)
     observed = PlanningChecker(ESDF.from_views(shelf_views[::2], voxel=VOXEL), robot)
+    # the sphere distances of the ESDF itself (validity asks the views' patches: tests/test_observed.py)
+    points = np.concatenate([backproject(v.depth, v.K, v.T_base_cam) for v in shelf_views[::2]])
+    voxels = PlanningChecker(ESDF.from_points(points, voxel=VOXEL), robot)
     self_only = PlanningChecker(Scene.from_primitives("empty"), robot)
     q = np.random.default_rng(4).uniform(robot.limits.lower, robot.limits.upper, (6000, 7))
-    d_exact, d_obs = exact.config_distance(q), observed.config_distance(q)
+    d_exact, d_obs = exact.config_distance(q), voxels.config_distance(q)
     # Configurations whose clearance is set by the shelf (not self-collision), near it but not deep
     # inside it (observed solids are thin shells, so deeper penetration reads shallower).
     near = (d_exact < self_only.config_distance(q) - 1e-9) & (d_exact > -0.01) & (d_exact < 0.05)

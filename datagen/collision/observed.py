@@ -5,8 +5,10 @@ point the views saw, however the reconstruction between the samples looks.
 A patch ``D`` (sample ``p``, support ``h`` about it) is clear of a link by at least
 ``max_f (n_f · p − b_f − h(−n_f))``: each face plane of the link's convex hull bounds the hull, and the
 patch lies that far beyond it; where that does not clear it, the gap between the two along the patch's
-own normal may (separating axes: any axis's gap is a lower bound of the distance). The bound is exact
-where a face of either is nearest and smaller near the hull's edges and corners (conservative).
+own normal, or along the directions of Gilbert's minimum-norm iteration on the two (the core of GJK),
+may: any axis's gap bounds the distance from below, and the iteration's gaps converge on the distance.
+The bound is exact where a face of either is nearest and smaller near the hull's edges and corners
+(conservative).
 The robot's spheres cover its links, so a patch whose bounding ball (radius ``ε``) is farther than
 ``r + ε + d`` from every sphere of a link is more than ``d`` from it: the spheres are the broad phase,
 on a grid of the samples. Self pairs are the mesh tier's (link hulls in pybullet, an empty scene).
@@ -24,6 +26,8 @@ from datagen.robot.model import Robot, check_q, default_robot
 from datagen.robot.spheres import load_spheres
 from datagen.world.observed import ObservedSurface
 from datagen.world.scene import Scene
+
+GILBERT_STEPS = 32  # at most; it stops when its gap is within 1 µm of its point's norm
 
 
 class ObservedChecker:
@@ -99,8 +103,8 @@ def hull_geometry(robot: Robot) -> tuple[np.ndarray, ...]:
 
 @numba.njit(cache=True)
 def _observed_distance(T, sphere_link, sphere_center, sphere_radius, plane_start, normal, offset, vertex_start,
-                       vertices, points, corners, patch_normal, across, ball, radius, origin, cell, dims, start,
-                       max_radius, limit, out):
+                       vertices, points, corners, patch_normal, across, ball, radius, origin, cell, dims,
+                       start, max_radius, limit, out):
     """Fill ``out (N,)``: per configuration (link frames ``T (N, F, 4, 4)``), the smallest separation of a
     link's hull from a patch in reach of the link's spheres, capped at ``limit``: the largest gap along the
     hull's face normals, ``max_f (n_f · p − b_f − h(−n_f))`` with ``h`` the patch's support about its sample
@@ -156,27 +160,115 @@ def _observed_distance(T, sphere_link, sphere_center, sphere_radius, plane_start
                                     h = v
                                     if h >= best:  # the max only grows: this patch cannot lower best
                                         break
-                            if h < best and (local[0, 0] != 0.0 or local[0, 1] != 0.0 or local[0, 2] != 0.0):
-                                h = max(h, _normal_gap(local, lx, ly, lz, across[s], ball[s], vertices,
-                                                       vertex_start[f], vertex_start[f + 1]))
+                            if h < best:
+                                h = max(h, _more_axes(local, lx, ly, lz, across[s], ball[s], vertices,
+                                                      vertex_start[f], vertex_start[f + 1], best))
                             if h < best:
                                 best = h
         out[n] = best
 
 
 @numba.njit(cache=True)
-def _normal_gap(local, lx, ly, lz, across, ball, vertices, v0, v1):
-    """The gap between a patch (sample ``(lx, ly, lz)``, normal ``local[0]`` and corners ``local[1:]``, link
-    frame) and the hull ``vertices[v0:v1]`` along the patch's normal (negative: they overlap there)."""
-    gx, gy, gz = local[0, 0], local[0, 1], local[0, 2]
+def _axis_gap(gx, gy, gz, local, lx, ly, lz, across, ball, vertices, v0, v1):
+    """The gap along the unit axis ``(gx, gy, gz)`` between a patch (sample ``(lx, ly, lz)``, normal
+    ``local[0]`` and corners ``local[1:]``, link frame) and the hull ``vertices[v0:v1]`` (negative: they
+    overlap along it)."""
     mid = gx * lx + gy * ly + gz * lz
     lo, hi = 0.0, 0.0
     for a in range(1, local.shape[0]):
         c = gx * local[a, 0] + gy * local[a, 1] + gz * local[a, 2]
         lo, hi = min(lo, c), max(hi, c)
-    lo, hi = mid + lo - across - ball, mid + hi + across + ball
+    thick = across * abs(gx * local[0, 0] + gy * local[0, 1] + gz * local[0, 2]) + ball
+    lo, hi = mid + lo - thick, mid + hi + thick
     vlo, vhi = np.inf, -np.inf
     for k in range(v0, v1):
         c = gx * vertices[k, 0] + gy * vertices[k, 1] + gz * vertices[k, 2]
         vlo, vhi = min(vlo, c), max(vhi, c)
     return max(lo - vhi, vlo - hi)
+
+
+@numba.njit(cache=True)
+def _more_axes(local, lx, ly, lz, across, ball, vertices, v0, v1, best):
+    """The largest gap between a patch and a hull (as :func:`_axis_gap`) along the patch's normal and along
+    the directions of Gilbert's minimum-norm iteration on their Minkowski difference (the core of GJK:
+    each step's direction separates them by a lower bound of their distance, and the steps converge on
+    the distance itself); stops once a gap reaches ``best``."""
+    h = _axis_gap(local[0, 0], local[0, 1], local[0, 2], local, lx, ly, lz, across, ball, vertices, v0, v1)
+    if h >= best:
+        return h
+    # x: a point of hull - patch, the patch's points being the sample and the sample plus each corner
+    xx, xy, xz = vertices[v0, 0] - lx, vertices[v0, 1] - ly, vertices[v0, 2] - lz
+    for _ in range(GILBERT_STEPS):
+        size = np.sqrt(xx * xx + xy * xy + xz * xz)
+        if size < 1e-12:
+            return h  # the cores overlap
+        ux, uy, uz = xx / size, xy / size, xz / size
+        amin, ka = np.inf, v0
+        for k in range(v0, v1):
+            c = ux * vertices[k, 0] + uy * vertices[k, 1] + uz * vertices[k, 2]
+            if c < amin:
+                amin, ka = c, k
+        bmax, kb = 0.0, 0
+        for a in range(1, local.shape[0]):
+            c = ux * local[a, 0] + uy * local[a, 1] + uz * local[a, 2]
+            if c > bmax:
+                bmax, kb = c, a
+        core = amin - (ux * lx + uy * ly + uz * lz) - bmax
+        thick = across * abs(ux * local[0, 0] + uy * local[0, 1] + uz * local[0, 2]) + ball
+        h = max(h, core - thick)
+        if h >= best or size - core < 1e-6:
+            break
+        sx, sy, sz = vertices[ka, 0] - lx, vertices[ka, 1] - ly, vertices[ka, 2] - lz
+        if kb > 0:
+            sx, sy, sz = sx - local[kb, 0], sy - local[kb, 1], sz - local[kb, 2]
+        dx, dy, dz = sx - xx, sy - xy, sz - xz
+        dd = dx * dx + dy * dy + dz * dz
+        if dd < 1e-24:
+            break
+        step = min(1.0, max(0.0, -(xx * dx + xy * dy + xz * dz) / dd))
+        xx, xy, xz = xx + step * dx, xy + step * dy, xz + step * dz
+    return h
+
+
+def sphere_clearance(surface: ObservedSurface, centers: np.ndarray, radii: np.ndarray, cap: float,
+                     stop: float = -np.inf) -> np.ndarray:
+    """``(N,)`` [m]: per configuration, the smallest gap between spheres ``centers (N, M, 3)`` (radii
+    ``(M,)``) and the balls that hold the surface's patches, capped at ``cap``: where it is positive no
+    sphere touches a patch (the spheres' tier of a depth-mode planning checker). A configuration's scan
+    ends once its gap is below ``stop`` (the value returned is then only known to be below it)."""
+    out = np.empty(len(centers))
+    s = surface
+    _sphere_gap(np.ascontiguousarray(centers, np.float64), np.ascontiguousarray(radii, np.float64), s.points,
+                s.radius, s.origin, s.cell, s.dims, s.start, s.max_radius, float(cap), float(stop), out)
+    return out
+
+
+@numba.njit(cache=True)
+def _sphere_gap(centers, radii, points, radius, origin, cell, dims, start, max_radius, cap, stop, out):
+    for n in range(centers.shape[0]):
+        best = cap
+        for m in range(centers.shape[1]):
+            if best < stop:
+                break
+            c = centers[n, m]
+            reach = radii[m] + max_radius + best
+            lo = np.empty(3, np.int64)
+            hi = np.empty(3, np.int64)
+            empty = False
+            for a in range(3):
+                lo[a] = max(int(np.floor((c[a] - reach - origin[a]) / cell)), 0)
+                hi[a] = min(int(np.floor((c[a] + reach - origin[a]) / cell)), dims[a] - 1)
+                empty = empty or lo[a] > hi[a]
+            if empty:
+                continue
+            for i in range(lo[0], hi[0] + 1):
+                for j in range(lo[1], hi[1] + 1):
+                    for k in range(lo[2], hi[2] + 1):
+                        key = (i * dims[1] + j) * dims[2] + k
+                        for s in range(start[key], start[key + 1]):
+                            dx, dy, dz = points[s, 0] - c[0], points[s, 1] - c[1], points[s, 2] - c[2]
+                            near = radii[m] + radius[s] + best
+                            d2 = dx * dx + dy * dy + dz * dz
+                            if d2 < near * near:
+                                best = np.sqrt(d2) - radii[m] - radius[s]
+        out[n] = best

@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from datagen.collision.hullcheck import REACH, TOLERANCE, HullChecker, SurfaceChecker
-from datagen.collision.observed import ObservedChecker
+from datagen.collision.observed import ObservedChecker, sphere_clearance
 from datagen.robot.model import Robot, check_q, default_robot
 from datagen.robot.spheres import SphereModel, load_spheres
 from datagen.world.observed import ObservedSurface
@@ -40,6 +40,7 @@ from datagen.world.sdf import Primitives, WorldSDF, check_points, primitive_poin
 
 DOF = 7
 COARSE = 8  # path_valid looks at every COARSE-th configuration of a path first
+OBSERVED_REACH = 0.05  # m: sphere clearances to an observed surface are capped here (farther decides nothing)
 
 
 class PlanningChecker:
@@ -61,6 +62,8 @@ class PlanningChecker:
         else:
             raise TypeError(f"expected a Scene or an object with .sdf(points), got {type(world).__name__}")
         self._has_precise = bool(precise)
+        surface = getattr(world, "surface", None)
+        self._surface = surface if isinstance(surface, ObservedSurface) else None
         self._chain = _chain_arrays(self.robot, self.spheres)
         self._empty_ext = (np.zeros((0, 0)), np.zeros((0, 0, 3)))
         # spheres on the fixed base touch the mount (MπNet's tabletop plate): world checks skip them
@@ -74,7 +77,8 @@ class PlanningChecker:
     def config_distance(self, q: np.ndarray) -> np.ndarray:
         """Minimum signed clearance [m] over world and self pairs: ``q (N, 7)`` -> ``(N,)``.
 
-        ``inf`` when there is nothing to collide with."""
+        ``inf`` when there is nothing to collide with; against an observed surface (an ESDF made from
+        views) the world's part is capped at ``OBSERVED_REACH``."""
         return self._clearance(check_q(q, batch=True), -np.inf)
 
     def config_free(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
@@ -190,9 +194,8 @@ class PlanningChecker:
             return None
         if self.primitives is not None:
             return HullChecker(self.world, self.robot)
-        surface = getattr(self.world, "surface", None)
-        if isinstance(surface, ObservedSurface):
-            return ObservedChecker(surface, self.robot)
+        if self._surface is not None:
+            return ObservedChecker(self._surface, self.robot)
         return SurfaceChecker(self.world, self.robot)
 
     @functools.cached_property
@@ -272,8 +275,14 @@ class PlanningChecker:
             return _clearance(q, limit, *self._chain, p.kind, p.center, p.rot, p.half, p.bound)
         p = _NO_PRIMITIVES
         own = _clearance(q, limit, *self._chain, p.kind, p.center, p.rot, p.half, p.bound)
-        d, _ = self._world_sdf(self.sphere_centers(q))
-        return np.minimum(own, (d - self.spheres.radius)[:, self._moving].min(1, initial=np.inf))
+        centers = self.sphere_centers(q)[:, self._moving]
+        radius = self.spheres.radius[self._moving]
+        if self._surface is not None:
+            # the ESDF's zero level is only good to a voxel: validity asks the views' own patches
+            cap = OBSERVED_REACH if not np.isfinite(limit) else min(OBSERVED_REACH, max(limit, 0.0) + 1e-3)
+            return np.minimum(own, sphere_clearance(self._surface, centers, radius, cap, stop=limit))
+        d, _ = self._world_sdf(centers)
+        return np.minimum(own, (d - radius).min(1, initial=np.inf))
 
     def _world_sdf(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Call the world's ``.sdf`` on ``centers (N, M, 3)`` -> ``d (N, M)``, ``grad (N, M, 3)``."""
