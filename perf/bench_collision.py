@@ -124,3 +124,30 @@ def config_valid_1000():
             "configs_per_s": 1000 / med, "valid_fraction": float(checker.config_valid(q).mean()),
             "spheres_only_s": base, "spheres_valid_fraction": float(spheres.config_valid(q).mean()),
             "ratio_to_spheres_only": med / base}
+
+
+@bench("observed_config_valid_1000")
+def observed_config_valid_1000():
+    """Random configurations against one 256² depth view of the dense scene: validity against the view's
+    patches (spheres against the patches' balls, then link hulls against the patches) vs the same view's
+    ESDF alone (spheres against it, then hull points: the depth tier before the patches), same run."""
+    from datagen.world.types import View
+    from render.cameras import backproject, intrinsics, look_at
+    from render.depth import DepthRenderer
+    from render.esdf import ESDF
+
+    robot = default_robot()
+    rng = np.random.default_rng(1)
+    scene = bench_scene(rng)
+    K, T = intrinsics(256), look_at(np.array([-0.2, 0.3, 1.2]), np.array([0.6, 0.0, 0.3]))
+    with DepthRenderer(256) as r:
+        view = View(r.render(scene, K, T), K, T)
+    patches = PlanningChecker(ESDF.from_views([view]), robot)
+    voxels = PlanningChecker(ESDF.from_points(backproject(view.depth, K, T)), robot)
+    q = rng.uniform(robot.limits.lower, robot.limits.upper, (1000, 7))
+    med, _ = median_time(lambda: patches.config_valid(q), n=10)
+    base, _ = median_time(lambda: voxels.config_valid(q), n=10)
+    return {"median_s": med, "n": 10, "cpu_s": cpu_time(lambda: patches.config_valid(q), 10), "configs": 1000,
+            "valid_fraction": float(patches.config_valid(q).mean()), "baseline": "ESDF with hull points",
+            "baseline_s": base, "baseline_valid_fraction": float(voxels.config_valid(q).mean()),
+            "ratio_to_baseline": med / base}

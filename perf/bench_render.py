@@ -65,7 +65,9 @@ def _views(per_scene):
 
 @bench("esdf_build")
 def esdf_build():
-    """Build from one 256² view (median over families and views) and from 4 views; vs scipy's EDT."""
+    """Build from one 256² view (median over families and views) and from 4 views; vs scipy's EDT; and
+    what the patches (the error bound's samples, ``ESDF.surface``) add to a one-view build, against the
+    grid alone from the same points in the same run."""
     from scipy.ndimage import distance_transform_edt
 
     from render.esdf import ESDF, _squared_edt
@@ -81,7 +83,13 @@ def esdf_build():
     occupied = grid <= 0
     ours, _ = median_time(lambda: (_squared_edt(occupied), _squared_edt(~occupied)), n=n)
     scipy_s, _ = median_time(lambda: (distance_transform_edt(~occupied), distance_transform_edt(occupied)), n=n)
+    from render.cameras import backproject
+
+    grid_only = [_timed(lambda v=v: ESDF.from_points(backproject(v.depth, v.K, v.T_base_cam)), n)[0]
+                 for _, vs in views for v in vs]
     return {"median_s": float(np.median([t[0] for t in one])), "n": n * len(one),
+            "grid_only_s": float(np.median(grid_only)),
+            "patches_share": 1.0 - float(np.median(grid_only)) / float(np.median([t[0] for t in one])),
             "cpu_s": float(np.median([t[1] for t in one])),
             "per_kind_s": {kind: float(np.median([t[0] for t in ts])) for kind, ts in single.items()},
             "voxels_median": int(np.median(voxels)), "four_views_s": four, "edt_s": ours,
