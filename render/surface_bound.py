@@ -7,17 +7,17 @@ line of pixels inverse depth is affine in the image coordinate, so the depth at 
 harmonic mean of the sample's and its diagonal neighbour's (or extrapolated from the opposite neighbour
 where the surface ends at this pixel). A patch is that quadrilateral, thickened along the surface
 normal by half of how far the 8 neighbours leave the sample's tangent plane (a crease anywhere between a
-sample and its neighbour leaves the plane by at most half as much halfway there), and
-in every direction by :func:`depth_error`: the depth buffer's step and the millimetre rounding.
+sample and its neighbour leaves the plane by at most half as much halfway there), and in every
+direction by :func:`depth_error`: the depth buffer's step and the millimetre rounding.
 
 Neighbours count as the same surface when they are closer than ``JUMP`` times the spacing a
 fronto-parallel surface would have: a surface seen at more than ~80° from its normal reads as a depth
-discontinuity. A corner with no such neighbour on its diagonal goes where its ray meets the sample's
-tangent plane; where there is none (no normal, or a grazing ray) it goes on its ray at the sample's depth,
-and the patch is a sliver of the pixel's cone reaching half the largest spacing still counted as one
-surface in front of the sample and behind it. At an edge (a line
-with a neighbour missing) the surface may turn away within the pixel, as a cylinder does at its
-silhouette: the patch also reaches that far behind the sample along its ray.
+discontinuity. A corner with neither neighbour on its diagonal goes where its ray meets the sample's
+tangent plane; where there is none (no normal, or a grazing ray) it goes on its ray at the sample's
+depth, and the patch is a sliver of the pixel's cone reaching half the largest spacing still counted as
+one surface in front of the sample and behind it. At an edge (a line with a neighbour missing) the
+surface may turn away within the pixel, as a cylinder does at its silhouette: the patch also reaches
+that far behind the sample along its ray.
 
 At 256² and 75° a fronto-parallel surface 1 m away gets patches of ±3 mm (pixel footprint 6.0 mm) and
 1.3 mm of thickness (0.7 mm at 0.5 m, 2.2 mm at 1.5 m); a slanted one longer patches along its slope,
@@ -48,12 +48,12 @@ def sample_patches(depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray) -> 
     if depth.ndim != 2:
         raise ValueError(f"expected a depth image (H, W), got shape {depth.shape}")
     v, u = np.nonzero(depth > 0)
-    out = np.empty((len(v), 27))
+    out = np.empty((len(v), 26))
     _patches(depth, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), v, u, JUMP, out)
     R, t = T_base_cam[:3, :3], T_base_cam[:3, 3]
     corners = out[:, 6:24].reshape(-1, 6, 3) @ R.T
     # an extrapolated corner doubles the depth error it inherits (1.5 / z - 0.5 / z')
-    ball = out[:, 25] + depth_error(depth[v, u]) * (1.0 + out[:, 26])
+    ball = depth_error(depth[v, u]) * (1.0 + out[:, 25])
     return out[:, :3] @ R.T + t, corners, out[:, 3:6] @ R.T, out[:, 24], ball
 
 
@@ -70,9 +70,9 @@ def depth_error(z: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def _patches(depth, fx, fy, cx, cy, rows, cols, jump, out):
-    """Fill ``out (M, 27)`` for the pixels ``(rows, cols)``, camera frame: sample (3), unit normal (3), the
+    """Fill ``out (M, 26)`` for the pixels ``(rows, cols)``, camera frame: sample (3), unit normal (3), the
     four corners less the sample, the reach behind an edge and in front of a sliver (18), thickness along
-    the normal, ball radius before the depth error, 1 where a corner was extrapolated (else 0)."""
+    the normal, 1 where a corner was extrapolated (else 0)."""
     H, W = depth.shape
     # the 8 neighbours as pairs of opposites: - | and the diagonals; the diagonals are the corners' lines
     dvs = np.array([0, 0, 1, -1, 1, -1, 1, -1])
@@ -112,7 +112,7 @@ def _patches(depth, fx, fy, cx, cy, rows, cols, jump, out):
                     across = max(across, 0.5 * dev)
         else:
             nx, ny, nz = 0.0, 0.0, 0.0
-        ball, extrapolated = 0.0, 0.0
+        extrapolated = 0.0
         reach = 0.5 * jump * np.sqrt(2.0) * footprint
         edge = False
         for k in range(0, 8, 2):
@@ -153,7 +153,7 @@ def _patches(depth, fx, fy, cx, cy, rows, cols, jump, out):
             out[m, 18], out[m, 19], out[m, 20] = px * ray, py * ray, pz * ray
         out[m, 0], out[m, 1], out[m, 2] = px, py, pz
         out[m, 3], out[m, 4], out[m, 5] = nx, ny, nz
-        out[m, 24], out[m, 25], out[m, 26] = across, ball, extrapolated
+        out[m, 24], out[m, 25] = across, extrapolated
 
 
 @njit(cache=True)
