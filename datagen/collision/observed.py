@@ -111,6 +111,7 @@ def _observed_distance(T, sphere_link, sphere_center, sphere_radius, plane_start
     (corners, thickness along its normal, ball), and, where that is not enough, along the patch's normal."""
     nc = corners.shape[1]
     local = np.empty((nc + 1, 3))
+    lo, hi = np.empty(3, np.int64), np.empty(3, np.int64)
     for n in range(T.shape[0]):
         best = limit
         for m in range(sphere_link.shape[0]):
@@ -118,15 +119,7 @@ def _observed_distance(T, sphere_link, sphere_center, sphere_radius, plane_start
             R = np.ascontiguousarray(T[n, f, :3, :3])
             t = T[n, f, :3, 3]
             c = R @ sphere_center[m] + t
-            reach = sphere_radius[m] + max_radius + best
-            lo = np.empty(3, np.int64)
-            hi = np.empty(3, np.int64)
-            empty = False
-            for a in range(3):
-                lo[a] = max(int(np.floor((c[a] - reach - origin[a]) / cell)), 0)
-                hi[a] = min(int(np.floor((c[a] + reach - origin[a]) / cell)), dims[a] - 1)
-                empty = empty or lo[a] > hi[a]
-            if empty:
+            if not _cell_range(c, sphere_radius[m] + max_radius + best, origin, cell, dims, lo, hi):
                 continue
             for i in range(lo[0], hi[0] + 1):
                 for j in range(lo[1], hi[1] + 1):
@@ -166,6 +159,18 @@ def _observed_distance(T, sphere_link, sphere_center, sphere_radius, plane_start
                             if h < best:
                                 best = h
         out[n] = best
+
+
+@numba.njit(cache=True)
+def _cell_range(c, reach, origin, cell, dims, lo, hi):
+    """Fill ``lo (3,)``, ``hi (3,)`` with the grid cells (inclusive, clipped to ``dims``) of the box of
+    half side ``reach`` [m] about ``c (3,)``; False when it misses the grid."""
+    for a in range(3):
+        lo[a] = max(int(np.floor((c[a] - reach - origin[a]) / cell)), 0)
+        hi[a] = min(int(np.floor((c[a] + reach - origin[a]) / cell)), dims[a] - 1)
+        if lo[a] > hi[a]:
+            return False
+    return True
 
 
 @numba.njit(cache=True)
@@ -245,21 +250,14 @@ def sphere_clearance(surface: ObservedSurface, centers: np.ndarray, radii: np.nd
 
 @numba.njit(cache=True)
 def _sphere_gap(centers, radii, points, radius, origin, cell, dims, start, max_radius, cap, stop, out):
+    lo, hi = np.empty(3, np.int64), np.empty(3, np.int64)
     for n in range(centers.shape[0]):
         best = cap
         for m in range(centers.shape[1]):
             if best < stop:
                 break
             c = centers[n, m]
-            reach = radii[m] + max_radius + best
-            lo = np.empty(3, np.int64)
-            hi = np.empty(3, np.int64)
-            empty = False
-            for a in range(3):
-                lo[a] = max(int(np.floor((c[a] - reach - origin[a]) / cell)), 0)
-                hi[a] = min(int(np.floor((c[a] + reach - origin[a]) / cell)), dims[a] - 1)
-                empty = empty or lo[a] > hi[a]
-            if empty:
+            if not _cell_range(c, radii[m] + max_radius + best, origin, cell, dims, lo, hi):
                 continue
             for i in range(lo[0], hi[0] + 1):
                 for j in range(lo[1], hi[1] + 1):
