@@ -100,8 +100,9 @@ def run(
     limit: int = typer.Option(None, help="only the first N problems of the split"),
     timeout: float = typer.Option(30.0, help="seconds per problem before the worker is killed"),
     workers: int = typer.Option(1, help="planner worker processes"),
-    memory_limit: float = typer.Option(None, help="GiB of data memory per worker; a planner past it fails as "
-                                                  "'memory' (default: no limit)"),
+    memory_limit: float = typer.Option(None, help="GiB of data memory per worker, at least 0.5; a planner past it "
+                                                  "fails as 'memory' (default: no limit; a limit past what the "
+                                                  "system allows is none)"),
     seed: int = typer.Option(0, help="root seed (view choice, per-problem planner seeds)"),
     translation_mm: float = typer.Option(5.0, help="success threshold δt [mm]"),
     orientation_deg: float = typer.Option(2.86, help="success threshold δr [deg]"),
@@ -119,17 +120,22 @@ def run(
     from benchmark.cases import DatasetCases
     from benchmark.recording import RunSpec
     from benchmark.registry import check_args, parse_args
-    from benchmark.runner import RunError
+    from benchmark.results import ResultsError, check_folder
+    from benchmark.runner import MIN_MEMORY_LIMIT, RunError
     from benchmark.runner import run as run_benchmark
+    from datagen.store.dataset import DatasetError
 
     try:
         for flag, value, ok, want in (("--workers", workers, workers >= 1, ">= 1"), ("--seed", seed, seed >= 0, ">= 0"),
                                       ("--timeout", timeout, 0 < timeout < float("inf"), "a finite number > 0"),
                                       ("--limit", limit, limit is None or limit >= 1, ">= 1"),
-                                      ("--memory-limit", memory_limit,
-                                       memory_limit is None or 0 < memory_limit < float("inf"), "a finite number > 0")):
+                                      ("--memory-limit", memory_limit, memory_limit is None
+                                       or MIN_MEMORY_LIMIT / 2**30 <= memory_limit < float("inf"),
+                                       f"a finite number >= {MIN_MEMORY_LIMIT / 2**30:g} (GiB: what a worker needs "
+                                       "to start)")):
             if not ok:
                 raise ValueError(f"{flag} must be {want}, got {value}")
+        check_folder(out)
         args = parse_args(planner_arg)
         check_args(planner, args)  # fail here, in one line, rather than in a worker
         spec = RunSpec(planner, args, observation=observation, views=views, timeout=timeout, seed=seed,
@@ -147,7 +153,7 @@ def run(
             s = run_benchmark(spec, cases, out, workers=workers, limit=limit, overwrite=overwrite,
                               on_result=lambda row: bar.advance(task),
                               memory_limit=None if memory_limit is None else memory_limit * 2**30)
-        except RunError as e:
+        except (RunError, ResultsError, DatasetError, OSError) as e:
             fail(str(e))
     chosen = {int(j) for j in cases.indices[:limit]}  # totals over the problems asked for, earlier runs included
     earlier = f" ({s.skipped} of them from an earlier run)" if s.skipped else ""
@@ -207,8 +213,10 @@ def run_all(
     --out results/depth --checkpoint models/diffusion.pt
     """
     from benchmark.registry import config_name, parse_args
+    from benchmark.results import check_folder
 
     try:
+        check_folder(out)
         entries = _read_runs(runs)
     except ValueError as e:
         fail(str(e))
@@ -248,8 +256,10 @@ def score(
     from benchmark.cases import DatasetCases
     from benchmark.offline import load_trajectories, score_file
     from benchmark.recording import RunSpec
+    from benchmark.results import check_folder
 
     try:
+        check_folder(out)
         load_trajectories(trajectories)  # the file's problems before the dataset's
         label = name or os.path.splitext(os.path.basename(trajectories))[0]
         spec = RunSpec(label, {"trajectories": os.path.abspath(trajectories)}, observation=observation,
@@ -266,7 +276,8 @@ def score(
 def report(
     folders: list[str] = typer.Argument(..., help="result folders (each with results.sqlite)"),
     out: str = typer.Option(..., help="report folder: report.md, report.html, PNGs, merged results.sqlite"),
-    overwrite: bool = typer.Option(False, help="replace an existing report"),
+    overwrite: bool = typer.Option(False, help="replace an existing report, or a results.sqlite in --out that is "
+                                               "not a report's (kept until the new one is complete)"),
     reference: str = typer.Option("expert", help="planner whose plan time the others are divided into"),
 ) -> None:
     """Write the paper's table, plan-time ratios, splits, failure reasons and plots for result folders.
@@ -274,14 +285,13 @@ def report(
     \b
     Example: seeder-bench report results/depth results/mesh --out report/
     """
-    from benchmark.report import load_columns, write_report
+    from benchmark.report import distinct_folders, load_columns, write_report
 
-    if os.path.exists(os.path.join(out, "report.md")) and not overwrite:
-        fail(f"{out} already holds a report (use --overwrite)")
+    folders = distinct_folders(folders)  # a folder named twice counts once
     try:
-        paths = write_report(folders, out, reference)
+        paths = write_report(folders, out, reference, overwrite=overwrite)
         planners = {c.setup.get("planner"): not c.setup.get("planner_args") for c in load_columns(folders)}
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, OSError) as e:
         fail(str(e))
     typer.echo("wrote " + ", ".join(paths))
     if not planners.get(reference):  # the ratio table compares against the reference's plain configuration

@@ -10,22 +10,60 @@ planner found nothing; its waypoints are ignored).
 from __future__ import annotations
 
 import os
+import zipfile
 
 import numpy as np
 
-from benchmark.protocol import PlanError, as_plan
+from benchmark.protocol import MAX_WAYPOINTS, PlanError, as_plan
 from benchmark.recording import Outcome, Recorder, RunSpec
 from benchmark.results import ResultsDB
 
 REQUIRED = ("problem", "waypoints", "dt")
 
 
+def npz_shapes(path: str) -> dict[str, tuple[int, ...]]:
+    """The shape of each array of the ``.npz`` file ``path``, from the headers alone (nothing is read
+    whole); a ValueError in one line for a file that is not one (a ``.npy``, a truncated archive)."""
+    what = "an .npz archive (numpy.savez's zip of .npy arrays)"
+    if not zipfile.is_zipfile(path):
+        hint = ": it is a single .npy array" if open(path, "rb").read(6) == b"\x93NUMPY" else ""
+        raise ValueError(f"{path} is not {what}{hint}")
+    shapes = {}
+    try:
+        with zipfile.ZipFile(path) as z:
+            for info in z.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with z.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    shape, _, _ = (np.lib.format.read_array_header_1_0(f) if version == (1, 0)
+                                   else np.lib.format.read_array_header_2_0(f))
+                shapes[info.filename[:-4]] = tuple(shape)
+    except (zipfile.BadZipFile, EOFError, ValueError, OSError) as e:
+        why = (str(e).splitlines() or [type(e).__name__])[0]
+        raise ValueError(f"{path} is not {what} that reads ({why})") from None
+    return shapes
+
+
 def load_trajectories(path: str) -> dict[str, np.ndarray]:
-    """Read and check the file's arrays (see the module docstring)."""
+    """Read and check the file's arrays (see the module docstring). Shapes are checked from the headers
+    first: waypoints longer than :data:`~benchmark.protocol.MAX_WAYPOINTS` are refused before any array is
+    read."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"trajectory file not found: {path}")
-    with np.load(path, allow_pickle=False) as f:
-        data = {k: f[k] for k in f.files}
+    if os.path.isdir(path):
+        raise ValueError(f"{path} is a folder, not a trajectory file")
+    shapes = npz_shapes(path)
+    wp = shapes.get("waypoints")
+    if wp is not None and len(wp) == 3 and wp[1] > MAX_WAYPOINTS:
+        raise ValueError(f"{path}: waypoints are {wp}, more than {MAX_WAYPOINTS} waypoints a trajectory (the "
+                         "benchmark's cap, 100x the longest expert trajectory): these would fail as too_long")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:  # a member that does not read
+        why = (str(e).splitlines() or [type(e).__name__])[0]
+        raise ValueError(f"{path}: an array does not read ({type(e).__name__}: {why})") from None
     missing = [k for k in REQUIRED if k not in data]
     if missing:
         raise ValueError(f"{path}: missing arrays {', '.join(missing)} (expected {', '.join(REQUIRED)})")

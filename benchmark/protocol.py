@@ -17,6 +17,11 @@ from datagen.world.types import View
 
 DOF = 7
 MIN_WAYPOINTS = 4  # jerk needs four waypoints (third backward difference)
+# The most waypoints a plan may have: 100x the longest expert trajectory (32 waypoints, so 3 200) rounded
+# up. Past it a plan fails as ``too_long`` before anything is computed on it: scoring is FK and a mesh
+# check per waypoint, and a plugin returning millions would cost the benchmark's own process minutes and
+# gigabytes that no per-worker limit covers.
+MAX_WAYPOINTS = 10_000
 # Phase keys that are perception (observation -> collision model), not planning: plan time excludes them.
 PERCEPTION_PHASES = ("perception",)
 
@@ -72,8 +77,9 @@ def as_plan(out, wall: float = float("inf")) -> Plan | None:
     """Normalise a planner's return value; None means "no solution". ``wall`` [s] the runner's wall time
     of the ``plan`` call, which the planner's phase times must fit in.
 
-    Raises :class:`PlanError` with reason ``wrong_shape`` (not (T>=4, 7), not a Plan or pair, complex
-    waypoints or dt, phase times not finite non-negative reals or summing past ``wall``),
+    Raises :class:`PlanError` with reason ``too_long`` (more than :data:`MAX_WAYPOINTS` waypoints, told
+    from the shape or length before any array is made), ``wrong_shape`` (not (T>=4, 7), not a Plan or
+    pair, complex waypoints or dt, phase times not finite non-negative reals or summing past ``wall``),
     ``nan`` (non-finite waypoints) or ``bad_dt`` (dt not a positive finite number).
     """
     if out is None:
@@ -84,6 +90,7 @@ def as_plan(out, wall: float = float("inf")) -> Plan | None:
         (waypoints, dt), phases = out, {}
     else:
         raise PlanError("wrong_shape", f"expected a Plan or a (waypoints, dt) pair, got {type(out).__name__}")
+    check_size(waypoints)
     # numpy would cast complex to real, silently dropping the imaginary part
     if np.iscomplexobj(waypoints) or np.iscomplexobj(dt):
         raise PlanError("wrong_shape", "waypoints and dt must be real, got complex values")
@@ -115,6 +122,28 @@ def as_plan(out, wall: float = float("inf")) -> Plan | None:
         raise PlanError("wrong_shape", f"phase_times sum to {sum(phases.values()):.6g} s, more than the "
                                        f"{wall:.6g} s plan() took")
     return Plan(q, dt, phases)
+
+
+def check_size(waypoints) -> None:
+    """Refuse waypoints longer than :data:`MAX_WAYPOINTS` (``too_long``) or with rows not of 7 values
+    (``wrong_shape``), from their shape or lengths alone: nothing the size of the input is made."""
+    shape = getattr(waypoints, "shape", None)
+    if isinstance(shape, tuple) and all(isinstance(n, (int, np.integer)) for n in shape):
+        n, rows_ok = (int(shape[0]) if shape else 0), len(shape) == 2 and shape[1] == DOF
+    else:
+        try:
+            n = len(waypoints)
+        except TypeError:
+            return  # not a sequence: the conversion below says so
+        rows_ok = None
+    if n > MAX_WAYPOINTS:
+        raise PlanError("too_long", f"{n} waypoints, more than the {MAX_WAYPOINTS} a plan may have "
+                                    "(100x the longest expert trajectory)")
+    if rows_ok is None:
+        rows_ok = all(isinstance(r, (list, tuple, np.ndarray)) and len(r) == DOF for r in waypoints)
+    if not rows_ok:
+        got = shape if shape is not None else f"{n} rows, not all of {DOF} values"
+        raise PlanError("wrong_shape", f"expected waypoints of shape (T>={MIN_WAYPOINTS}, 7), got {got}")
 
 
 def split_times(wall: float, phases: dict[str, float]) -> tuple[float, float]:

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 from benchmark.cases import Case
-from benchmark.protocol import Plan, split_times
+from benchmark.protocol import MAX_WAYPOINTS, Plan, split_times
 from benchmark.registry import default_label
 from benchmark.results import ResultsDB, encode_trajectory, experiment_name
 from benchmark.scoring import DELTA, DELTA_LOOSE, Thresholds, score_plan
@@ -156,6 +156,10 @@ def score_row(case: Case, views: list[int], outcome: Outcome, checker, robot, sp
            "solved": outcome.plan is not None, "success": False, "success_loose": False, "collision": False}
     plan = outcome.plan
     row["time"], row["total_time"] = split_times(outcome.wall, plan.phase_times if plan else {})
+    if plan is not None and len(plan.waypoints) > MAX_WAYPOINTS:  # as_plan refuses these: never scored
+        row.update(failure="too_long", solved=False, failure_detail=f"{len(plan.waypoints)} waypoints, more than "
+                   f"the {MAX_WAYPOINTS} a plan may have")
+        return row
     if plan is None:
         return row
     s = score_plan(checker, robot, plan.waypoints, plan.dt, case.problem.goal_pose, spec.thresholds, spec.loose)

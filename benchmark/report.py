@@ -9,6 +9,7 @@ planner the same colour.
 
 from __future__ import annotations
 
+import contextlib
 import html
 import os
 import re
@@ -20,6 +21,8 @@ from benchmark.results import (
     COLUMNS,
     DB_NAME,
     ResultsDB,
+    ResultsError,
+    check_folder,
     code_version,
     decode_trajectory,
     git_commit,
@@ -29,6 +32,60 @@ from benchmark.results import (
 
 DIFFICULTY = {False: "linear seeds suffice", True: "needed the graph planner"}
 MERGED_BESIDE_INPUT = "merged.sqlite"  # the merged database's name where the report folder is an input
+# A table only a report's merged database has: how a report folder's own database is told from a run's
+# results (which `report --out` must never replace without --overwrite).
+REPORT_STAMP = "seeder_report"
+
+
+def distinct_folders(folders: list[str]) -> list[str]:
+    """``folders`` without repeats (the same folder named twice, or by two paths), first naming kept."""
+    seen, out = set(), []
+    for f in folders:
+        key = os.path.realpath(f)
+        if key not in seen:
+            seen.add(key)
+            out.append(f)
+    return out
+
+
+def is_report_database(path: str) -> bool:
+    """Whether the file ``path`` is a merged database a report wrote (it carries :data:`REPORT_STAMP`)."""
+    import sqlite3
+
+    try:
+        conn = sqlite3.connect(path)  # not mode=ro: that leaves a WAL file's -wal / -shm behind
+        try:
+            conn.execute("PRAGMA query_only = ON")
+            return conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?",
+                                (REPORT_STAMP,)).fetchone() is not None
+        finally:
+            conn.close()
+    except sqlite3.Error:
+        return False
+
+
+def merged_name(folders: list[str], out: str) -> str:
+    """The merged database's file name in ``out``: ``results.sqlite``, or :data:`MERGED_BESIDE_INPUT` where
+    ``out`` is one of the input ``folders`` (whose results it would replace)."""
+    inputs = {os.path.realpath(os.path.join(f, DB_NAME)) for f in folders}
+    return MERGED_BESIDE_INPUT if os.path.realpath(os.path.join(out, DB_NAME)) in inputs else DB_NAME
+
+
+def check_report_target(folders: list[str], out: str, overwrite: bool) -> None:
+    """Refuse (:class:`~benchmark.results.ResultsError`) a report folder ``out`` that cannot be written, or
+    whose report or database would be replaced without ``overwrite``. A database there that is not a
+    report's (another run's ``results.sqlite``) is named as such, so nobody replaces results by mistake."""
+    check_folder(out)
+    target = os.path.join(out, merged_name(folders, out))
+    if os.path.isdir(target):
+        raise ResultsError(f"{target} is a folder, not a database a report can replace")
+    if overwrite:
+        return
+    if os.path.exists(target) and not is_report_database(target):
+        raise ResultsError(f"{target} holds results that are not a report's (another run's?): pass --overwrite "
+                           f"to replace them with the merged database, or pick another --out")
+    if os.path.exists(os.path.join(out, "report.md")) or os.path.exists(target):
+        raise ResultsError(f"{out} already holds a report (use --overwrite)")
 
 
 @dataclass(frozen=True)
@@ -49,9 +106,10 @@ class Column:
 
 def load_columns(folders: list[str]) -> list[Column]:
     """Every planner of every experiment of every folder's results file (any layout, read only),
-    labelled ``planner [observation]``; where labels repeat, the experiment and then the folder is added."""
+    labelled ``planner [observation]``; where labels repeat, the experiment and then the folder is added. A
+    folder named twice counts once."""
     found = []
-    for folder in folders:
+    for folder in distinct_folders(folders):
         path = os.path.join(folder, DB_NAME)
         if not os.path.exists(path):
             raise FileNotFoundError(f"no {DB_NAME} in {folder}")
@@ -540,23 +598,37 @@ def labelled_sets(cols: list[Column], notes: list[str]) -> dict[str, tuple[np.nd
     return out
 
 
-def write_report(folders: list[str], out: str, reference: str = "expert") -> list[str]:
+def write_report(folders: list[str], out: str, reference: str = "expert", overwrite: bool = True) -> list[str]:
     """Write ``report.md``, ``report.html``, the PNGs and the merged Planner Arena database into ``out``
     (plan-time ratios against the ``reference`` planner). The database is built under a temporary name
-    and renamed into place; it is ``results.sqlite`` unless ``out`` is one of the input folders, whose
-    results it would replace — then ``merged.sqlite``. No input is ever changed."""
+    and renamed into place once complete, so what it replaces is kept until then; it is ``results.sqlite``
+    unless ``out`` is one of the input folders, whose results it would replace — then ``merged.sqlite``.
+    No input is ever changed. Without ``overwrite`` an existing report or database in ``out`` is refused
+    (:func:`check_report_target`) before anything is read."""
     import matplotlib
 
     matplotlib.use("Agg")
+    folders = distinct_folders(folders)
+    check_report_target(folders, out, overwrite)
     cols = load_columns(folders)
-    os.makedirs(out, exist_ok=True)
-    inputs = {os.path.realpath(os.path.join(f, DB_NAME)) for f in folders}
-    name = MERGED_BESIDE_INPUT if os.path.realpath(os.path.join(out, DB_NAME)) in inputs else DB_NAME
+    name = merged_name(folders, out)
     merged, building = os.path.join(out, name), f".{name}.{os.getpid()}.tmp"
-    with ResultsDB(out, building, wal=False) as db:
-        for folder in folders:
-            db.merge(os.path.join(folder, DB_NAME), tag=os.path.basename(os.path.normpath(folder)))
-    os.replace(os.path.join(out, building), merged)
+    try:
+        with ResultsDB(out, building, wal=False) as db:
+            for folder in folders:
+                db.merge(os.path.join(folder, DB_NAME), tag=os.path.basename(os.path.normpath(folder)))
+            db.conn.execute(f"CREATE TABLE IF NOT EXISTS {REPORT_STAMP} (made DATETIME, version VARCHAR(128))")
+            db.conn.execute(f"INSERT INTO {REPORT_STAMP} VALUES (?, ?)", (now(), code_version()))
+            db.conn.commit()
+        os.replace(os.path.join(out, building), merged)
+    except BaseException:
+        for suffix in ("", "-journal", "-wal", "-shm"):
+            with contextlib.suppress(OSError):
+                os.remove(os.path.join(out, building) + suffix)
+        raise
+    for suffix in ("-wal", "-shm"):  # the replaced file's; they would be read as the new one's log
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(merged + suffix)
     images, notes = ["plan_time.png", "success_vs_budget.png"], []
     plot_plan_time(cols, os.path.join(out, images[0]))
     plot_success_vs_budget(cols, os.path.join(out, images[1]))

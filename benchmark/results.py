@@ -170,6 +170,38 @@ def code_version() -> str:
     return f"seeder {package_version()}"
 
 
+class ResultsError(ValueError):
+    """A results file or output folder that cannot be used: one line saying which and why."""
+
+
+def check_folder(folder: str, flag: str = "--out") -> None:
+    """Refuse, before any work, an output folder that cannot hold results: an empty name, a path that is
+    not a folder, or one whose nearest existing parent is not a writable folder (``/dev/null/x``,
+    ``/proc/1/foo``). Creates nothing."""
+    if not folder or not folder.strip():
+        raise ResultsError(f"{flag} must name a folder, got {folder!r}")
+    if os.path.exists(folder):
+        if not os.path.isdir(folder):
+            raise ResultsError(f"{flag} {folder} exists and is not a folder")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise ResultsError(f"{flag} {folder} is not writable")
+        return
+    parent = os.path.dirname(os.path.abspath(folder))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise ResultsError(f"{flag} {folder} cannot be made: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ResultsError(f"{flag} {folder} cannot be made: {parent} is not writable")
+
+
+def _open_error(path: str, e: sqlite3.Error) -> ResultsError:
+    why = (str(e).splitlines() or [type(e).__name__])[0]
+    if "locked" in why or "busy" in why:
+        return ResultsError(f"{path} is held by another process ({why}): try again when it is done")
+    return ResultsError(f"{path} is not a results database ({why}): move it aside or pick another folder")
+
+
 def _columns(conn: sqlite3.Connection, table: str) -> list[str]:
     return [r[1] for r in conn.execute(f"PRAGMA table_info({table})")]
 
@@ -179,13 +211,24 @@ def read_entries(path: str) -> list[dict]:
     layout whatever the file's: dicts with ``experiment`` (its row; ``setup`` the experiment's own part),
     ``name`` (the planner's), ``settings`` (``{"planner", "planner_args"}``), ``rows`` (the runs, dicts
     keyed by :data:`COLUMNS`, None where the file has no such column, by problem) and ``sessions``."""
+    if os.path.isdir(path):
+        raise ResultsError(f"{path} is a folder, not a results database")
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no results file at {path}")
+    try:
+        return _read_entries(path)
+    except sqlite3.DatabaseError as e:  # random bytes, a truncated file, another program's database
+        raise _open_error(path, e) from None
+    except (KeyError, TypeError, json.JSONDecodeError) as e:  # a database, but not laid out as ours
+        raise ResultsError(f"{path} is not a results database of seeder-bench ({type(e).__name__}: {e})") from None
+
+
+def _read_entries(path: str) -> list[dict]:
     # query_only, not mode=ro: a read-only connection cannot remove the -wal / -shm files it makes
     conn = sqlite3.connect(path)
-    conn.execute("PRAGMA query_only = ON")
     conn.row_factory = sqlite3.Row
     try:
+        conn.execute("PRAGMA query_only = ON")
         in_runs, in_details = set(_columns(conn, "runs")), set(_columns(conn, "run_details"))
         select = [f"r.{c}" if c in in_runs else f"d.{c}" if c in in_details else f"NULL AS {c}" for c in COLUMNS]
         join = " LEFT JOIN run_details d ON d.runid = r.id" if in_details else ""
@@ -226,11 +269,21 @@ class ResultsDB:
     nothing leaves nothing behind."""
 
     def __init__(self, folder: str, name: str = DB_NAME, wal: bool = True):
+        check_folder(folder)
+        self.folder, self.path = folder, os.path.join(folder, name)
+        if os.path.isdir(self.path):
+            raise ResultsError(f"{self.path} is a folder, not a results database")
         self.made_folder = not os.path.isdir(folder)
         os.makedirs(folder, exist_ok=True)
-        self.folder, self.path = folder, os.path.join(folder, name)
         self.made_file = not os.path.exists(self.path)
         self.conn = sqlite3.connect(self.path)
+        try:
+            self._open(wal)
+        except sqlite3.DatabaseError as e:  # random bytes, a truncated file, another program's database
+            self.conn.close()
+            raise _open_error(self.path, e) from None
+
+    def _open(self, wal: bool) -> None:
         self.conn.execute("PRAGMA foreign_keys = ON")
         # WAL + NORMAL: a commit per row survives a crash of this process without an fsync per row
         # (18 ms each on a slow disk); closing checkpoints the log back into the one file. A file to hand

@@ -21,10 +21,52 @@ import numpy as np
 from benchmark.cases import Case, problem_ids
 from benchmark.protocol import PlanError, Query, as_plan
 from benchmark.recording import Outcome, Recorder, RunSpec
-from benchmark.results import ResultsDB
+from benchmark.results import FAILURES, ResultsDB
 
 GRACE_S = 1.0  # beyond the timeout, for pickling and the pipe, before a worker is killed
 START_TIMEOUT_S = 300.0  # building a planner may load a model
+# The largest answer the runner reads from a worker [bytes]: a plan of MAX_WAYPOINTS float64 waypoints
+# is 560 kB; a worker sending more (a plugin that bypassed as_plan) is killed, its problem ``too_long``,
+# before the parent holds it.
+MAX_MESSAGE_BYTES = 16 << 20
+
+
+# The least ``memory_limit`` a worker is given [bytes]: Python, numpy, pybullet and the robot model take
+# about 0.3 GiB of data segment before a planner allocates anything; below this a worker cannot start.
+MIN_MEMORY_LIMIT = 0.5 * 2**30
+
+
+def worker_memory_limit(memory_limit: float | None) -> int | None:
+    """The data-segment cap [bytes] a worker sets for ``memory_limit`` [bytes]: None for none, and for a
+    limit at or above what ``setrlimit`` takes (the process's hard limit, or 2^63 - 1 where unlimited) —
+    such a limit limits nothing. A limit below :data:`MIN_MEMORY_LIMIT` is a ValueError."""
+    import resource
+
+    if memory_limit is None:
+        return None
+    if not memory_limit >= MIN_MEMORY_LIMIT:  # NaN too
+        raise ValueError(f"memory limit {memory_limit / 2**30:.4g} GiB is below the "
+                         f"{MIN_MEMORY_LIMIT / 2**30:g} GiB a worker needs to start")
+    hard = resource.getrlimit(resource.RLIMIT_DATA)[1]
+    top = 2**63 - 1 if hard == resource.RLIM_INFINITY else hard
+    return None if memory_limit >= top else int(memory_limit)
+
+
+class _Oversized(Exception):
+    """A worker's answer past MAX_MESSAGE_BYTES."""
+
+
+def _receive(conn):
+    """One message from a worker, read only when it is at most MAX_MESSAGE_BYTES (else _Oversized)."""
+    from multiprocessing.reduction import ForkingPickler
+
+    try:
+        data = conn.recv_bytes(MAX_MESSAGE_BYTES)
+    except OSError as e:
+        if "bad message length" in str(e):
+            raise _Oversized() from None
+        raise
+    return ForkingPickler.loads(data)
 
 
 class RunError(RuntimeError):
@@ -60,18 +102,22 @@ def _worker_main(conn, planner: str, args: dict, memory_limit: float | None = No
     mappings), so a planner that allocates past it gets a MemoryError, recorded as ``memory``."""
     # The parent handles Ctrl-C; a worker must not die of it mid-query.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if memory_limit is not None:
+    if memory_limit is not None:  # already clamped by worker_memory_limit
         import resource
 
         resource.setrlimit(resource.RLIMIT_DATA, (int(memory_limit), int(memory_limit)))
-    from benchmark.registry import make_planner
-    from datagen.robot.model import default_robot
-
     try:
+        from benchmark.registry import make_planner
+        from datagen.robot.model import default_robot
+
         robot = default_robot()
         obj = make_planner(planner, args)
+    except MemoryError as e:
+        limit = f" under the memory limit of {memory_limit / 2**30:.3g} GiB" if memory_limit else ""
+        conn.send(("init_error", f"MemoryError{limit}: {e}"[:500]))
+        return
     except Exception as e:
-        conn.send(("init_error", f"{type(e).__name__}: {e}"))
+        conn.send(("init_error", f"{type(e).__name__}: {e}"[:2000]))
         return
     conn.send(("ready",))
     while True:
@@ -183,6 +229,10 @@ def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit:
     """
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    try:
+        memory_limit = worker_memory_limit(memory_limit)
+    except ValueError as e:
+        raise RunError(str(e)) from None
     ids = problem_ids(cases)[:limit]
     t_start = time.perf_counter()
     with ResultsDB(out) as db:
@@ -242,7 +292,10 @@ def _drive(spec: RunSpec, cases: Sequence[Case], todo: list[int], n_workers: int
             for w in live:
                 if w.conn in ready:
                     try:
-                        msg = w.conn.recv()
+                        msg = _receive(w.conn)
+                    except _Oversized:
+                        _on_oversized(w, spec, record)
+                        continue
                     except (EOFError, OSError):
                         msg = None
                     if msg is not None:
@@ -266,12 +319,39 @@ def _on_message(w: _Worker, msg, spec: RunSpec, record) -> None:
     elif w.state == "warming":
         w.state = "idle"
     elif w.state == "busy":
+        msg = _checked(msg)
         if msg.plan is not None and msg.wall > spec.timeout:
             msg = Outcome(None, "timeout", f"returned after {msg.wall:.3f} s, over the {spec.timeout} s budget",
                           msg.wall)
         case, views = w.case, w.views
         w.state, w.case = "idle", None
         record(case, views, msg)
+
+
+def _checked(msg) -> Outcome:
+    """A worker's answer as the parent trusts it: an Outcome whose plan passes :func:`as_plan` again (a
+    plugin runs in the worker and may have replaced the worker's own check), its size first."""
+    if not isinstance(msg, Outcome) or not isinstance(msg.wall, float) or not isinstance(msg.detail, str) \
+            or msg.failure not in FAILURES:
+        return Outcome(None, "exception", f"the worker sent {type(msg).__name__}, not an outcome", 0.0)
+    if msg.plan is None:
+        return msg
+    try:
+        return Outcome(as_plan(msg.plan, msg.wall), msg.failure, msg.detail, msg.wall)
+    except PlanError as e:
+        return Outcome(None, e.reason, str(e), msg.wall)
+
+
+def _on_oversized(w: _Worker, spec: RunSpec, record) -> None:
+    """A worker's answer too large to read: its problem fails as ``too_long`` (or the warm-up is not
+    retried), and the worker, still writing, is replaced."""
+    if w.state == "starting":
+        raise RunError(f"planner {spec.planner!r}: its worker sent more than {MAX_MESSAGE_BYTES} bytes on start")
+    if w.state == "busy":
+        record(w.case, w.views, Outcome(None, "too_long", f"the worker's answer is over {MAX_MESSAGE_BYTES >> 20} "
+                                        "MiB, more than a plan of the most waypoints allowed; worker killed",
+                                        time.monotonic() - w.sent_at))
+    w.restart(warm=w.state == "busy")
 
 
 def _on_lost(w: _Worker, hung: bool, spec: RunSpec, record) -> None:

@@ -444,6 +444,57 @@ def index_errors(cols: dict[str, np.ndarray]) -> list[str]:
     return errors
 
 
+def _rows_of(sel, n: int) -> range:
+    """The axis-0 rows a selection ``sel`` of an array of ``n`` rows reads (all of them where unsure)."""
+    first = sel[0] if isinstance(sel, tuple) and sel else sel
+    if isinstance(first, slice):
+        return range(*first.indices(n))
+    if isinstance(first, (int, np.integer)) and not isinstance(first, bool):
+        j = int(first) + (n if int(first) < 0 else 0)
+        return range(j, j + 1) if 0 <= j < n else range(0)
+    return range(n)
+
+
+class StoredArray:
+    """A zarr array of a store, read with errors that say where: a shard that fails to decode (a flipped
+    byte fails its CRC32C, a truncated file its codec) raises a one-line :class:`DatasetError` naming the
+    store, the array, the shard and its file, instead of the codec's message. Everything else is the zarr
+    array's (``shape``, ``dtype``, ``shards``, ``attrs``, ...)."""
+
+    def __init__(self, array, name: str, store: str):
+        self._a, self.name, self.store = array, name, store
+
+    def __getattr__(self, attr):
+        return getattr(self._a, attr)
+
+    def __len__(self) -> int:
+        return len(self._a)
+
+    def __getitem__(self, sel):
+        try:
+            return self._a[sel]
+        except (IndexError, TypeError, KeyboardInterrupt):  # a bad selection is the caller's
+            raise
+        except Exception as e:  # noqa: BLE001 - codecs raise ValueError, RuntimeError, OSError, ...
+            raise self._read_error(sel, e) from None
+
+    def _read_error(self, sel, e: Exception) -> Exception:
+        a = self._a
+        rows = _rows_of(sel, a.shape[0]) if a.shape else range(0)
+        per = (a.shards or a.chunks)[0] if a.shape else 1
+        for k in range(rows.start // per if rows else 0, -(-rows.stop // per) if rows else 0):
+            try:
+                a[k * per:min((k + 1) * per, a.shape[0])]
+            except Exception as shard_error:  # noqa: BLE001 - the shard that fails on its own
+                why = (str(shard_error).strip().splitlines() or [type(shard_error).__name__])[0].split(". Stored:")[0]
+                file = "/".join([self.name, "c", str(k)] + ["0"] * (len(a.shape) - 1))
+                return DatasetError(f"{self.store}: {self.name} shard {k} (rows {k * per}-"
+                                    f"{min((k + 1) * per, a.shape[0]) - 1}, file {file}) does not read: {why}; "
+                                    f"the store is damaged (`seeder-data validate --full` checks every shard)")
+        why = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        return DatasetError(f"{self.store}: {self.name} does not read: {type(e).__name__}: {why}")
+
+
 class Dataset:
     """Read access to a store. Small per-row arrays are held in memory; images are read per item.
 
@@ -470,7 +521,8 @@ class Dataset:
         if missing:
             raise DatasetError(f"{self.path}: missing arrays {', '.join(missing)}")
         self.attrs = dict(self.root.attrs)
-        self._arrays = {n: self.root[n] for n in ARRAYS}  # opening an array reads its metadata: once
+        # opening an array reads its metadata: once
+        self._arrays = {n: StoredArray(self.root[n], n, self.path) for n in ARRAYS}
         self._cache: dict[str, np.ndarray | None] = {}
         self._scenes = {n.split("/")[1]: self._arrays[n][...] for n in ARRAYS if n.startswith("scenes/")}
         self.problem_scene = self._arrays["problems/scene"][...]
@@ -485,8 +537,11 @@ class Dataset:
                 "problems/scene": self.problem_scene, "problems/views": self.problem_views,
                 "views/scene": self.view_scene}
 
-    def __getitem__(self, name: str):
-        """The zarr array ``name`` (e.g. ``"problems/trajectory"``)."""
+    def __getitem__(self, name: str) -> StoredArray:
+        """The zarr array ``name`` (e.g. ``"problems/trajectory"``), whose failed reads name their shard
+        (:class:`StoredArray`); another array of the group (an imported set's ``problems/label``) too."""
+        if name not in self._arrays:
+            self._arrays[name] = StoredArray(self.root[name], name, self.path)
         return self._arrays[name]
 
     def _row(self, name: str, j: int) -> np.ndarray:
@@ -572,7 +627,8 @@ def missing_shards(ds: Dataset) -> list[str]:
     if ds.attrs.get("integrity") != INTEGRITY:
         return []
     out = []
-    for name, a in ds._arrays.items():
+    for name in ARRAYS:
+        a = ds._arrays[name]
         per_shard = math.prod(s // c for s, c in zip(a.shards, a.chunks))
         want = math.prod(-(-n // s) for n, s in zip(a.shape, a.shards))
         have = a.nchunks_initialized // per_shard  # zarr counts whole shards' chunks
@@ -605,12 +661,12 @@ def validate_structure(ds: Dataset, robot=None) -> list[str]:
     if a.get("version") != VERSION:
         errors.append(f"version {a.get('version')!r}, this reader knows {VERSION}")
     errors += missing_shards(ds)
-    rows = {g: ds.root[f"{g}/{'kind' if g == 'scenes' else 'scene'}"].shape[0] for g in GROUPS}
+    rows = {g: ds[f"{g}/{'kind' if g == 'scenes' else 'scene'}"].shape[0] for g in GROUPS}
     sizes: dict[str, int] = {}
     data = {}
     structural = False  # shapes or dtypes wrong: the cross-array checks below would not make sense
     for name, spec in ARRAYS.items():
-        arr = ds.root[name]
+        arr = ds[name]
         group = name.split("/")[0]
         if str(arr.dtype) != spec.dtype:
             errors.append(f"{name}: dtype {arr.dtype}, expected {spec.dtype}")

@@ -61,7 +61,7 @@ class ShardLoader:
         """The samples of this split's (problem, view) pairs ``[lo, hi)``, in pair order (sorted by view), from
         one read of view shard ``k`` (whole) and one of the block of problems they belong to. The pairs must
         lie in that shard: an entry ``(k, lo, hi)`` of :attr:`shards`, or a sub-range of one."""
-        r = self.ds.root
+        r = self.ds  # its arrays' failed reads name their shard
         v0, v1 = k * self.shard_rows, min((k + 1) * self.shard_rows, self.ds.n_views)
         depth = r["views/depth"][v0:v1]
         K, T = r["views/K"][v0:v1], r["views/T_base_cam"][v0:v1]
