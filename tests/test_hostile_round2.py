@@ -7,7 +7,7 @@ import sqlite3
 
 import numpy as np
 import pytest
-from test_bench_cli_runs import store  # noqa: F401 - the fixture: two test-split problems, mesh runs
+import test_bench_cli_runs
 from test_bench_runner import cases, rows
 from test_dataset import make_columns, write
 from typer.testing import CliRunner
@@ -19,6 +19,12 @@ from benchmark.results import DB_NAME, read_entries
 from benchmark.runner import run
 
 CLI = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def bench_store(tmp_path_factory) -> str:
+    """test_bench_cli_runs' store: two test-split problems in a tabletop scene, for mesh runs."""
+    return test_bench_cli_runs.store.__wrapped__(tmp_path_factory)
 PLANNERS = os.path.join(os.path.dirname(__file__), "bench_bad_planners.py")
 
 
@@ -31,8 +37,8 @@ def one_line(args, message):
     return lines[0]
 
 
-def bench_run(store, out, *extra, name=None):  # noqa: F811
-    args = ["run", "--planner", "linear", "--planner-arg", "ik_starts=8", "--dataset", store, "--observation",
+def bench_run(bench_store, out, *extra, name=None):
+    args = ["run", "--planner", "linear", "--planner-arg", "ik_starts=8", "--dataset", bench_store, "--observation",
             "mesh", "--out", str(out), *(["--name", name] if name else []), *extra]
     res = CLI.invoke(app, args)
     assert res.exit_code == 0, res.output
@@ -40,10 +46,10 @@ def bench_run(store, out, *extra, name=None):  # noqa: F811
 
 
 # ------------------------------------------------- 1. report --out on another run's results folder
-def test_report_never_replaces_another_runs_results_without_overwrite(store, tmp_path):  # noqa: F811
+def test_report_never_replaces_another_runs_results_without_overwrite(bench_store, tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
-    bench_run(store, a, name="mine")
-    bench_run(store, b, name="theirs")
+    bench_run(bench_store, a, name="mine")
+    bench_run(bench_store, b, name="theirs")
     before = (b / DB_NAME).read_bytes()
     one_line(["report", str(a), "--out", str(b)], "not a report's")
     assert (b / DB_NAME).read_bytes() == before and sorted(os.listdir(b)) == [DB_NAME]
@@ -55,13 +61,13 @@ def test_report_never_replaces_another_runs_results_without_overwrite(store, tmp
     one_line(["report", str(a), "--out", str(r)], "already holds a report (use --overwrite)")
 
 
-def test_report_overwrite_keeps_the_replaced_results_until_the_new_database_is_complete(  # noqa: F811
-        store, tmp_path, monkeypatch):
+def test_report_overwrite_keeps_the_replaced_results_until_the_new_database_is_complete(
+        bench_store, tmp_path, monkeypatch):
     from benchmark import results
 
     a, b = tmp_path / "a", tmp_path / "b"
-    bench_run(store, a, name="mine")
-    bench_run(store, b, name="theirs")
+    bench_run(bench_store, a, name="mine")
+    bench_run(bench_store, b, name="theirs")
     before = (b / DB_NAME).read_bytes()
     real = results.ResultsDB.merge
 
@@ -78,11 +84,11 @@ def test_report_overwrite_keeps_the_replaced_results_until_the_new_database_is_c
     assert [e["name"] for e in read_entries(str(b / DB_NAME))] == ["mine"]
 
 
-def test_a_folder_named_twice_is_reported_once(store, tmp_path):  # noqa: F811
+def test_a_folder_named_twice_is_reported_once(bench_store, tmp_path):
     from benchmark.report import load_columns
 
     a = tmp_path / "a"
-    bench_run(store, a)
+    bench_run(bench_store, a)
     assert len(load_columns([str(a), str(a), str(a) + "/"])) == 1
     assert CLI.invoke(app, ["report", str(a), str(a), "--out", str(tmp_path / "r")]).exit_code == 0
     assert len(read_entries(str(tmp_path / "r" / DB_NAME))) == 1
@@ -91,13 +97,13 @@ def test_a_folder_named_twice_is_reported_once(store, tmp_path):  # noqa: F811
 @pytest.mark.parametrize("command", ["run", "report", "run-all", "score"])
 @pytest.mark.parametrize("out, message", [("", "--out must name a folder, got ''"),
                                           ("/dev/null/x", "/dev/null is not a folder")])
-def test_an_unusable_out_is_one_line(store, tmp_path, command, out, message):  # noqa: F811
+def test_an_unusable_out_is_one_line(bench_store, tmp_path, command, out, message):
     runs = tmp_path / "runs.yaml"
     runs.write_text("- {planner: linear}\n")
     np.savez(tmp_path / "t.npz", problem=np.arange(1), waypoints=np.zeros((1, 32, 7)), dt=np.ones(1))
-    rest = {"run": ["--planner", "linear", "--dataset", store], "report": [str(tmp_path)],
-            "run-all": ["--runs", str(runs), "--dataset", store],
-            "score": ["--trajectories", str(tmp_path / "t.npz"), "--dataset", store]}[command]
+    rest = {"run": ["--planner", "linear", "--dataset", bench_store], "report": [str(tmp_path)],
+            "run-all": ["--runs", str(runs), "--dataset", bench_store],
+            "score": ["--trajectories", str(tmp_path / "t.npz"), "--dataset", bench_store]}[command]
     one_line([command, *rest, "--out", out], message)
 
 
@@ -149,21 +155,21 @@ def test_the_runner_refuses_long_plans_in_the_worker_and_in_the_parent(tmp_path)
     assert all(r["trajectory"] is None for r in (got[0], got[1]))
 
 
-def test_score_refuses_a_file_past_the_waypoint_cap_from_its_header(store, tmp_path):  # noqa: F811
+def test_score_refuses_a_file_past_the_waypoint_cap_from_its_header(bench_store, tmp_path):
     path = tmp_path / "long.npz"
     np.savez(path, problem=np.arange(1), waypoints=np.zeros((1, MAX_WAYPOINTS + 1, 7)), dt=np.ones(1))
-    one_line(["score", "--trajectories", str(path), "--dataset", store, "--out", str(tmp_path / "o")],
+    one_line(["score", "--trajectories", str(path), "--dataset", bench_store, "--out", str(tmp_path / "o")],
              f"more than {MAX_WAYPOINTS} waypoints")
     assert not (tmp_path / "o").exists()
 
 
-def test_score_on_a_npy_or_a_truncated_npz_is_one_line(store, tmp_path):  # noqa: F811
+def test_score_on_a_npy_or_a_truncated_npz_is_one_line(bench_store, tmp_path):
     np.save(tmp_path / "t.npy", np.zeros((1, 32, 7)))
     np.savez(tmp_path / "t.npz", problem=np.arange(1), waypoints=np.zeros((1, 32, 7)), dt=np.ones(1))
     data = (tmp_path / "t.npz").read_bytes()
     (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
     for name, message in (("t.npy", "is a single .npy array"), ("cut.npz", "is not an .npz archive")):
-        one_line(["score", "--trajectories", str(tmp_path / name), "--dataset", store, "--out",
+        one_line(["score", "--trajectories", str(tmp_path / name), "--dataset", bench_store, "--out",
                   str(tmp_path / "o")], message)
 
 
@@ -187,7 +193,7 @@ def test_a_flipped_byte_in_a_depth_shard_is_one_line_naming_array_and_shard(tmp_
 
 
 # ---------------------------------------------------------------------------------- 7. --memory-limit
-def test_a_memory_limit_past_what_setrlimit_takes_is_no_limit_and_one_below_a_worker_is_refused(store, tmp_path):  # noqa: F811,E501
+def test_a_memory_limit_past_what_setrlimit_takes_is_no_limit_and_one_below_a_worker_is_refused(bench_store, tmp_path):  # noqa: E501
     from benchmark.runner import MIN_MEMORY_LIMIT, RunError, worker_memory_limit
 
     assert worker_memory_limit(1e12 * 2**30) is None and worker_memory_limit(None) is None
@@ -199,31 +205,31 @@ def test_a_memory_limit_past_what_setrlimit_takes_is_no_limit_and_one_below_a_wo
     with pytest.raises(RunError, match="below the 0.5 GiB a worker needs"):
         run(spec, cs, str(tmp_path / "tiny"), memory_limit=MIN_MEMORY_LIMIT / 2)
     assert not (tmp_path / "tiny").exists()
-    one_line(["run", "--planner", "linear", "--dataset", store, "--observation", "mesh", "--out",
+    one_line(["run", "--planner", "linear", "--dataset", bench_store, "--observation", "mesh", "--out",
               str(tmp_path / "o"), "--memory-limit", "0.001"], "--memory-limit must be a finite number >= 0.5")
     assert not (tmp_path / "o").exists()
 
 
 # ------------------------------------------------------------------- 8. a results file that is not one
 @pytest.mark.parametrize("command", ["run", "score", "report"])
-def test_a_results_file_of_random_bytes_is_one_line_and_left_as_it_is(store, tmp_path, command):  # noqa: F811
+def test_a_results_file_of_random_bytes_is_one_line_and_left_as_it_is(bench_store, tmp_path, command):
     out = tmp_path / "o"
     out.mkdir()
     junk = np.random.default_rng(0).bytes(5000)
     (out / DB_NAME).write_bytes(junk)
     np.savez(tmp_path / "t.npz", problem=np.arange(1), waypoints=np.zeros((1, 32, 7)), dt=np.ones(1))
-    args = {"run": ["run", "--planner", "linear", "--dataset", store, "--observation", "mesh", "--out", str(out)],
-            "score": ["score", "--trajectories", str(tmp_path / "t.npz"), "--dataset", store, "--out", str(out)],
+    args = {"run": ["run", "--planner", "linear", "--dataset", bench_store, "--observation", "mesh", "--out", str(out)],
+            "score": ["score", "--trajectories", str(tmp_path / "t.npz"), "--dataset", bench_store, "--out", str(out)],
             "report": ["report", str(out), "--out", str(tmp_path / "r")]}[command]
     one_line(args, f"{out / DB_NAME} is not a results database")
     assert (out / DB_NAME).read_bytes() == junk and sorted(os.listdir(out)) == [DB_NAME]
 
 
 @pytest.mark.parametrize("command", ["run", "report"])
-def test_a_results_file_that_is_a_folder_is_one_line(store, tmp_path, command):  # noqa: F811
+def test_a_results_file_that_is_a_folder_is_one_line(bench_store, tmp_path, command):
     out = tmp_path / "o"
     (out / DB_NAME).mkdir(parents=True)
-    args = {"run": ["run", "--planner", "linear", "--dataset", store, "--observation", "mesh", "--out", str(out)],
+    args = {"run": ["run", "--planner", "linear", "--dataset", bench_store, "--observation", "mesh", "--out", str(out)],
             "report": ["report", str(out), "--out", str(tmp_path / "r")]}[command]
     one_line(args, f"{out / DB_NAME} is a folder, not a results database")
 
