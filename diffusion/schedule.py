@@ -15,6 +15,7 @@ from collections.abc import Callable
 import torch
 
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (x_t (B, ...), t (B,) long) -> eps (B, ...)
+X0Fn = Callable[[torch.Tensor, int], torch.Tensor]  # (x_t (B, ...), t shared by the batch) -> x0_hat (B, ...)
 
 
 class Schedule:
@@ -81,6 +82,31 @@ class Schedule:
             eps = self.eps_from_x0(x, tt, x0)
             sigma = eta * ((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev)).sqrt()
             x = ab_prev.sqrt() * x0 + (1 - ab_prev - sigma**2).clamp(min=0).sqrt() * eps
+            if eta > 0 and t_prev >= 0:
+                x = x + sigma * torch.randn(x.shape, generator=generator, dtype=x.dtype).to(x.device)
+        return x
+
+    def sample_x0(self, x0_fn: X0Fn, x_T: torch.Tensor, steps: int, eta: float = 0.0,
+                  generator: torch.Generator | None = None,
+                  project_x0: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+        """:meth:`sample` for a network that outputs the clean estimate, every sample at the same step: ``x0_fn(x_t,
+        t)`` with ``t`` an int. The estimate is used as it is (:meth:`sample` would take it through the noise it
+        implies and back, which multiplies float32 rounding by up to ``sqrt((1 - ab) / ab)``, ~300 at t = 99), and
+        the step's coefficients are Python floats from the float64 table; the noise (``eta > 0``) is drawn as
+        :meth:`sample` draws it. Autograd is the caller's: sample under ``torch.inference_mode``."""
+        x = x_T
+        ts = self.timesteps(steps)
+        ab_of = self.alpha_bar.tolist()
+        for t, t_prev in zip(ts[:-1], ts[1:], strict=True):
+            ab, ab_prev = ab_of[t], (ab_of[t_prev] if t_prev >= 0 else 1.0)
+            x0 = x0_fn(x, t)
+            if project_x0 is not None:
+                x0 = project_x0(x0)
+            sigma = eta * math.sqrt((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev))
+            c_eps = math.sqrt(max(1 - ab_prev - sigma**2, 0.0))
+            # x_prev = sqrt(ab_prev) x0 + c_eps eps, eps = (x - sqrt(ab) x0) / sqrt(1 - ab)
+            k = c_eps / math.sqrt(1 - ab)
+            x = torch.add(x0 * (math.sqrt(ab_prev) - k * math.sqrt(ab)), x, alpha=k)
             if eta > 0 and t_prev >= 0:
                 x = x + sigma * torch.randn(x.shape, generator=generator, dtype=x.dtype).to(x.device)
         return x

@@ -28,17 +28,62 @@ def _setup(batch: int):
     return robot, trainer, view, batch_d
 
 
+def _load() -> float:
+    with open("/proc/loadavg") as f:
+        return float(f.read().split()[0])
+
+
 @bench("diffusion_sample_12x5")
 def diffusion_sample_12x5():
-    """Encode one 256² view + 5 DDIM steps for 12 samples (the planner's sampling phase); baseline: 1 sample."""
+    """One planner query's sampling phase on one torch thread: decode and encode one 256² view, then 5 DDIM steps
+    for 12 samples. median_s / p98_s: the packed path (``Seeder.sample``, the default); baseline /
+    baseline_p98_s: the module-by-module path it replaced (``packed=False``), timed in the same run, the two
+    alternating call by call so that load on a shared machine falls on both alike. ``cpu_*``: the same in this
+    process's CPU time. ``steps_1_s`` / ``steps_2_s``: the packed path with 1 and 2 DDIM steps (cost only: whether
+    fewer steps seed as well is a question for a trained model, ``scripts/seed_quality.py --steps``).
+    ``unet_gflop_step``: the UNet's arithmetic for one step of 12 samples. The weights are random (the default
+    model's initialisation): the cost does not depend on their values."""
+    import time
+
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
     from diffusion.seeder import Seeder
 
     robot, trainer, view, b = _setup(1)
     seeder = Seeder(trainer.ema, trainer.norm, trainer.schedule, trainer.device, robot)
     start, goal = b["start_q"][0], b["goal_pose"][0]
-    med, _ = median_time(lambda: seeder.sample(view, start, goal, n=12, steps=5), n=20)
-    one, _ = median_time(lambda: seeder.sample(view, start, goal, n=1, steps=5), n=20)
-    return {"median_s": med, "n": 20, "baseline": one, "ratio": med / one, "samples": 12, "steps": 5}
+    load0, n = _load(), 30
+    runs = {"packed": lambda: seeder.sample(view, start, goal, n=12, steps=5),
+            "module": lambda: seeder.sample(view, start, goal, n=12, steps=5, packed=False)}
+    wall = {k: np.empty(n) for k in runs}
+    cpu = {k: np.empty(n) for k in runs}
+    for fn in runs.values():  # warm-up (and the packed weights made once)
+        fn(), fn()
+    for i in range(n):
+        for k, fn in runs.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            wall[k][i], cpu[k][i] = time.perf_counter() - t0, time.process_time() - c0
+    fewer = {s: median_time(lambda s=s: seeder.sample(view, start, goal, n=12, steps=s), n=n)[0] for s in (1, 2)}
+    cfg = seeder.net.cfg
+    with torch.no_grad(), FlopCounterMode(display=False) as flops:
+        seeder.net(torch.zeros(12, 32, 7), torch.full((12,), 99), torch.zeros(12, cfg.vit_dim + cfg.problem_dim))
+
+    def med(a):
+        return float(np.median(a))
+
+    def p98(a):
+        return float(np.percentile(a, 98))
+
+    return {"median_s": med(wall["packed"]), "p98_s": p98(wall["packed"]), "n": n,
+            "baseline": med(wall["module"]), "baseline_p98_s": p98(wall["module"]),
+            "ratio": med(wall["packed"]) / med(wall["module"]),
+            "cpu_median_s": med(cpu["packed"]), "cpu_p98_s": p98(cpu["packed"]),
+            "cpu_baseline": med(cpu["module"]), "cpu_baseline_p98_s": p98(cpu["module"]),
+            "steps_1_s": fewer[1], "steps_2_s": fewer[2], "goal_s": 0.015,
+            "unet_gflop_step": flops.get_total_flops() / 1e9, "samples": 12, "steps": 5,
+            "threads": torch.get_num_threads(), "load_before": load0, "load_after": _load(), "weights": "random init"}
 
 
 @bench("diffusion_train_step")
