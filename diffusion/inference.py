@@ -5,8 +5,8 @@ has the same timestep, so each FiLM block's scale and shift are one vector per s
 computes them for all the query's steps in one matrix product, before the first step. The trajectories stay in
 ``(B, L, C)`` layout (the network's own input layout): a length-preserving convolution of kernel k is one
 GEMM of the ``(B·L, k·C)`` windows (contiguous in that layout) against the ``(k·C, C_out)`` weight, the
-stride-2 down-sampling and the transposed up-sampling convolutions likewise, GroupNorm is a reduction over
-``(L, C/G)`` and one fused multiply-add, Mish is written with one exponential. The result equals the module
+stride-2 down-sampling and the transposed up-sampling convolutions likewise, GroupNorm is torch's on the
+channels-last view, Mish is written in four passes. The result equals the module
 path's to float rounding (``tests/test_diffusion_inference.py``); the arithmetic is ~0.5 GFLOP a step for
 12 samples of the default model, and the GEMMs are most of the time (``docs/diffusion.md``).
 
@@ -43,7 +43,12 @@ class _Conv:
         B, L, C = x.shape
         if self.k == 1:
             return torch.addmm(self.b, x.reshape(B * L, C), self.w).view(B, L, -1)
-        cols = F.pad(x, (0, 0, self.pad, self.pad)).unfold(1, self.k, self.stride)  # (B, L_out, C, k) view
+        return self.padded(F.pad(x, (0, 0, self.pad, self.pad)))
+
+    def padded(self, xp: torch.Tensor) -> torch.Tensor:
+        """The convolution of ``xp (B, L + 2 pad, C)``, the input with its zero padding already around it."""
+        B, _, C = xp.shape
+        cols = xp.unfold(1, self.k, self.stride)  # (B, L_out, C, k) view
         lo = cols.shape[1]
         return torch.addmm(self.b, cols.transpose(2, 3).reshape(B * lo, self.k * C), self.w).view(B, lo, -1)
 
@@ -70,16 +75,19 @@ class _ConvT:
 
 
 class _NormMish:
-    """``Mish(GroupNorm(x))`` on ``(B, L, C)``: torch's own GroupNorm on the ``(B, C, L)`` view (a reduction over
-    the interleaved groups of the ``(B, L, C)`` layout costs ~4 times as much); the result is that view's
-    transpose, which the next convolution's window copy reads as it is."""
+    """``Mish(GroupNorm(x))`` on contiguous ``(B, L, C)``: torch's GroupNorm reads it as a channels-last
+    ``(B, C, L, 1)`` image, which its CPU kernel normalises in place of layout (no copy; on the transposed
+    ``(B, C, L)`` view it copies first and costs ~1.6 times as much, a reduction over the interleaved groups
+    of ``(B, L, C)`` ~5 times), and the result is contiguous ``(B, L, C)`` again."""
 
     def __init__(self, gn: torch.nn.GroupNorm):
         self.g, self.eps = gn.num_groups, gn.eps
         self.gamma, self.beta = gn.weight.detach().clone(), gn.bias.detach().clone()
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        return mish(F.group_norm(x.transpose(1, 2), self.g, self.gamma, self.beta, self.eps).transpose(1, 2))
+        B, L, C = x.shape
+        y = F.group_norm(x.view(B, L, 1, C).permute(0, 3, 1, 2), self.g, self.gamma, self.beta, self.eps)
+        return mish(y.permute(0, 2, 3, 1).reshape(B, L, C))
 
 
 class _Block:
