@@ -8,7 +8,7 @@ GEMM of the ``(B·L, k·C)`` windows (contiguous in that layout) against the ``(
 stride-2 down-sampling and the transposed up-sampling convolutions likewise, GroupNorm is torch's on the
 channels-last view, Mish is written in four passes. The result equals the module
 path's to float rounding (``tests/test_diffusion_inference.py``); the arithmetic is ~0.5 GFLOP a step for
-12 samples of the default model, and the GEMMs are most of the time (``docs/diffusion.md``).
+12 samples of the default model, and the GEMMs are about half the time (``docs/diffusion.md``).
 
 Inference only: no autograd (call it under ``torch.inference_mode``), weights copied when packed — pack again
 after the weights change (:func:`packed` does, by the parameters' version counters).
@@ -33,6 +33,8 @@ class _Conv:
     windows of ``(B, L, C)``."""
 
     def __init__(self, conv: torch.nn.Conv1d):
+        if conv.groups != 1 or conv.dilation[0] != 1 or conv.padding_mode != "zeros" or conv.bias is None:
+            raise ValueError("packed convolutions expect groups 1, dilation 1, zero padding and a bias")
         w = conv.weight.detach()  # (C_out, C_in, k)
         self.k, self.stride, self.pad = w.shape[2], conv.stride[0], conv.padding[0]
         self.c_in = w.shape[1]
@@ -43,12 +45,7 @@ class _Conv:
         B, L, C = x.shape
         if self.k == 1:
             return torch.addmm(self.b, x.reshape(B * L, C), self.w).view(B, L, -1)
-        return self.padded(F.pad(x, (0, 0, self.pad, self.pad)))
-
-    def padded(self, xp: torch.Tensor) -> torch.Tensor:
-        """The convolution of ``xp (B, L + 2 pad, C)``, the input with its zero padding already around it."""
-        B, _, C = xp.shape
-        cols = xp.unfold(1, self.k, self.stride)  # (B, L_out, C, k) view
+        cols = F.pad(x, (0, 0, self.pad, self.pad)).unfold(1, self.k, self.stride)  # (B, L_out, C, k) view
         lo = cols.shape[1]
         return torch.addmm(self.b, cols.transpose(2, 3).reshape(B * lo, self.k * C), self.w).view(B, lo, -1)
 
