@@ -21,6 +21,7 @@ class Seeder:
     def __init__(self, net: SeederNet, norm: Normalisation, schedule: Schedule, device: torch.device,
                  robot: Robot):
         self.net = net.eval().requires_grad_(False)
+        packed_unet(self.net.unet)  # now, not in the first query's time (again only if the weights change)
         self.norm = norm
         self.schedule = schedule
         self.device = device
