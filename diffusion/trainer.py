@@ -44,6 +44,28 @@ def reverse_problems(batch: dict, robot: Robot, flip: np.ndarray) -> dict:
     return out
 
 
+def step_memory(cfg: TrainConfig, height: int, width: int, world: int = 1, streams: int = 1) -> tuple[int, int]:
+    """A lower bound of what one training step of ``cfg`` holds at once on views of ``height x width`` pixels,
+    summed over ``world`` processes of ``streams`` loader streams each: ``(data, activations)`` bytes.
+
+    ``data``: the shuffle buffers' raw samples (float32 depth) and, per process, the batch the trainer holds
+    with the two a loader prefetches per stream, each as raw samples, stacked, and back-projected at full
+    resolution before subsampling (3 float32 a pixel). ``activations``: what the forward pass keeps for the
+    backward one, counted low — the ViT's token maps (4 of ``vit_dim`` a layer) and attention matrices, the
+    UNet's feature maps (4 a level, down and up) at float32. Meant for refusing a config that cannot run
+    (``batch: 100000000``), not for sizing one."""
+    m = cfg.model
+    raw = 4 * height * width + 4 * (32 * 7 + 7 + 7 + 16 + 9 + 4)  # one sample as the loader yields it
+    decoded = 3 * 4 * height * width + (3 * 4 + 1) * m.image_size ** 2
+    batch = cfg.batch  # the global batch: batch / world per process, world processes
+    in_flight = batch * (1 + 2 * streams)  # the trainer's batch and those the loader prefetches
+    data = cfg.shuffle_buffer * streams * world * raw + in_flight * (2 * raw + decoded)
+    tokens = (m.image_size // m.patch) ** 2
+    vit = m.vit_layers * (4 * tokens * m.vit_dim + m.vit_heads * tokens * tokens) * 4
+    unet = 2 * 4 * 32 * sum(m.unet_channels) * 4
+    return int(data), int(batch * (vit + unet))
+
+
 class TrainingPass(torch.nn.Module):
     """Encoder and UNet in one ``forward``, so DistributedDataParallel sees the whole pass of ``net``
     (it syncs gradients only for work done inside its forward). Holds no parameters of its own."""

@@ -42,14 +42,24 @@ from diffusion.config import TrainConfig
 CHECKPOINT_SECONDS = 300.0  # wall time between checkpoints, whatever checkpoint_every says
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 LOADER_WORKERS = 1  # one process decodes the next batches while this one trains: the best of 0/1/2 on 2 cores
+# A batch may not be larger than the train split (each step would hold every sample several times, and a
+# mistyped batch would fill the memory before the first step) — unless it is this small: a smoke test's
+# batch of 8 on a store of 4 samples is harmless.
+SMALL_BATCH = 64
 PEER_GRACE_SECONDS = 60.0  # after one training process failed, how long the others get before they are killed
 
 
+class StopWhileLoading(Exception):
+    """A stop signal that came while the training process waited for a batch (see :func:`deferred_stop_signals`)."""
+
+
 @contextlib.contextmanager
-def deferred_stop_signals() -> Iterator[list[int]]:
+def deferred_stop_signals(loading: list[bool] | None = None) -> Iterator[list[int]]:
     """Within the block, SIGINT/SIGTERM are recorded in the yielded list instead of acting (and the old
     handlers come back, so a second signal acts at once); on exit the recorded signal is raised again.
-    A no-op off the main thread, where Python cannot install handlers."""
+    While ``loading[0]`` is true (the process waits for data, which may take long: nothing is lost by
+    leaving it), a signal also raises :class:`StopWhileLoading` at once. A no-op off the main thread,
+    where Python cannot install handlers."""
     if threading.current_thread() is not threading.main_thread():
         yield []
         return
@@ -60,6 +70,9 @@ def deferred_stop_signals() -> Iterator[list[int]]:
         caught.append(signum)
         for s, h in old.items():
             signal.signal(s, h)
+        if loading and loading[0]:
+            loading[0] = False
+            raise StopWhileLoading(signum)
 
     for s in STOP_SIGNALS:
         signal.signal(s, handler)
@@ -128,8 +141,58 @@ def plot_history(history: dict, path: str) -> None:
     os.replace(tmp, path)
 
 
+def available_memory() -> tuple[int, int | None]:
+    """``(host, gpu)`` bytes available now: the host's ``MemAvailable`` (the process's address-space or
+    data limit where lower) and the current CUDA device's free memory (None without CUDA)."""
+    import resource
+
+    host = None
+    try:
+        with open("/proc/meminfo") as f:
+            host = next(int(ln.split()[1]) * 1024 for ln in f if ln.startswith("MemAvailable:"))
+    except (OSError, StopIteration, ValueError):
+        pass
+    if host is None:
+        host = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    for limit in (resource.RLIMIT_AS, resource.RLIMIT_DATA):
+        soft = resource.getrlimit(limit)[0]
+        if soft != resource.RLIM_INFINITY:
+            host = min(host, soft)
+    gpu = None
+    import torch
+
+    if torch.cuda.is_available():
+        gpu = int(torch.cuda.mem_get_info()[0])
+    return host, gpu
+
+
+def check_step_memory(cfg: TrainConfig, ds, world: int, workers: int, device: str | None) -> None:
+    """Refuse, in one line and before anything is allocated, a config whose training step needs more memory
+    than the machine has available (:func:`diffusion.trainer.step_memory`, a lower bound: a refused config
+    could not run; one that passes may still be tight)."""
+    import torch
+
+    from diffusion.trainer import step_memory
+
+    H, W = (ds["views/depth"].shape[1:] if ds.n_views else (1, 1))
+    data, activations = step_memory(cfg, int(H), int(W), world, max(1, workers))
+    here = int(os.environ.get("LOCAL_WORLD_SIZE", world)) / world  # this machine's share of the processes
+    cuda = torch.device(device).type == "cuda" if device else torch.cuda.is_available()
+    host, gpu = available_memory()
+    need_host = here * (data + (0 if cuda else activations))
+    activations = activations / world / (2 if cuda and cfg.bf16 else 1)  # a GPU each; bf16 halves it
+    what = (f"batch {cfg.batch}, shuffle_buffer {cfg.shuffle_buffer}, {H}x{W} views, model image_size "
+            f"{cfg.model.image_size}")
+    if need_host > host:
+        raise ValueError(f"a training step needs at least {need_host / 2**30:.1f} GiB of memory ({what}), more "
+                         f"than the {host / 2**30:.1f} GiB available: lower batch or shuffle_buffer")
+    if cuda and gpu is not None and activations > gpu:
+        raise ValueError(f"a training step needs at least {activations / 2**30:.1f} GiB of GPU memory ({what}), "
+                         f"more than the {gpu / 2**30:.1f} GiB free: lower batch")
+
+
 def _prepare(dataset: str, out: str, cfg: TrainConfig, overwrite: bool, robot: Robot, world: int, workers: int,
-             rank: int = 0):
+             rank: int = 0, device: str | None = None):
     """Everything that can refuse a run, before a model is built: returns the dataset hash, the checkpoint
     to resume (or None), the loader position and a note about it, and this rank's sample stream."""
     from diffusion.data import LoaderPosition, TrainingSamples
@@ -146,6 +209,10 @@ def _prepare(dataset: str, out: str, cfg: TrainConfig, overwrite: bool, robot: R
     loader = ShardLoader(dataset, "train", shuffle_buffer=0)
     if len(loader) == 0:
         raise ValueError(f"dataset {dataset} has no samples in split 'train'")
+    if cfg.batch > max(len(loader), SMALL_BATCH):
+        raise ValueError(f"batch {cfg.batch} is larger than the train split of {dataset} ({len(loader)} samples): "
+                         f"lower batch to at most {max(len(loader), SMALL_BATCH)}")
+    check_step_memory(cfg, ds, world, workers, device)
     try:
         step = int(ck["state"]["step"]) if ck is not None else 0
         saved = ck["state"].get("loader") if ck is not None else None
@@ -171,7 +238,7 @@ def train(dataset: str, out: str, cfg: TrainConfig, overwrite: bool = False, dev
         raise ValueError(f"--nproc {nproc} under torchrun, which started {world_env} processes already: drop --nproc")
     world = max(nproc, world_env)
     rank = int(os.environ.get("RANK", "0")) if world_env > 1 else 0
-    prepared = _prepare(dataset, out, cfg, overwrite, robot, world, workers, rank)
+    prepared = _prepare(dataset, out, cfg, overwrite, robot, world, workers, rank, device)
     ck = prepared[1]
     if ck is not None and int(ck["state"]["step"]) >= cfg.steps:
         if rank == 0:
@@ -222,7 +289,7 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
     from diffusion.trainer import Trainer
 
     dhash, ck, position, note, samples = prepared or _prepare(dataset, out, cfg, overwrite, robot, world, workers,
-                                                              rank)
+                                                              rank, device)
     del prepared
     dev = _rank_device(device, world, rank)
     lead = rank == 0
@@ -242,6 +309,7 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
             history = ck["history"]
             if lead:
                 log(f"resuming {out} at step {trainer.step} of {cfg.steps}" + (f" ({note})" if note else ""))
+        ck_step = None if ck is None else trainer.step
         del ck  # the resumed tensors are in the trainer now
         if world > 1:
             trainer.distribute()
@@ -262,13 +330,36 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
 
         cols = (TextColumn("train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                 TimeRemainingColumn())
-        with deferred_stop_signals() as stop, batches(data_loader(samples, trainer.norm, cfg.model)) as train_iter, \
+        # one process: a stop signal while it waits for data ends the wait (with several, every rank must
+        # reach the same collective, so a stop waits for the step)
+        loading = [False]
+        with deferred_stop_signals(loading if world == 1 else None) as stop, \
+                batches(data_loader(samples, trainer.norm, cfg.model)) as train_iter, \
                 Progress(*cols, disable=not (progress and lead)) as bar:
             task = bar.add_task("train", total=cfg.steps, completed=trainer.step, info="")
             saved_at = time.monotonic()
             while trainer.step < cfg.steps:
                 rng = np.random.default_rng([cfg.seed, rank, trainer.step])
-                loss, stopping = _agree(trainer.train_step(next(train_iter), rng), bool(stop), world, dev)
+                try:
+                    try:
+                        if world == 1 and stop:  # a signal between steps (during validation or a checkpoint)
+                            raise StopWhileLoading(stop[0])
+                        loading[0] = world == 1
+                        batch = next(train_iter)
+                    finally:
+                        loading[0] = False
+                except StopWhileLoading:
+                    batch = None
+                if batch is None:  # stopped while the batch loaded: what is trained so far is kept
+                    why = signal.Signals(stop[0]).name
+                    if trainer.step > 0 or ck_step is not None:
+                        checkpoint()
+                        log(f"{why} while loading data at step {trainer.step}: checkpoint {out} (run again to "
+                            f"resume)")
+                    else:
+                        log(f"{why} while loading data, before the first step: nothing to keep")
+                    return {**history, "step": trainer.step}
+                loss, stopping = _agree(trainer.train_step(batch, rng), bool(stop), world, dev)
                 history["loss"].append(loss)
                 if lead and trainer.step % cfg.val_every == 0:
                     validate()

@@ -245,3 +245,106 @@ def test_a_database_of_another_program_is_one_line(tmp_path):
     conn.close()
     with pytest.raises(ResultsError, match="not a results database"):
         read_entries(str(tmp_path / DB_NAME))
+
+
+# --------------------------------------------------------------------------- 3. training's memory
+def _train_cli(store_path, tmp_path, body):
+    from pipelines.cli import app as data_app
+
+    config = tmp_path / "train.yaml"
+    config.write_text(body)
+    return CliRunner().invoke(data_app, ["train", "--dataset", store_path, "--config", str(config), "--device",
+                                         "cpu", "--out", str(tmp_path / "m.pt")])
+
+
+def test_a_batch_larger_than_the_train_split_is_refused_before_anything_is_allocated(training_store, tmp_path):
+    res = _train_cli(training_store, tmp_path, "batch: 100000000\nsteps: 1\n")
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 1 and len(lines) == 1, res.output
+    assert "batch 100000000 is larger than the train split" in lines[0] and "lower batch to at most" in lines[0]
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_a_step_past_the_available_memory_is_refused_in_one_line(training_store, tmp_path, monkeypatch):
+    import pipelines.train
+
+    monkeypatch.setattr(pipelines.train, "available_memory", lambda: (2**20, None))  # a 1 MiB machine
+    res = _train_cli(training_store, tmp_path, "batch: 4\nsteps: 1\n")
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 1 and len(lines) == 1 and "a training step needs at least" in lines[0], res.output
+    assert "more than the 0.0 GiB available: lower batch or shuffle_buffer" in lines[0]
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_ctrl_c_while_data_loads_stops_at_once(training_store, tmp_path, monkeypatch):
+    import signal
+    import time
+
+    import torch
+    from test_diffusion_pipeline import CFG
+
+    import diffusion.data
+    from diffusion.config import TrainConfig
+    from pipelines.train import train
+
+    torch.set_num_threads(1)
+    def slow(self, samples):  # a batch that takes ten minutes to load, and Ctrl-C while it does
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(600)
+
+    monkeypatch.setattr(diffusion.data.BatchDecoder, "__call__", slow)
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        logs, t0 = [], time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            train(training_store, str(tmp_path / "m.pt"), TrainConfig(**{**CFG.__dict__, "steps": 5}),
+                  device="cpu", progress=False, log=logs.append, workers=0)
+        assert time.monotonic() - t0 < 30
+        assert logs[-1] == "SIGINT while loading data, before the first step: nothing to keep"
+        assert not (tmp_path / "m.pt").exists()
+    finally:
+        signal.signal(signal.SIGINT, inherited)
+
+
+# ------------------------------------------------------------------------------ 4. seeder-data --out ''
+@pytest.mark.parametrize("out, message", [("", "--out must name a dataset store"),
+                                          ("/dev/null/d.zarr", "/dev/null is not a folder")])
+def test_an_unusable_store_path_is_refused_before_any_work(tmp_path, monkeypatch, out, message):
+    import pipelines.execution
+    from pipelines.cli import app as data_app
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(pipelines.execution, "run_pipeline", lambda *a, **k: pytest.fail("the pipeline ran"))
+    res = CliRunner().invoke(data_app, ["run", "--scenes", "1", "--out", out, "--work", str(tmp_path / "w")])
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 1 and len(lines) == 1 and message in lines[0], res.output
+    assert os.listdir(tmp_path) == []
+
+
+# -------------------------------------------------------------- 5. MπNet rows with non-finite geometry
+@pytest.mark.parametrize("key, where, value, message", [
+    ("cuboid_dims", (1, 0, 0), np.nan, "obstacle 'cuboid_dims' holds nan, not a finite non-negative number"),
+    ("cuboid_centers", (1, 0, 2), np.inf, "obstacle 'cuboid_centers' holds inf, not a finite number"),
+    ("cylinder_radii", (1, 0, 0), -0.1, "obstacle 'cylinder_radii' holds -0.1"),
+    ("global_solutions", (1, 3, 2), np.nan, "'global_solutions' is not finite"),
+])
+def test_mpinets_rows_with_non_finite_values_are_refused_naming_the_row(tmp_path, key, where, value, message):
+    import h5py
+    from test_hostile_imports import FIXTURE
+
+    from pipelines.cli import app as data_app
+
+    with h5py.File(FIXTURE) as f, h5py.File(tmp_path / "in.hdf5", "w") as g:
+        for k in f:
+            x = f[k][()][:3].copy()
+            if k == key:
+                x[where] = value  # in the second row
+            g.create_dataset(k, data=x)
+        labels = [f"{a.decode()}_{b.decode()}" for a, b in zip(f["scene_type"][()][:2], f["problem_type"][()][:2])]
+    k = labels[:1].count(labels[1])
+    res = CliRunner().invoke(data_app, ["import", "mpinets", str(tmp_path / "in.hdf5"), "--out",
+                                        str(tmp_path / "o.zarr")])
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 1 and len(lines) == 1, res.output
+    assert f"{labels[1]}[{k}] (row 1): {message}" in lines[0], lines[0]
+    assert not (tmp_path / "o.zarr").exists()

@@ -74,8 +74,24 @@ def read_mpinets(path: str, solutions: str = "global_solutions", robot: Robot | 
         problem_type = ([s.decode() for s in f["problem_type"][()]] if "problem_type" in f else None)
         goal_rg = np.asarray(f["goal_pose_right_gripper"][()], np.float64) if "goal_pose_right_gripper" in f \
             else None
-    if not np.all(np.isfinite(traj)):
-        raise FormatError(f"{path}: '{solutions}' contains NaN or inf")
+    # an empty problem type: the scene type is the whole set name (how sets not from MπNet are written)
+    labels = [f"{scene_type[i]}_{problem_type[i]}" if problem_type and problem_type[i] else scene_type[i]
+              for i in range(n)]
+
+    def where(i: int) -> str:  # as datagen.interop.checked names a problem: <path>: <label>[<k-th of its set>]
+        return f"{path}: {labels[i]}[{labels[:i].count(labels[i])}] (row {i})"
+
+    bad = ~np.isfinite(traj).all(axis=(1, 2))
+    if bad.any():
+        raise FormatError(f"{where(int(np.argmax(bad)))}: '{solutions}' is not finite")
+    for key in _OBSTACLE_SHAPES:  # a NaN size would drop its obstacle silently (padding is dropped)
+        x = a[key].astype(np.float64)
+        wrong = ~np.isfinite(x) | ((x < 0) if key in ("cuboid_dims", "cylinder_radii", "cylinder_heights") else False)
+        bad = wrong.any(axis=(1, 2))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise FormatError(f"{where(i)}: obstacle '{key}' holds {x[i][wrong[i]][0]}, not a finite"
+                              f"{' non-negative' if key.endswith(('dims', 'radii', 'heights')) else ''} number")
     if goal_rg is None:
         goal_rg = hand_to_right_gripper(robot.ee_pose(traj[:, -1]))
     elif goal_rg.shape != (n, 7):
@@ -86,9 +102,6 @@ def read_mpinets(path: str, solutions: str = "global_solutions", robot: Robot | 
     scenes = [_row_scene(kind_of_label(scene_type[i]), a, i) for i in firsts]
     problems = [Problem(scene=int(owner[i]), start_q=traj[i, 0], goal_pose=goal_hand[i], goal_q=traj[i, -1],
                         goal_ik=traj[i, -1][None], origin="base") for i in range(n)]
-    # an empty problem type: the scene type is the whole set name (how sets not from MπNet are written)
-    labels = [f"{scene_type[i]}_{problem_type[i]}" if problem_type and problem_type[i] else scene_type[i]
-              for i in range(n)]
     return ImportedSet(scenes, problems, labels, traj)
 
 

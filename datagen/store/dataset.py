@@ -258,6 +258,21 @@ def is_store(path: str) -> bool:
         return False
 
 
+def check_store_path(path: str, flag: str = "--out") -> None:
+    """Refuse, before any work, a store path that cannot be one: empty (it would resolve to the working
+    folder), or local with a parent that exists and is not a folder. A one-line ValueError."""
+    if not isinstance(path, str) or not path.strip():
+        raise ValueError(f"{flag} must name a dataset store (a path such as data/dataset.zarr, or a URL), "
+                         f"got {path!r}")
+    if not is_local(path):
+        return
+    parent = os.path.dirname(os.path.abspath(local_path(path)))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise ValueError(f"{flag} {path} cannot be made: {parent} is not a folder")
+
+
 def check_target(path: str, overwrite: bool) -> bool:
     """Raise a one-line FileExistsError unless a new store may be written at ``path``; returns whether
     an old store is there to be replaced.
@@ -268,6 +283,7 @@ def check_target(path: str, overwrite: bool) -> bool:
     """
     import zarr
 
+    check_store_path(path)
     local = is_local(path)
     if local and not os.path.lexists(local_path(path)):
         return False

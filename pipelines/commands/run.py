@@ -79,13 +79,15 @@ def register(app: typer.Typer) -> None:
         \b
         Example: seeder-data run --scenes 32 --workers 2 --seed 0 --out data/dataset.zarr
         """
-        from datagen.store.dataset import check_target, check_writable
+        from datagen.store.dataset import check_store_path, check_target, check_writable
         from pipelines.commands import cli_errors
         from pipelines.config import run_config
         from pipelines.execution import run_pipeline, up_to_date
         from pipelines.workfolder import drop_batches
 
         with cli_errors():
+            if out is not None:
+                check_store_path(out)  # '' would be the working folder, after the whole pipeline ran
             cfg = run_config(str(config) if config else None, overwrite, **{
                 "scenes.count": scenes, "workers": workers, "seed": seed, "out": out, "work": work,
                 "scheduler": scheduler})
