@@ -159,6 +159,9 @@ def run(
     earlier = f" ({s.skipped} of them from an earlier run)" if s.skipped else ""
     typer.echo(f"{spec.name}: {_tally([r for r in _recorded(out, spec) if r['problem'] in chosen], earlier)}; "
                f"results in {os.path.join(out, 'results.sqlite')}")
+    if s.dataset_changed:  # recorded in the session row too
+        typer.echo(f"warning: the dataset {dataset} changed during this run ({s.dataset_changed}): its results may "
+                   f"not be of the dataset named (a planner rewriting it?); check it with seeder-data validate --full")
 
 
 def _read_runs(path: str) -> list[tuple[str, list[str], bool, str | None]]:

@@ -72,6 +72,36 @@ class RunSpec:
         return experiment_name(self.setup())
 
 
+def store_listing(path: str) -> dict[str, tuple[int, int]] | None:
+    """Every file of the local store ``path``: relative path -> (size, mtime in ns); None for a store that
+    is not a local folder (a URL). Taken before and after a run to tell whether the dataset changed under
+    it (a plugin runs with the user's rights and could rewrite it)."""
+    if not path or not os.path.isdir(path):
+        return None
+    out = {}
+    for d, _, names in os.walk(path):
+        for n in names:
+            full = os.path.join(d, n)
+            try:
+                st = os.stat(full)
+            except OSError:  # removed while listed: it will not be in the other listing
+                continue
+            out[os.path.relpath(full, path)] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
+def listing_changes(before: dict | None, after: dict | None) -> str:
+    """What differs between two :func:`store_listing` of one store, in a few words ('' for nothing)."""
+    if before is None or after is None:
+        return "" if before == after else "the store is gone" if after is None else ""
+    added = sorted(set(after) - set(before))
+    removed = sorted(set(before) - set(after))
+    changed = sorted(k for k in set(before) & set(after) if before[k] != after[k])
+    parts = [f"{len(v)} file(s) {what} (first {v[0]})" for v, what in
+             ((changed, "rewritten"), (added, "added"), (removed, "removed")) if v]
+    return "; ".join(parts)
+
+
 @dataclass(frozen=True)
 class Outcome:
     """What came back for one query (from a worker, or a file): a plan or a failure code with its detail."""
@@ -115,11 +145,13 @@ class Recorder:
         if self.experiment_id is not None and self.planner_id is not None:
             self.db.drop_runs(self.experiment_id, self.planner_id)
 
-    def finish(self, seconds: float, limit: int | None) -> None:
-        """Close this invocation: where it recorded anything, its wall time and its session."""
+    def finish(self, seconds: float, limit: int | None, dataset_changed: str = "") -> None:
+        """Close this invocation: where it recorded anything, its wall time and its session (with
+        ``dataset_changed``: :func:`listing_changes` of the dataset over the invocation)."""
         if self.done:
             self.db.add_time(self.experiment_id, seconds)
-            self.db.add_session(self.experiment_id, self.planner_id, self.done, limit, self.dataset_hash)
+            self.db.add_session(self.experiment_id, self.planner_id, self.done, limit, self.dataset_hash,
+                                dataset_changed)
 
     def checker(self, case: Case):
         from datagen.collision.groundtruth import GroundTruthChecker

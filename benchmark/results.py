@@ -70,7 +70,8 @@ DETAIL_COLUMNS = {
 COLUMNS = {**RUN_COLUMNS, **DETAIL_COLUMNS}  # a run's row
 SESSION_COLUMNS = {"date": "DATETIME", "version": "VARCHAR(128)", "git_commit": "VARCHAR(64)",
                    "hostname": "VARCHAR(1024)", "cpuinfo": "TEXT", "problem_limit": "INTEGER",
-                   "added": "INTEGER", "dataset_hash": "VARCHAR(64)"}
+                   "added": "INTEGER", "dataset_hash": "VARCHAR(64)",
+                   "dataset_changed": "TEXT"}  # '' or what of the store's files changed during the session
 # OMPL's experiment columns; Planner Arena shows the ones after them as experiment parameters.
 EXPERIMENT_COLUMNS = ("name", "totaltime", "timelimit", "memorylimit", "runcount", "version", "hostname",
                       "cpuinfo", "date", "seed", "setup")
@@ -318,7 +319,7 @@ class ResultsDB:
         """Bring a file of the older layout to this one: new columns added, text columns moved to
         ``run_details``, one experiment per problem set instead of one per planner."""
         c = self.conn
-        for table, wanted in (("runs", RUN_COLUMNS), ("experiments", EXPERIMENT_EXTRA)):
+        for table, wanted in (("runs", RUN_COLUMNS), ("experiments", EXPERIMENT_EXTRA), ("sessions", SESSION_COLUMNS)):
             have = set(_columns(c, table))
             for col, sql_type in wanted.items():
                 if col not in have:
@@ -469,11 +470,13 @@ class ResultsDB:
         self.conn.commit()
 
     def add_session(self, experiment_id: int, planner_id: int, added: int, problem_limit: int | None,
-                    dataset_hash: str) -> None:
-        """Record that this invocation added ``added`` runs: when, with which code, on which machine."""
+                    dataset_hash: str, dataset_changed: str = "") -> None:
+        """Record that this invocation added ``added`` runs: when, with which code, on which machine, and
+        ``dataset_changed``, what of the dataset's files changed while it ran ('' for nothing)."""
         self._session(experiment_id, planner_id, {
             "date": now(), "version": code_version(), "git_commit": git_commit(), "hostname": platform.node(),
-            "cpuinfo": machine(), "problem_limit": problem_limit, "added": added, "dataset_hash": dataset_hash})
+            "cpuinfo": machine(), "problem_limit": problem_limit, "added": added, "dataset_hash": dataset_hash,
+            "dataset_changed": dataset_changed})
         self.conn.commit()
 
     def _session(self, experiment_id: int, planner_id: int, values: dict) -> None:

@@ -20,7 +20,7 @@ import numpy as np
 
 from benchmark.cases import Case, problem_ids
 from benchmark.protocol import PlanError, Query, as_plan
-from benchmark.recording import Outcome, Recorder, RunSpec
+from benchmark.recording import Outcome, Recorder, RunSpec, listing_changes, store_listing
 from benchmark.results import FAILURES, ResultsDB
 
 GRACE_S = 1.0  # beyond the timeout, for pickling and the pipe, before a worker is killed
@@ -213,6 +213,7 @@ class RunSummary:
     done: int
     success: int
     failures: dict[str, int]
+    dataset_changed: str = ""  # what of the dataset's files changed during the run ('' for nothing)
 
 
 def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit: int | None = None,
@@ -244,6 +245,8 @@ def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit:
             record.drop()
         done = record.recorded()
         todo = [i for i, j in enumerate(ids) if int(j) not in done]
+        before = store_listing(spec.dataset) if todo else None
+        changed = ""
         try:
             if todo:
                 ctx = mp.get_context(start_method)
@@ -251,9 +254,11 @@ def run(spec: RunSpec, cases: Sequence[Case], out: str, workers: int = 1, limit:
                     ctx.set_forkserver_preload(["benchmark.runner", "datagen.robot.model"])
                 _drive(spec, cases, todo, workers, record, ctx, memory_limit)
         finally:  # an interrupted run keeps its session too
-            record.finish(time.perf_counter() - t_start, limit)
+            if todo:
+                changed = listing_changes(before, store_listing(spec.dataset))
+            record.finish(time.perf_counter() - t_start, limit, changed)
     return RunSummary(record.experiment_id, len(ids), len(ids) - len(todo), record.done, record.success,
-                      record.failures)
+                      record.failures, changed)
 
 
 def _drive(spec: RunSpec, cases: Sequence[Case], todo: list[int], n_workers: int, record, ctx,

@@ -348,3 +348,47 @@ def test_mpinets_rows_with_non_finite_values_are_refused_naming_the_row(tmp_path
     assert res.exit_code == 1 and len(lines) == 1, res.output
     assert f"{labels[1]}[{k}] (row 1): {message}" in lines[0], lines[0]
     assert not (tmp_path / "o.zarr").exists()
+
+
+# ------------------------------------------------------------------- 9. a plugin rewriting the dataset
+REWRITER = '''
+import os
+import numpy as np
+
+
+class Rewrites:
+    def __init__(self, store):
+        self.store = store
+
+    def plan(self, query):
+        shard = os.path.join(self.store, "problems", "start_q", "c", "0", "0")
+        data = open(shard, "rb").read()
+        with open(shard, "wb") as f:  # the same bytes, written again: only the file's time tells
+            f.write(data)
+        os.utime(shard, ns=(1, 1))
+        return np.linspace(query.start_q, query.start_q, 32), 0.1
+
+
+def make(store):
+    return Rewrites(store)
+'''
+
+
+def test_a_dataset_rewritten_during_a_run_is_said_in_the_summary_and_the_session(bench_store, tmp_path):
+    import shutil
+
+    store = str(tmp_path / "ds.zarr")
+    shutil.copytree(bench_store, store)
+    plugin = tmp_path / "rewrites.py"
+    plugin.write_text(REWRITER)
+    out = tmp_path / "o"
+    res = CLI.invoke(app, ["run", "--planner", f"{plugin}:make", "--planner-arg", f"store={store!r}", "--dataset",
+                           store, "--observation", "mesh", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    warning = [ln for ln in res.stdout.splitlines() if ln.startswith("warning:")]
+    assert len(warning) == 1 and "changed during this run (1 file(s) rewritten (first problems/start_q/c/0/0))" \
+        in warning[0], res.stdout
+    sessions = read_entries(str(out / DB_NAME))[0]["sessions"]
+    assert [s["dataset_changed"] for s in sessions] == ["1 file(s) rewritten (first problems/start_q/c/0/0)"]
+    bench_run(store, tmp_path / "honest")  # an honest planner: nothing said, nothing recorded
+    assert [s["dataset_changed"] for s in read_entries(str(tmp_path / "honest" / DB_NAME))[0]["sessions"]] == [""]
