@@ -1,5 +1,8 @@
 """BIT* fallback: solves around a wall the straight line hits, is reproducible, bounded in time,
-survives a crash of its worker; path shortcutting and arc-length resampling."""
+survives a crash of its worker; its lazy edge check (the states of an edge in one batched call) agrees
+with checking them one by one, and a solution whose motion fails certification is searched again with
+the full check; pre-goals behind the hand are goal states with the motion in appended; path shortcutting
+and arc-length resampling."""
 
 import os
 import signal
@@ -8,7 +11,7 @@ import time
 import numpy as np
 
 from datagen.collision.planning import PlanningChecker
-from datagen.planning.bitstar import GRACE_S, plan_bitstar, resample_path, shortcut
+from datagen.planning.bitstar import GRACE_S, _run_forked, plan_bitstar, pregoals, resample_path, shortcut
 from datagen.planning.expert import densify
 from datagen.planning.optimizer import PIN, seed_profile
 from datagen.world.scene import Cuboid, Scene
@@ -51,6 +54,11 @@ class _CrashingChecker(PlanningChecker):
             os.kill(os.getpid(), signal.SIGKILL)
         return super().motion_valid(q0, q1, resolution)
 
+    def motion_states_valid(self, q0, q1, resolution=0.01):
+        if os.environ.get("_BITSTAR_PARENT") != str(os.getpid()):
+            os.kill(os.getpid(), signal.SIGKILL)
+        return super().motion_states_valid(q0, q1, resolution)
+
 
 def test_bitstar_survives_a_native_crash_and_keeps_its_time_limit():
     os.environ["_BITSTAR_PARENT"] = str(os.getpid())
@@ -80,3 +88,96 @@ def test_shortcut_and_resample():
     fraction = (out[:, 0] + out[:, 1]) / 2  # arc length along the legs
     others = np.arange(32) != at[0]
     assert np.allclose(fraction[others], profile[others]) and np.all(np.diff(fraction) >= 0)
+
+
+def test_edge_states_in_one_call_agree_with_one_by_one():
+    """``motion_states_valid`` (the lazy search's edge check) is exactly "every state motion_valid takes is
+    config_valid", checked state by state, on random edges grazing the wall (from configurations the
+    spheres flag but the precise tier clears), and it is implied by ``motion_valid``."""
+    checker = PlanningChecker(WALL)
+    lim = checker.robot.limits
+    rng = np.random.default_rng(3)
+    res = 0.02
+    q = START + rng.uniform(0, 1, (3000, 1)) * (GOAL - START) + rng.normal(0, 0.4, (3000, 7))
+    q = np.clip(q, lim.lower, lim.upper)
+    d = checker.config_distance(q)
+    near = q[(d <= 0) & (d > -0.03)]
+    near = near[checker.config_valid(near)]
+    assert len(near) >= 30
+    verdicts = []
+    for k in range(60):
+        a = near[k % len(near)]
+        b = np.clip(a + rng.normal(0.0, 0.15, 7), lim.lower - 0.02, lim.upper + 0.02)
+        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / res)))
+        states = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+        one_by_one = all(checker.config_valid(s[None])[0] for s in states)
+        batched = checker.motion_states_valid(a, b, resolution=res)
+        assert batched == one_by_one, k
+        if checker.motion_valid(a, b, resolution=res):
+            assert batched, k
+        verdicts.append(batched)
+    assert 10 <= sum(verdicts) <= 50  # both answers
+
+
+class _RejectFirstChecker(PlanningChecker):
+    """Refuses the first motion it is asked to certify (the lazy solution's first edge), then checks as usual."""
+
+    calls = 0
+
+    def motion_valid(self, q0, q1, resolution=0.01):
+        self.calls += 1
+        return self.calls > 1 and super().motion_valid(q0, q1, resolution)
+
+
+def test_a_solution_that_fails_certification_is_searched_again_with_the_full_check():
+    lim = PlanningChecker(WALL).robot.limits
+    args = (START, GOAL[None])
+    lazy = _run_forked(*args, PlanningChecker(WALL), lim.lower, lim.upper, 5.0, 0.02, 7)
+    again = _run_forked(*args, _RejectFirstChecker(WALL), lim.lower, lim.upper, 5.0, 0.02, 7)
+    assert lazy is not None and again is not None
+    assert not (lazy.shape == again.shape and np.allclose(lazy, again))  # the second search's path
+    checker = PlanningChecker(WALL)
+    for path in (lazy, again):
+        assert np.allclose(path[0], START) and np.allclose(path[-1], GOAL)
+        assert all(checker.motion_valid(a, b, resolution=0.02) for a, b in zip(path[:-1], path[1:]))
+
+
+def test_pregoals_back_the_hand_out_along_its_axis():
+    robot = PlanningChecker(WALL).robot
+    goals = np.stack([GOAL, START])
+    pre = pregoals(robot, goals, 0.1)
+    T_goal, T_pre = robot.ee_matrix(goals), robot.ee_matrix(pre)
+    want = T_goal[:, :3, 3] - 0.1 * T_goal[:, :3, 2]
+    assert np.abs(T_pre[:, :3, 3] - want).max() < 1e-3
+    cos = (np.trace(T_goal[:, :3, :3] @ np.swapaxes(T_pre[:, :3, :3], 1, 2), axis1=1, axis2=2) - 1) / 2
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.5
+
+
+class _ApproachOnlyChecker(PlanningChecker):
+    """The goal can be entered only from its pre-goal: any other motion that touches GOAL is refused."""
+
+    pre = None
+
+    def _touches(self, q0, q1):
+        ends = (np.allclose(q0, GOAL), np.allclose(q1, GOAL))
+        other = q1 if ends[0] else q0
+        return any(ends) and not np.allclose(other, self.pre)
+
+    def motion_valid(self, q0, q1, resolution=0.01):
+        return not self._touches(q0, q1) and super().motion_valid(q0, q1, resolution)
+
+    def motion_states_valid(self, q0, q1, resolution=0.01):
+        return not self._touches(q0, q1) and super().motion_states_valid(q0, q1, resolution)
+
+
+def test_a_path_to_a_pregoal_goes_in_to_its_goal():
+    checker = _ApproachOnlyChecker(WALL)
+    checker.pre = pregoals(checker.robot, GOAL[None], 0.1)[0]
+    assert checker.motion_valid(checker.pre, GOAL, resolution=0.02)
+    lim = checker.robot.limits
+    path = _run_forked(START, GOAL[None], checker, lim.lower, lim.upper, 5.0, 0.02, 3, True, checker.pre[None])
+    assert path is not None and np.allclose(path[0], START)
+    assert np.allclose(path[-2], checker.pre) and np.allclose(path[-1], GOAL)
+    assert all(checker.motion_valid(a, b, resolution=0.02) for a, b in zip(path[:-1], path[1:]))
+    # without the pre-goal the goal cannot be entered at all
+    assert _run_forked(START, GOAL[None], checker, lim.lower, lim.upper, 1.0, 0.02, 3) is None

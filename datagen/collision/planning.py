@@ -216,6 +216,24 @@ class PlanningChecker:
         s = np.linspace(0.0, 1.0, n + 1)[:, None]
         return self.path_valid(q0 + s * (q1 - q0))
 
+    def motion_states_valid(self, q0: np.ndarray, q1: np.ndarray, resolution: float = 0.01) -> bool:
+        """Are the configurations :meth:`motion_valid` checks along ``q0 (7,)`` -> ``q1 (7,)`` all
+        :meth:`config_valid`? The same states in one batched call (spheres first, the precise tier on the
+        flagged ones, stopping at the first collision), without certifying the motion between them: a
+        necessary condition of :meth:`motion_valid` at a fraction of its cost near contact (a lazy
+        planner's edge check, the path certified after)."""
+        q0, q1 = check_q(q0), check_q(q1)
+        if q0.shape != (DOF,) or q1.shape != (DOF,):
+            raise ValueError(f"expected two configurations of shape (7,), got {q0.shape} and {q1.shape}")
+        if not resolution > 0:
+            raise ValueError(f"resolution must be positive, got {resolution}")
+        n = max(1, int(np.ceil(np.max(np.abs(q1 - q0)) / resolution)))
+        s = np.linspace(0.0, 1.0, n + 1)[:, None]
+        q = q0 + s * (q1 - q0)
+        if not self.robot.limits.within(q).all():
+            return False
+        return bool(self._all_free(q)[0])
+
     # ------------------------------------------------------------------ trajectories
     def trajectory_cost(self, Q: np.ndarray, activation: float = 0.02, swept: bool = True,
                         self_activation: float = 0.005, self_weight: float = 1.0

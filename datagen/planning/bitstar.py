@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 import pickle
+import time
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -24,17 +25,26 @@ if TYPE_CHECKING:
 
 # Extra wall time [s] the child gets beyond the planner's own time limit (fork, setup, the reply).
 GRACE_S = 1.0
+REWIRE_FACTOR = 2.0  # BIT*'s rewiring factor (OMPL's default 1.1): more neighbours per vertex, a first solution sooner
+APPROACH = 0.1  # m: pre-goals this far back along each goal's hand z are goal states too (the way into a pocket)
 
 
 def plan_bitstar(start_q: np.ndarray, goal_qs: np.ndarray, checker: PlanningChecker, time_limit: float = 5.0, *,
                  rng: np.random.Generator, resolution: float = 0.02, shortcuts: int = 30,
-                 n: int = T_WAYPOINTS, robot: Robot | None = None) -> np.ndarray | None:
+                 n: int = T_WAYPOINTS, robot: Robot | None = None, lazy: bool = True,
+                 approach: float = APPROACH) -> np.ndarray | None:
     """A joint path from ``start_q (7,)`` to any of ``goal_qs (G, 7)`` -> ``(n, 7)`` or None.
 
     ``checker`` is a ``PlanningChecker``: its ``config_valid`` is the state validity, its
-    ``motion_valid`` checks every edge and shortcut at ``resolution`` [rad] steps (collision-free to
-    that resolution: a seed, not a certificate). The first solution is kept, shortcut ``shortcuts``
-    times (random pairs drawn from ``rng``) and resampled by arc length along
+    ``motion_valid`` certifies every edge and shortcut of the result at ``resolution`` [rad] steps
+    (collision-free to that resolution: a seed, not a certificate). With ``lazy`` the search and the
+    shortcuts check only the states of a motion (``motion_states_valid``) and the result's motions are
+    certified after, the full check taking over where one fails (see :func:`_solve`); ``lazy=False``
+    certifies every motion looked at (slower, the same validity). Pre-goals ``approach`` [m] back along
+    each goal's hand z axis (:func:`pregoals`; 0: none) whose straight motion in to their goal is valid
+    are goal states as well, the motion in appended: a goal deep in a shelf or a box is reached through
+    a narrow pocket that uniform samples rarely hit, its pre-goal from open space. The first solution is
+    kept, shortcut ``shortcuts`` times (random pairs drawn from ``rng``) and resampled by arc length along
     :func:`datagen.planning.optimizer.seed_profile`.
     None when the start or every goal is invalid, or BIT* finds nothing in ``time_limit`` seconds.
     """
@@ -50,11 +60,37 @@ def plan_bitstar(start_q: np.ndarray, goal_qs: np.ndarray, checker: PlanningChec
     if len(goal_qs) == 0 or not (lim.within(start_q) and checker.config_valid(start_q[None])[0]):
         return None
     seed = int(rng.integers(1, 2**31 - 1))
-    path = _run_forked(start_q, goal_qs, checker, lim.lower, lim.upper, time_limit, resolution, seed)
+    pre = pregoals(robot, goal_qs, approach) if approach > 0 else None
+    path = _run_forked(start_q, goal_qs, checker, lim.lower, lim.upper, time_limit, resolution, seed, lazy, pre)
     if path is None:
         return None
-    path = shortcut(path, lambda a, b: checker.motion_valid(a, b, resolution=resolution), rng, shortcuts)
-    return resample_path(path, seed_profile(n))
+    def motion_valid(a, b):
+        return checker.motion_valid(a, b, resolution=resolution)
+
+    if lazy:  # shortcuts whose states are valid, kept if the result is certified, else the full check's
+        short = shortcut(path, lambda a, b: checker.motion_states_valid(a, b, resolution=resolution), rng, shortcuts)
+        if all(motion_valid(a, b) for a, b in zip(short[:-1], short[1:])):
+            return resample_path(short, seed_profile(n))
+    return resample_path(shortcut(path, motion_valid, rng, shortcuts), seed_profile(n))
+
+
+def pregoals(robot: Robot, goals: np.ndarray, distance: float) -> np.ndarray:
+    """Configurations ``(G, 7)`` near ``goals (G, 7)`` with the hand ``distance`` [m] back along each goal's hand
+    z axis, same orientation: a few damped least-squares steps from the goal (as the expert's approach
+    seeds), clipped to the joint limits."""
+    T_goal = robot.ee_matrix(goals)
+    target = T_goal[:, :3, 3] - distance * T_goal[:, :3, 2]
+    q = np.array(goals, dtype=np.float64)
+    for _ in range(4):
+        T = robot.ee_matrix(q)
+        R_err = T_goal[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2)
+        w = 0.5 * np.stack([R_err[:, 2, 1] - R_err[:, 1, 2], R_err[:, 0, 2] - R_err[:, 2, 0],
+                            R_err[:, 1, 0] - R_err[:, 0, 1]], -1)  # small-angle orientation error
+        err = np.concatenate([target - T[:, :3, 3], w], axis=1)
+        J = robot.ee_jacobian(q)
+        step = np.linalg.solve(J @ np.swapaxes(J, 1, 2) + 1e-4 * np.eye(6), err[..., None])[..., 0]
+        q = np.clip(q + np.einsum("gji,gj->gi", J, step), robot.limits.lower, robot.limits.upper)
+    return q
 
 
 def shortcut(path: np.ndarray, motion_valid, rng: np.random.Generator, rounds: int) -> np.ndarray:
@@ -112,12 +148,17 @@ def _point_at(path: np.ndarray, s: np.ndarray, t: float) -> np.ndarray:
     return np.array([np.interp(t, s, path[:, j]) for j in range(7)])
 
 
-def _run_forked(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed) -> np.ndarray | None:
+def _run_forked(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed,
+                lazy: bool = True, pregoal_qs: np.ndarray | None = None) -> np.ndarray | None:
     """Run :func:`_solve` in a forked child; None if it finds nothing, dies or overruns."""
+    # imported here, once per process, so that each child inherits OMPL instead of loading it (~50 ms);
+    # importing creates no generator, so the child's setSeed still takes effect
+    from ompl import base, geometric, util  # noqa: F401
+
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
     child = ctx.Process(target=_child, args=(send, start_q, goal_qs, checker, lower, upper, time_limit,
-                                             resolution, seed), daemon=True)
+                                             resolution, seed, lazy, pregoal_qs), daemon=True)
     child.start()
     send.close()
     try:
@@ -140,14 +181,57 @@ def _child(send, *args):
         send.close()
 
 
-def _solve(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed) -> np.ndarray | None:
-    """BIT* with "stop on the first solution" -> the raw path ``(K, 7)`` or None (runs in the child)."""
-    from ompl import base as ob
-    from ompl import geometric as og
+def _solve(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed,
+           lazy: bool = True, pregoal_qs: np.ndarray | None = None) -> np.ndarray | None:
+    """BIT* with "stop on the first solution" -> the raw path ``(K, 7)`` or None (runs in the child).
+
+    The search is lazy: an edge is valid when its states are (:meth:`PlanningChecker.motion_states_valid`,
+    one batched call), and only the first solution's edges get the full :meth:`PlanningChecker.motion_valid`
+    (the motion between near-contact states certified), which costs ~10x more per edge and is wasted on
+    the many edges that never reach the path. When one of them fails, the search runs again with the full
+    check on every edge for what is left of ``time_limit``. ``lazy=False``: that full search alone.
+    ``pregoal_qs (G, 7)``, one per goal: goal states too where the motion in to their goal passes the
+    search's edge check; a path that ends at one gets its goal appended."""
     from ompl import util as ou
 
+    deadline = time.monotonic() + time_limit
     ou.setLogLevel(ou.LOG_WARN)
-    ou.RNG.setSeed(seed)  # fresh process: the global seed takes effect
+    ou.RNG.setSeed(seed)  # fresh process: the global seed takes effect (each search draws on in turn)
+
+    def state_valid(q):
+        return bool(checker.config_valid(q[None])[0])
+
+    def motion_valid(a, b):
+        return checker.motion_valid(a, b, resolution=resolution)
+
+    pre = np.zeros((0, 7)) if pregoal_qs is None else np.asarray(pregoal_qs, dtype=np.float64)
+
+    def search(edge_valid):
+        inward = [k for k in range(len(pre)) if edge_valid(pre[k], goal_qs[k])]
+        ends = np.concatenate([goal_qs, pre[inward]])
+        left = deadline - time.monotonic()
+        path = _search(start_q, ends, lower, upper, left, edge_valid, state_valid) if left > 0 else None
+        if path is not None and len(inward):
+            k = int(np.argmin(np.abs(ends - path[-1]).max(axis=1)))
+            if k >= len(goal_qs):  # it ends at a pre-goal: go in to its goal
+                path = np.concatenate([path, goal_qs[inward[k - len(goal_qs)]][None]])
+        return path
+
+    if not lazy:
+        return search(motion_valid)
+    path = search(lambda a, b: checker.motion_states_valid(a, b, resolution=resolution))
+    if path is None or all(motion_valid(a, b) for a, b in zip(path[:-1], path[1:])):
+        return path
+    return search(motion_valid)
+
+
+def _search(start_q, goal_qs, lower, upper, time_limit, edge_valid, state_valid) -> np.ndarray | None:
+    """One BIT* run in the joint box ``[lower, upper]`` with ``edge_valid(a (7,), b (7,)) -> bool`` as the
+    motion check and ``state_valid(q (7,)) -> bool`` as the state check -> the first solution ``(K, 7)``
+    or None within ``time_limit`` seconds."""
+    from ompl import base as ob
+    from ompl import geometric as og
+
     space = ob.RealVectorStateSpace(7)
     bounds = ob.RealVectorBounds(7)
     for i in range(7):
@@ -155,6 +239,7 @@ def _solve(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed
         bounds.setHigh(i, float(upper[i]))
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
+
     def vec(s) -> np.ndarray:
         return np.array([s[i] for i in range(7)])
 
@@ -162,9 +247,9 @@ def _solve(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed
         """A whole edge in one batched call (a per-state Python callback costs ~0.1 ms a state)."""
 
         def checkMotion(self, s1, s2):
-            return checker.motion_valid(vec(s1), vec(s2), resolution=resolution)
+            return edge_valid(vec(s1), vec(s2))
 
-    si.setStateValidityChecker(lambda s: bool(checker.config_valid(vec(s)[None])[0]))
+    si.setStateValidityChecker(lambda s: state_valid(vec(s)))
     si.setMotionValidator(EdgeValidator(si))
     si.setup()
 
@@ -183,6 +268,7 @@ def _solve(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed
     pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
     planner = og.BITstar(si)
     planner.setStopOnSolnImprovement(True)
+    planner.setRewireFactor(REWIRE_FACTOR)
     planner.setProblemDefinition(pdef)
     planner.setup()
     planner.solve(ob.timedPlannerTerminationCondition(float(time_limit)))
