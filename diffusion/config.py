@@ -154,9 +154,35 @@ class TrainConfig:
             raise ValueError(f"training config {e}") from None
         if not isinstance(d, dict):
             raise ValueError(f"training config {path} must be a mapping of TrainConfig fields")
+        duplicate = _duplicate_key(path)
+        if duplicate:  # YAML keeps the last silently: which one was meant is anyone's guess
+            raise ValueError(f"training config {path}: key {duplicate[0]!r} given twice (lines {duplicate[1]} and "
+                             f"{duplicate[2]}): keep one")
         if d.get("model") == "paper":
             d["model"] = dataclasses.asdict(PAPER_MODEL)
         return TrainConfig.from_dict(d)
+
+
+def _duplicate_key(path: str) -> tuple[str, int, int] | None:
+    """The first key a mapping of the YAML file ``path`` holds twice, with both lines (1-based), or None."""
+    import yaml
+
+    with open(path) as fh:
+        node = yaml.compose(fh, Loader=yaml.SafeLoader)
+    todo = [node] if node is not None else []
+    while todo:
+        n = todo.pop()
+        if isinstance(n, yaml.MappingNode):
+            seen: dict[str, int] = {}
+            for k, v in n.value:
+                key = str(k.value)
+                if isinstance(k, yaml.ScalarNode) and key in seen:
+                    return key, seen[key], k.start_mark.line + 1
+                seen[key] = k.start_mark.line + 1
+                todo.append(v)
+        elif isinstance(n, yaml.SequenceNode):
+            todo.extend(n.value)
+    return None
 
 
 def model_from_dict(d: dict) -> ModelConfig:

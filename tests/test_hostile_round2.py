@@ -392,3 +392,60 @@ def test_a_dataset_rewritten_during_a_run_is_said_in_the_summary_and_the_session
     assert [s["dataset_changed"] for s in sessions] == ["1 file(s) rewritten (first problems/start_q/c/0/0)"]
     bench_run(store, tmp_path / "honest")  # an honest planner: nothing said, nothing recorded
     assert [s["dataset_changed"] for s in read_entries(str(tmp_path / "honest" / DB_NAME))[0]["sessions"]] == [""]
+
+
+# ----------------------------------------------------------------------------------- low: importers
+def test_moveit_refuses_text_and_booleans_as_joint_positions():
+    from datagen.interop import FormatError
+    from datagen.interop.moveit import parse_request
+
+    names = [f"panda_joint{i}" for i in range(1, 8)]
+    goal = [{"joint_constraints": [{"joint_name": n, "position": 0.0} for n in names]}]
+    for bad, shown in (("1.0", "'1.0'"), (True, "True")):
+        doc = {"start_state": {"joint_state": {"name": names, "position": [0.0, bad, 0, 0, 0, 0, 0]}},
+               "goal_constraints": goal}
+        with pytest.raises(FormatError, match=f"panda_joint2 position is {shown}, not a number"):
+            parse_request(doc, "r.yaml")
+
+
+def test_moveit_refuses_an_offset_fixed_frame_and_a_set_name_with_a_newline(tmp_path):
+    import shutil
+
+    from test_interop_moveit import MBM
+
+    from datagen.interop import FormatError
+    from datagen.interop.moveit import parse_scene, read_moveit
+
+    offset = {"fixed_frame_transforms": [{"child_frame_id": "world", "transform": {
+        "translation": [0, 0, 0.5], "rotation": [0, 0, 0, 1]}}], "world": {"collision_objects": []}}
+    with pytest.raises(FormatError, match="fixed_frame_transforms 'world' is not the identity"):
+        parse_scene(offset, "s.yaml")
+    bad = tmp_path / "sets" / "cage\npanda"
+    shutil.copytree(MBM / "cage_panda", bad)
+    with pytest.raises(FormatError, match=r"set name 'cage\\npanda' is empty or holds a control character"):
+        read_moveit(str(tmp_path / "sets"))
+
+
+def test_robometrics_zero_goal_quaternion_says_so_without_a_warning(tmp_path):
+    import warnings
+
+    from test_hostile_imports import _doc
+
+    from datagen.interop import FormatError
+    from datagen.interop.robometrics import parse_robometrics
+
+    doc = _doc(pose=[0.4, 0.1, 0.5, 0, 0, 0, 0])
+    doc = {k: [{**p, "goal_pose": {**p["goal_pose"], "frame": "right_gripper"}} for p in v] for k, v in doc.items()}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a RuntimeWarning (0 / 0) would fail here
+        with pytest.raises(FormatError, match=r"cubby_x\[1\]: goal orientation is a zero quaternion"):
+            parse_robometrics(doc, "in.yaml")
+
+
+# ------------------------------------------------------------------------- low: a training config's keys
+@pytest.mark.parametrize("body, key, lines", [("steps: 5\nbatch: 4\nsteps: 7\n", "steps", "1 and 3"),
+                                              ("model:\n  patch: 8\n  patch: 4\n", "patch", "2 and 3")])
+def test_a_key_given_twice_in_a_training_config_is_refused(tmp_path, body, key, lines):
+    res = _train_cli(str(tmp_path / "none.zarr"), tmp_path, body)
+    out = res.stderr.strip().splitlines()
+    assert res.exit_code == 1 and len(out) == 1 and f"key {key!r} given twice (lines {lines})" in out[0], res.output

@@ -95,6 +95,21 @@ def _base_at_origin(robot_state, where: str) -> None:
             raise FormatError(f"{where} {name} moves the robot base off the world origin (not supported)")
 
 
+def _fixed_frames_identity(transforms, where: str) -> None:
+    """Refuse ``fixed_frame_transforms`` that offset a frame: the objects are read in the world frame as
+    written, so an offset would misplace every one of them."""
+    if transforms is None:
+        return
+    if not isinstance(transforms, list):
+        raise FormatError(f"{where}: expected a list of transforms")
+    for i, tf in enumerate(transforms):
+        name = f"'{_get(tf, 'child_frame_id') or i}'" if isinstance(tf, dict) else str(i)
+        t = _get(tf, "transform") if isinstance(tf, dict) else None
+        T = _pose({"position": _get(t, "translation"), "orientation": _get(t, "rotation")}, f"{where} {name}")
+        if not np.allclose(T, np.eye(4), atol=1e-9):
+            raise FormatError(f"{where} {name} is not the identity: frames offset from the world are not supported")
+
+
 def parse_scene(doc: object, path: str = "<scene>", kind: str = "external") -> Scene:
     """A loaded ``sceneNNNN.yaml``: its boxes and cylinders in the robot base frame, in file order.
 
@@ -104,6 +119,7 @@ def parse_scene(doc: object, path: str = "<scene>", kind: str = "external") -> S
     if not isinstance(doc, dict):
         raise FormatError(f"{path}: expected a MoveIt planning scene (a mapping)")
     _base_at_origin(doc.get("robot_state"), f"{path}: robot_state")
+    _fixed_frames_identity(doc.get("fixed_frame_transforms"), f"{path}: fixed_frame_transforms")
     objects = _get(doc, "world", "collision_objects") or []
     if not isinstance(objects, list):
         raise FormatError(f"{path}: world.collision_objects must be a list")
@@ -141,6 +157,9 @@ def _arm(names, positions, where: str) -> np.ndarray:
     missing = [j for j in ARM_JOINTS if j not in by_name]
     if missing:
         raise FormatError(f"{where} lacks joint(s) {', '.join(missing)}")
+    for j in ARM_JOINTS:  # YAML's "1.0" and true would pass as numbers
+        if isinstance(by_name[j], bool) or not isinstance(by_name[j], (int, float)):
+            raise FormatError(f"{where}: {j} position is {by_name[j]!r}, not a number")
     return numbers([by_name[j] for j in ARM_JOINTS], 7, f"{where} positions")
 
 
@@ -275,6 +294,8 @@ def read_moveit(path: str, robot: Robot | None = None) -> ImportedSet:
         raise FormatError(f"{path}: no sceneNNNN.yaml / requestNNNN.yaml pairs in it or its sub-folders")
     rows = []
     for label in sorted(sets):
+        if not label.isprintable() or not label.strip():  # a newline would break every table it is named in
+            raise FormatError(f"{path}: set name {label!r} is empty or holds a control character: rename it")
         for (swhere, sdata), (rwhere, rdata) in _pairs(sets[label]):
             scene = parse_scene(_load_yaml(sdata, swhere), swhere, kind_of_label(label))
             start, goal = parse_request(_load_yaml(rdata, rwhere), rwhere)

@@ -59,6 +59,8 @@ def parse_robometrics(doc: object, path: str = "<yaml>") -> ImportedSet:
                 raise FormatError(f"{where}: unknown goal frame '{frame}' (expected {', '.join(FRAMES)})")
             pose = np.concatenate([numbers(gp.get("position_xyz"), 3, f"{where} goal position_xyz"),
                                    numbers(gp.get("quaternion_wxyz"), 4, f"{where} goal quaternion_wxyz")])
+            if np.linalg.norm(pose[3:]) < 1e-6:  # before any frame change divides by it
+                raise FormatError(f"{where}: goal orientation is a zero quaternion")
             if frame == "right_gripper":
                 pose = right_gripper_to_hand(pose)
             ik = [numbers(g, 7, f"{where} goal_ik") for g in (pr.get("goal_ik") or [])]
