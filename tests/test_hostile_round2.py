@@ -449,3 +449,22 @@ def test_a_key_given_twice_in_a_training_config_is_refused(tmp_path, body, key, 
     res = _train_cli(str(tmp_path / "none.zarr"), tmp_path, body)
     out = res.stderr.strip().splitlines()
     assert res.exit_code == 1 and len(out) == 1 and f"key {key!r} given twice (lines {lines})" in out[0], res.output
+
+
+# ---------------------------------------------------------------- low: a killed writer's temporary store
+def test_a_killed_writers_temporary_store_is_removed_by_the_next_writer(tmp_path):
+    import subprocess
+    import sys
+
+    cols, _ = make_columns(np.random.default_rng(0))
+    path = tmp_path / "d.zarr"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()  # a pid that has exited
+    stale = tmp_path / f"d.zarr.tmp-{dead}"
+    (stale / "views").mkdir(parents=True)
+    live = tmp_path / f"d.zarr.tmp-{os.getppid()}"  # a running process's: a writer at work, kept
+    live.mkdir()
+    old = tmp_path / f"d.zarr.old-{dead}"  # may be the only copy of a replaced store: kept
+    old.mkdir()
+    write(path, cols)
+    assert not stale.exists() and live.exists() and old.exists() and path.exists()

@@ -258,6 +258,35 @@ def is_store(path: str) -> bool:
         return False
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # someone else's process: alive
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: str) -> list[str]:
+    """Remove the ``<path>.tmp-<pid>`` stores that writers killed midway left beside the local store
+    ``path`` (their process is gone; a live writer's is kept), returning them. Never touches
+    ``<path>.old-<pid>``, which may be the only copy of a replaced store."""
+    final = os.path.abspath(local_path(path))
+    folder, stem = os.path.dirname(final), os.path.basename(final) + ".tmp-"
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        pid = name[len(stem):]
+        if name.startswith(stem) and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            shutil.rmtree(os.path.join(folder, name), ignore_errors=True)
+            removed.append(os.path.join(folder, name))
+    return removed
+
+
 def check_store_path(path: str, flag: str = "--out") -> None:
     """Refuse, before any work, a store path that cannot be one: empty (it would resolve to the working
     folder), or local with a parent that exists and is not a folder. A one-line ValueError."""
@@ -332,6 +361,7 @@ class DatasetWriter:
         if is_local(self.path):
             self._tmp = f"{os.path.abspath(local_path(self.path))}.tmp-{os.getpid()}"
             shutil.rmtree(self._tmp, ignore_errors=True)
+            remove_stale_temporaries(self.path)
             target = self._tmp
         else:
             self._tmp, target = None, self.path
