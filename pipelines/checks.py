@@ -39,7 +39,8 @@ def validate(ds: Dataset, rng: np.random.Generator, sample: int | None = 64, tol
         s = int(ds.problem_scene[j])
         if expert and s not in checkers:
             checkers[s] = GroundTruthChecker(ds.scene(s))
-        check = checkers[s].check_trajectory(ds.trajectory(j).q, ds.trajectory(j).dt) if expert else None
+        traj = ds.trajectory(j)
+        check = checkers[s].check_trajectory(traj.q, traj.dt, rest_to_rest=True) if expert else None
         if check is not None and not check.ok:
             errors.append(f"problem {j}: trajectory fails ground truth ({check.reason} at waypoint "
                           f"{check.waypoint:.2f})")

@@ -10,6 +10,7 @@ import pytest
 from datagen.collision.groundtruth import GroundTruthChecker
 from datagen.planning.expert import ExpertConfig, approach_seeds, densify, score, solve
 from datagen.planning.timing import DT_BOUNDS
+from datagen.robot.derivatives import at_rest, finite_differences
 from datagen.robot.model import default_robot
 from datagen.robot.transforms import quat_angle
 from datagen.world.scene import Cuboid, Scene
@@ -31,10 +32,11 @@ def _accept(scene):
 
 
 def _independently_valid(scene, traj, pose):
-    """Ground truth at a finer step than acceptance used, limits at the stored dt, pose by FK."""
+    """Ground truth at a finer step than acceptance used, limits at the stored dt executed from rest to
+    rest, pose by FK."""
     assert traj.q.shape == (32, 7) and np.all(np.isfinite(traj.q))
     assert DT_BOUNDS[0] <= traj.dt <= DT_BOUNDS[1]
-    check = GroundTruthChecker(scene).check_trajectory(traj.q, dt=traj.dt, max_step=0.002)
+    check = GroundTruthChecker(scene).check_trajectory(traj.q, dt=traj.dt, max_step=0.002, rest_to_rest=True)
     assert check.ok, check
     final = ROBOT.ee_pose(traj.q[-1])
     assert np.linalg.norm(final[:3] - pose[:3]) <= 0.005
@@ -50,6 +52,21 @@ def test_expert_solves_around_a_wall_from_linear_seeds():
     # reproducible from the generator
     again = solve(prob, WALL, np.random.default_rng(0), accept=_accept(WALL))
     assert np.array_equal(res.trajectory.q, again.trajectory.q)
+
+
+def test_the_accepted_trajectory_is_re_optimized_to_a_shorter_duration():
+    """The re-optimization at a shorter dt keeps every check the first solution passed and ends sooner
+    than the first solution's minimum-jerk-like timing; max jerk stays near its cap."""
+    prob = _problem()
+    first = solve(prob, WALL, np.random.default_rng(0), ExpertConfig(retime_scales=()), accept=_accept(WALL))
+    fast = solve(prob, WALL, np.random.default_rng(0), accept=_accept(WALL))
+    assert first.trajectory is not None and fast.trajectory is not None
+    _independently_valid(WALL, fast.trajectory, prob.goal_pose)
+    assert fast.trajectory.dt < 0.85 * first.trajectory.dt
+    # it leaves rest from its first waypoint (the first solution holds three): the padded windows move
+    assert not np.allclose(fast.trajectory.q[1], START)
+    jerk = np.abs(finite_differences(at_rest(fast.trajectory.q), fast.trajectory.dt)[2]).max()
+    assert jerk < 1.5 * ExpertConfig().retime_jerk
 
 
 def test_expert_solves_its_own_ik_when_the_problem_has_none():

@@ -37,13 +37,15 @@ def test_jitter_keeps_end_blocks_and_is_reproducible():
     assert np.abs(a[:, 10:20] - seeds[:, 10:20]).max() > 0.05
 
 
-def test_objective_gradient_matches_finite_differences():
+@pytest.mark.parametrize("pin, jerk_cap, dt", [(PIN, None, None), (1, 40.0, np.array([0.05, 0.08]))])
+def test_objective_gradient_matches_finite_differences(pin, jerk_cap, dt):
+    """Default layout, and the re-optimization's: one waypoint held at each end, a jerk hinge, per-seed dt."""
     rng = np.random.default_rng(0)
-    cfg = OptimizerConfig(w_collision=0.0, bound_margin=0.2, velocity_fraction=0.05)  # hinges active
+    cfg = OptimizerConfig(w_collision=0.0, bound_margin=0.2, velocity_fraction=0.05, jerk_cap=jerk_cap)  # hinges active
     pose = ROBOT.ee_pose(GOAL_Q)
-    obj = Objective(ROBOT, START[None], pose[None], [None], np.zeros(2, int), cfg, 32)
+    obj = Objective(ROBOT, START[None], pose[None], [None], np.zeros(2, int), cfg, 32, dt, pin)
     x = linear_seeds(START, np.stack([GOAL_Q + 0.1, GOAL_Q - 0.2]))
-    x = np.concatenate([x[:, PIN:-PIN], x[:, -1:]], axis=1) + rng.normal(0, 0.05, (2, 27, 7))
+    x = np.concatenate([x[:, pin:-pin], x[:, -1:]], axis=1) + rng.normal(0, 0.05, (2, 33 - 2 * pin, 7))
     seed = np.arange(2)
     f, g, _ = obj.cost(x, seed)
     h = 1e-6
@@ -108,6 +110,64 @@ def test_optimizer_rejects_bad_input():
         optimize(seeds, np.stack([START, START]), np.stack([pose, pose]), [None, None])
 
 
+def test_smoothness_cost_of_a_pinned_trajectory_is_unchanged_by_the_rest_states():
+    """The costs take a trajectory executed from rest to rest; with PIN equal waypoints at each end the
+    added windows are at rest, so the cost is the plain sum over the waypoints."""
+    from datagen.planning.optimizer import _smoothness_hessian
+
+    Q = linear_seeds(START, GOAL_Q[None])[0] + np.concatenate(
+        [np.zeros((PIN, 7)), np.random.default_rng(2).normal(0, 0.05, (32 - 2 * PIN, 7)), np.zeros((PIN, 7))])
+    Q[-PIN:] = Q[-1]
+    w_acc, w_jerk = 30.0, 3.0
+    plain = w_acc * np.sum(np.diff(Q, 2, axis=0) ** 2) + w_jerk * np.sum(np.diff(Q, 3, axis=0) ** 2)
+    assert np.isclose(0.5 * np.sum(Q * (_smoothness_hessian(32, w_acc, w_jerk) @ Q)), plain)
+    # one waypoint held: leaving rest is costed (the padded windows are not at rest)
+    line = np.linspace(START, GOAL_Q, 32)
+    unpadded = w_acc * np.sum(np.diff(line, 2, axis=0) ** 2) + w_jerk * np.sum(np.diff(line, 3, axis=0) ** 2)
+    assert 0.5 * np.sum(line * (_smoothness_hessian(32, w_acc, w_jerk) @ line)) > unpadded + 1e-3
+
+
+def test_a_shorter_dt_gives_a_faster_trajectory_within_the_limits():
+    """Re-optimized with its hinges at half its step (one waypoint held at each end), the same seed
+    ends at a shorter dt, and the limits hold at that dt executed from rest to rest."""
+    far = START + np.array([2.4, 0.6, 0.0, 0.8, 0.0, 0.0, 0.5])  # a long move: velocity binds
+    pose = ROBOT.ee_pose(far)
+    cfg = OptimizerConfig(w_collision=0.0, iterations=60)
+    first = optimize(linear_seeds(START, far[None]), START, pose, None, cfg)
+    fast = optimize(first.q, START, pose, None, OptimizerConfig(w_collision=0.0, iterations=60, velocity_fraction=0.95,
+                                                                  jerk_cap=150.0),
+                    dt=0.5 * first.dt, pin=1)
+    assert fast.dt[0] < 0.8 * first.dt[0]
+    assert fast.position_error[0] < 1e-3 and np.allclose(fast.q[0, 0], START)
+    gt = GroundTruthChecker(Scene.from_primitives("empty"))
+    assert gt.check_trajectory(fast.q[0], dt=float(fast.dt[0]), rest_to_rest=True).ok
+    with pytest.raises(ValueError, match="pin must lie"):
+        optimize(first.q, START, pose, None, cfg, pin=0)
+    with pytest.raises(ValueError, match="positive time steps"):
+        optimize(first.q, START, pose, None, cfg, dt=np.array([0.0]))
+
+
+def test_plateau_profile_and_resample():
+    from datagen.planning.timing import plateau_profile, plateau_resample
+
+    s = plateau_profile(32, 0.25)
+    assert s[0] == 0 and np.isclose(s[-1], 1) and np.all(np.diff(s) >= 0)
+    # at rest at both ends: velocity, acceleration and jerk of leaving rest are small against the plateau
+    v = np.diff(s)
+    assert v[0] < 0.01 * v.max() and np.isclose(v.max(), 1 / 31 / 0.75, rtol=0.05)  # peak 1/(1-ramp) of the mean
+    with pytest.raises(ValueError, match="ramp"):
+        plateau_profile(32, 0.7)
+    far = START + np.array([2.4, 0.6, 0.1, 0.8, 0.1, 0.1, 0.5])
+    seed = linear_seeds(START, far[None])[0]
+    r = plateau_resample(seed, ROBOT.limits, 0.25)
+    assert np.allclose(r[[0, -1]], seed[[0, -1]])
+    # still on the line: every waypoint is start + s (goal - start) with the same s for all joints
+    frac = (r - START) / (far - START)
+    assert np.allclose(frac, frac[:, :1])
+    # a long move is velocity-bound: the plateau's lower peak speed shortens it (1.875 / (1/0.75) ≈ 1.4×)
+    assert required_dt(r, ROBOT.limits) < 0.8 * required_dt(seed, ROBOT.limits)
+
+
 def test_choose_dt_just_meets_limits():
     lim = ROBOT.limits
     rng = np.random.default_rng(1)
@@ -121,6 +181,13 @@ def test_choose_dt_just_meets_limits():
     gt = GroundTruthChecker(Scene.from_primitives("empty"))
     assert gt.check_trajectory(q, dt=dt).ok
     assert not gt.check_trajectory(q, dt=0.98 * dt).ok
+    # executed from rest to rest: a line leaving rest at full speed needs a longer step than its interior
+    line = np.linspace(START, GOAL_Q, 32)
+    dt_line = float(choose_dt(line, lim))
+    v, a, j = finite_differences(line, 1.0)
+    assert dt_line > np.max(np.abs(v) / lim.velocity)
+    if dt_line < DT_BOUNDS[1]:
+        assert gt.check_trajectory(line, dt=dt_line, rest_to_rest=True).ok
     # a trajectory that barely moves is clamped to the shortest step
     assert choose_dt(np.repeat(START[None], 32, 0), lim) == DT_BOUNDS[0]
     assert required_dt(np.stack([q, q]), lim).shape == (2,)

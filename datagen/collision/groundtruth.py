@@ -338,9 +338,10 @@ class GroundTruthChecker:
 
     # ------------------------------------------------------------------ trajectories
     def accepts(self, trajectory) -> tuple[bool, str]:
-        """The expert's acceptance test of a :class:`~datagen.world.types.Trajectory` at its own dt:
-        ``(passes, reason)``, as :func:`datagen.planning.expert.solve` takes it."""
-        check = self.check_trajectory(trajectory.q, trajectory.dt)
+        """The expert's acceptance test of a :class:`~datagen.world.types.Trajectory` at its own dt,
+        executed from rest to rest as the benchmark scores it: ``(passes, reason)``, as
+        :func:`datagen.planning.expert.solve` takes it."""
+        check = self.check_trajectory(trajectory.q, trajectory.dt, rest_to_rest=True)
         return check.ok, check.reason
 
     def check_trajectory(self, q: np.ndarray, dt: float | None = None, max_step: float = 0.005,

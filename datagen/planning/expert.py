@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -28,9 +28,10 @@ import numpy as np
 from datagen.collision.planning import PlanningChecker
 from datagen.planning.bitstar import plan_bitstar, resample_path
 from datagen.planning.optimizer import OptimizerConfig, OptimizeResult, jitter, linear_seeds, optimize, seed_profile
-from datagen.planning.timing import DT_BOUNDS, required_dt
+from datagen.planning.timing import DT_BOUNDS, plateau_resample, required_dt
 from datagen.robot.derivatives import finite_differences
 from datagen.robot.model import Robot, default_robot
+from datagen.robot.transforms import pose_error
 from datagen.world.types import Problem, Trajectory
 
 
@@ -56,6 +57,15 @@ class ExpertConfig:
     check_step: float = 0.01
     check_every: int = 5  # optimizer iterations between looks for an acceptable seed
     approach: float = 0.1  # m: also seed through a pre-goal this far back along the hand's z (0: off)
+    # the accepted trajectory is optimized again (:func:`faster`) at these fractions of its dt, for
+    # this many iterations, velocity and acceleration allowed up to this fraction of the limits;
+    # () keeps the first solution's timing
+    retime_scales: tuple[float, ...] = (0.45, 0.6)
+    retime_iterations: int = 12
+    retime_fraction: float = 0.95
+    retime_jerk: float = 150.0  # rad/s³, cap of the re-optimization (the robot's limits are 3750+)
+    retime_ramp: float = 0.25  # start it from the path resampled at plateau_profile(ramp) times (0: as found)
+    retime_pin: int = 1  # waypoints held at each end; the first solution's 3 (PIN) spend 4 of 31 steps at rest
 
 
 @dataclass(frozen=True)
@@ -152,7 +162,10 @@ def refine(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, checke
         traj, why, _ = _optimize_and_pick(seeds, start_q, goal_pose, checker, robot, config, accept=None, graph=False)
         return traj, why
     res = optimize(seeds, start_q, goal_pose, checker, config.optimizer, robot=robot)
-    return _pick(res, checker, robot, config, accept=None, graph=False)
+    traj, why = _pick(res, checker, robot, config, accept=None, graph=False)
+    if traj is not None:
+        traj, _ = faster(traj, start_q, goal_pose, checker, robot, config, accept=None)
+    return traj, why
 
 
 def approach_seeds(robot: Robot, start: np.ndarray, goals: np.ndarray, distance: float) -> np.ndarray:
@@ -199,12 +212,43 @@ def _optimize_and_pick(seeds: np.ndarray, start: np.ndarray, goal_pose: np.ndarr
                    check_every=config.check_every)
     if not found or found[-1][0] is None:
         found.append(_pick(res, checker, robot, config, accept, graph))
-    return *found[-1], int(res.iterations.max())
+    traj, why = found[-1]
+    n = int(res.iterations.max())
+    if traj is not None:
+        traj, n_faster = faster(traj, start, goal_pose, checker, robot, config, accept)
+        n += n_faster
+    return traj, why, n
+
+
+def faster(traj: Trajectory, start: np.ndarray, goal_pose: np.ndarray, checker: PlanningChecker, robot: Robot,
+           config: ExpertConfig, accept: Accept | None) -> tuple[Trajectory, int]:
+    """``traj`` optimized again with its velocity and acceleration held to ``config.retime_fraction`` of
+    the limits at ``config.retime_scales`` × its dt (one seed per scale, one batch), the trajectory
+    re-timed by :func:`~datagen.planning.timing.choose_dt` -> ``(the best by :func:`score` of those that
+    pass every check ``traj`` passed, or ``traj`` itself when none is better; iterations)``.
+
+    The first solution's timing comes from the smoothness cost (a minimum-jerk-like profile whose
+    velocity peaks at ~1.9× its mean); held below the limits at a shorter dt the optimizer flattens the
+    peak into a plateau, so the same path is driven near the limits (cuRobo's fine-tune, Sundaralingam
+    et al. 2023)."""
+    if not config.retime_scales or config.retime_iterations <= 0:
+        return traj, 0
+    scales = np.asarray(config.retime_scales, dtype=np.float64)
+    opt = replace(config.optimizer, iterations=config.retime_iterations, velocity_fraction=config.retime_fraction,
+                  jerk_cap=config.retime_jerk)
+    guess = plateau_resample(traj.q, robot.limits, config.retime_ramp) if config.retime_ramp else traj.q
+    res = optimize(np.repeat(guess[None], len(scales), 0), start, goal_pose, checker, opt, robot=robot,
+                   dt=scales * traj.dt, pin=config.retime_pin)
+    position, rotation = pose_error(robot.ee_pose(traj.q[-1])[None], goal_pose[None])
+    now = score(traj.q[None], np.array([traj.dt]), position, rotation, config.position_tol,
+                np.radians(config.rotation_tol_deg))[0]
+    better, _ = _pick(res, checker, robot, config, accept, traj.graph_planner, below=now)
+    return better or traj, int(res.iterations.max())
 
 
 def _pick(res: OptimizeResult, checker: PlanningChecker, robot: Robot, config: ExpertConfig, accept: Accept | None,
-          graph: bool) -> tuple[Trajectory | None, str]:
-    """The best seed that passes every check, or None and why none did."""
+          graph: bool, below: float = np.inf) -> tuple[Trajectory | None, str]:
+    """The best seed that passes every check and scores below ``below``, or None and why none did."""
     rot_tol = np.radians(config.rotation_tol_deg)
     pose_ok = (res.position_error <= config.position_tol) & (res.rotation_error <= rot_tol)
     limits_ok = robot.limits.within(res.q).all(axis=1) & (required_dt(res.q, robot.limits) <= DT_BOUNDS[1])
@@ -219,8 +263,12 @@ def _pick(res: OptimizeResult, checker: PlanningChecker, robot: Robot, config: E
                           f"{np.degrees(res.rotation_error[best]):.2f}°)")
         return None, "no seed within the joint/velocity limits"
     idx = np.flatnonzero(ok)
-    order = idx[np.argsort(score(res.q[idx], res.dt[idx], res.position_error[idx], res.rotation_error[idx],
-                                 config.position_tol, rot_tol))]
+    scores = score(res.q[idx], res.dt[idx], res.position_error[idx], res.rotation_error[idx], config.position_tol,
+                   rot_tol)
+    idx, scores = idx[scores < below], scores[scores < below]
+    if len(idx) == 0:
+        return None, "no seed scores better"
+    order = idx[np.argsort(scores)]
     rejected = Counter()
     for i in order:
         if not checker.path_valid(densify(res.q[i], config.check_step)):

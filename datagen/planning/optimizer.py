@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from datagen.planning.timing import DT_BOUNDS, choose_dt
+from datagen.robot.derivatives import REST_PAD
 from datagen.robot.model import Robot, check_q, default_robot
 from datagen.robot.transforms import pose_error, quat_to_matrix
 from datagen.world.types import T_WAYPOINTS
@@ -58,6 +59,7 @@ class OptimizerConfig:
     bound_margin: float = 0.01  # fraction of the joint range kept free of the hinge
     w_velocity: float = 1e4  # hinge² on unit-step velocity and acceleration
     velocity_fraction: float = 0.8  # allowed: this × (vmax × longest dt, amax × longest dt²)
+    jerk_cap: float | None = None  # rad/s³ at each seed's dt, on the same hinge (None: none)
     w_collision: float = 1e3  # on PlanningChecker.trajectory_cost (hinge in metres)
     activation: float = 0.02  # m, collision activation distance
     swept: bool = True
@@ -123,22 +125,37 @@ def jitter(seeds: np.ndarray, n: int, rng: np.random.Generator, scale: float = 0
     return seeds[np.arange(n) % len(seeds)] + np.einsum("mt,nmj->ntj", modes, c)
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=16)
+def _differences(T: int, n: int) -> np.ndarray:
+    """``(T + 2·REST_PAD - n, T)``: the n-th unit-step backward differences of ``Q (T, 7)`` executed from
+    rest to rest (:func:`~datagen.robot.derivatives.at_rest`). On a trajectory pinned ``PIN`` waypoints at
+    each end the windows the padding adds are all zero: the cost is that of ``Q`` alone."""
+    pad = np.concatenate([np.repeat(np.eye(T)[:1], REST_PAD, 0), np.eye(T), np.repeat(np.eye(T)[-1:], REST_PAD, 0)])
+    return np.diff(pad, n=n, axis=0)
+
+
+@functools.lru_cache(maxsize=16)
 def _smoothness_hessian(T: int, w_acc: float, w_jerk: float) -> np.ndarray:
-    """``H (T, T)`` with smoothness cost ½ Σ_j Q[:, j]ᵀ H Q[:, j] = w_acc Σ(Δ²q)² + w_jerk Σ(Δ³q)²."""
-    A = np.diff(np.eye(T), n=2, axis=0)
-    J = np.diff(np.eye(T), n=3, axis=0)
+    """``H (T, T)`` with smoothness cost ½ Σ_j Q[:, j]ᵀ H Q[:, j] = w_acc Σ(Δ²q)² + w_jerk Σ(Δ³q)², rest to rest."""
+    A, J = _differences(T, 2), _differences(T, 3)
     return 2.0 * (w_acc * A.T @ A + w_jerk * J.T @ J)
 
 
-@functools.lru_cache(maxsize=8)
-def _preconditioner(T: int, w_acc: float, w_jerk: float, ridge: float, goal_curvature: float) -> np.ndarray:
-    """``(T-5, T-5)``: inverse of the smoothness Hessian on the free waypoints, plus ``ridge`` × its mean
-    diagonal and ``goal_curvature`` on the goal block (the pose cost's typical curvature). Jerk² alone
+def _free(T: int, pin: int) -> np.ndarray:
+    """``E (T, T - 2 pin + 1)``: Q = E x (+ the constant start block) for free variables ``x``."""
+    E = np.zeros((T, T - 2 * pin + 1))
+    E[pin:-pin, :-1] = np.eye(T - 2 * pin)
+    E[-pin:, -1] = 1.0
+    return E
+
+
+@functools.lru_cache(maxsize=16)
+def _preconditioner(T: int, w_acc: float, w_jerk: float, ridge: float, goal_curvature: float,
+                    pin: int = PIN) -> np.ndarray:
+    """``(T-2pin+1, T-2pin+1)``: inverse of the smoothness Hessian on the free waypoints, plus ``ridge`` × its
+    mean diagonal and ``goal_curvature`` on the goal block (the pose cost's typical curvature). Jerk² alone
     has a condition number ~T⁶; this makes L-BFGS's initial metric right for the stiff parts."""
-    E = np.zeros((T, T - 2 * PIN + 1))  # Q = E x (+ the constant start block)
-    E[PIN:-PIN, :-1] = np.eye(T - 2 * PIN)
-    E[-PIN:, -1] = 1.0
+    E = _free(T, pin)
     K = E.T @ _smoothness_hessian(T, w_acc, w_jerk) @ E
     K += ridge * np.mean(np.diag(K)) * np.eye(len(K))
     K[-1, -1] += goal_curvature
@@ -146,15 +163,18 @@ def _preconditioner(T: int, w_acc: float, w_jerk: float, ridge: float, goal_curv
 
 
 class Objective:
-    """The optimizer's cost over free variables ``x (N, T-5, 7)`` of seeds with problem data per seed.
+    """The optimizer's cost over free variables ``x (N, T-2pin+1, 7)`` of seeds with problem data per seed.
 
     ``start_q (P, 7)``, ``goal_pose (P, 7)``, ``checkers`` P planning checkers (unused when
-    ``config.w_collision == 0``), ``problem (B,)`` each seed's problem, ``T`` waypoints.
+    ``config.w_collision == 0``), ``problem (B,)`` each seed's problem, ``T`` waypoints, ``dt (B,)`` [s]
+    the step each seed's velocity and acceleration hinges assume (default the longest, ``DT_BOUNDS[1]``),
+    ``pin`` waypoints held at the start and at the goal at each end (free variables ``(N, T-2pin+1, 7)``).
     """
 
     def __init__(self, robot: Robot, start_q: np.ndarray, goal_pose: np.ndarray, checkers: Sequence[PlanningChecker],
-                 problem: np.ndarray, config: OptimizerConfig, T: int):
-        self.robot, self.config, self.T = robot, config, T
+                 problem: np.ndarray, config: OptimizerConfig, T: int, dt: np.ndarray | None = None,
+                 pin: int = PIN):
+        self.robot, self.config, self.T, self.pin = robot, config, T, pin
         self.start = start_q[problem]  # (B, 7)
         self.goal_pose = goal_pose[problem]
         self.goal_p = self.goal_pose[:, :3]
@@ -163,27 +183,33 @@ class Objective:
         lim = robot.limits
         m = config.bound_margin * (lim.upper - lim.lower)
         self.lo, self.hi = lim.lower + m, lim.upper - m
-        f, dt = config.velocity_fraction, DT_BOUNDS[1]
-        self.derivative_caps = ((np.diff(np.eye(T), n=1, axis=0), f * lim.velocity * dt),
-                                (np.diff(np.eye(T), n=2, axis=0), f * lim.acceleration * dt**2))
+        dt = np.full(len(problem), DT_BOUNDS[1]) if dt is None else np.asarray(dt, dtype=np.float64)
+        f, dt = config.velocity_fraction, dt[:, None, None]
+        # (difference operator, cap (B, 1, 7), weight); the jerk hinge's weight makes a violation by a
+        # fraction of its cap cost what the same fraction of the velocity cap costs (its cap is ~dt² smaller)
+        v_cap = f * lim.velocity * dt
+        self.derivative_caps = [(_differences(T, 1), v_cap, 1.0),
+                                (_differences(T, 2), f * lim.acceleration * dt**2, 1.0)]
+        if config.jerk_cap is not None:
+            j_cap = np.full(7, config.jerk_cap) * dt**3
+            self.derivative_caps.append((_differences(T, 3), j_cap, (v_cap / j_cap) ** 2))
         self.H = _smoothness_hessian(T, config.w_acceleration, config.w_jerk)
         # the pose cost's curvature ≈ w / error |J|², with |J| ~ 0.5 m/rad for the position
         e_p, e_r = config.precond_pose_error
         self.precond = _preconditioner(T, config.w_acceleration, config.w_jerk, config.precond_ridge,
-                                       config.w_position / e_p * 0.25 + config.w_rotation / e_r)
+                                       config.w_position / e_p * 0.25 + config.w_rotation / e_r, pin)
 
     def expand(self, x: np.ndarray, seed: np.ndarray) -> np.ndarray:
-        """Free variables ``x (N, T-5, 7)`` of seeds ``seed (N,)`` -> trajectories ``(N, T, 7)``."""
-        return np.concatenate([np.repeat(self.start[seed][:, None], PIN, 1), x[:, :-1],
-                               np.repeat(x[:, -1:], PIN, 1)], axis=1)
+        """Free variables ``x (N, T-2pin+1, 7)`` of seeds ``seed (N,)`` -> trajectories ``(N, T, 7)``."""
+        return np.concatenate([np.repeat(self.start[seed][:, None], self.pin, 1), x[:, :-1],
+                               np.repeat(x[:, -1:], self.pin, 1)], axis=1)
 
-    @staticmethod
-    def reduce(G: np.ndarray) -> np.ndarray:
-        """Gradient w.r.t. ``Q (N, T, 7)`` -> w.r.t. the free variables ``(N, T-5, 7)``."""
-        return np.concatenate([G[:, PIN:-PIN], G[:, -PIN:].sum(1, keepdims=True)], axis=1)
+    def reduce(self, G: np.ndarray) -> np.ndarray:
+        """Gradient w.r.t. ``Q (N, T, 7)`` -> w.r.t. the free variables ``(N, T-2pin+1, 7)``."""
+        return np.concatenate([G[:, self.pin:-self.pin], G[:, -self.pin:].sum(1, keepdims=True)], axis=1)
 
     def cost(self, x: np.ndarray, seed: np.ndarray):
-        """Total cost ``(N,)``, its gradient ``(N, T-5, 7)`` and the collision part ``(N,)``."""
+        """Total cost ``(N,)``, its gradient ``(N, T-2pin+1, 7)`` and the collision part ``(N,)``."""
         c = self.config
         Q = self.expand(x, seed)
         HQ = self.H @ Q
@@ -193,12 +219,13 @@ class Objective:
         over, under = np.maximum(Q - self.hi, 0.0), np.maximum(self.lo - Q, 0.0)
         cost = cost + c.w_bounds * np.sum(over**2 + under**2, axis=(1, 2))
         G = G + 2.0 * c.w_bounds * (over - under)
-        # velocity and acceleration hinges on unit-step differences, at the longest dt allowed
-        for D, cap in self.derivative_caps:
+        # velocity, acceleration (and jerk) hinges on unit-step differences, at each seed's dt
+        for D, cap, weight in self.derivative_caps:
             dq = D @ Q
-            r = np.maximum(np.abs(dq) - cap, 0.0) * np.sign(dq)
-            cost = cost + c.w_velocity * np.sum(r**2, axis=(1, 2))
-            G = G + 2.0 * c.w_velocity * (D.T @ r)
+            r = np.maximum(np.abs(dq) - cap[seed], 0.0) * np.sign(dq)
+            w = c.w_velocity * (weight if np.isscalar(weight) else weight[seed])
+            cost = cost + np.sum(w * r**2, axis=(1, 2))
+            G = G + 2.0 * (D.T @ (w * r))
         # collision (world + self), per checker group
         coll = np.zeros(len(x))
         if c.w_collision > 0:
@@ -232,7 +259,7 @@ def optimize(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray,
              checker: PlanningChecker | Sequence[PlanningChecker],
              config: OptimizerConfig = OptimizerConfig(), problem: np.ndarray | None = None,
              robot: Robot | None = None, until: Callable[[OptimizeResult], bool] | None = None,
-             check_every: int = 25) -> OptimizeResult:
+             check_every: int = 25, dt: np.ndarray | None = None, pin: int = PIN) -> OptimizeResult:
     """Optimise ``seeds (B, T, 7)`` towards their problems.
 
     One problem: ``start_q (7,)``, ``goal_pose (7,)`` (xyz + wxyz of ``panda_hand``), ``checker`` a
@@ -240,12 +267,19 @@ def optimize(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray,
     checkers and ``problem (B,)`` the problem index of each seed. A seed's start block is overwritten
     by its start; the rest is the initial guess. ``until(result) -> bool`` is asked every
     ``check_every`` iterations whether the current result suffices (it stops the run early, keeping
-    one L-BFGS state throughout). Returns :class:`OptimizeResult`.
+    one L-BFGS state throughout). ``dt (B,)`` [s] is the step at which each seed's velocity and
+    acceleration must stay within ``config.velocity_fraction`` of the limits (default the longest step,
+    ``DT_BOUNDS[1]``: the limits only bound the time; a shorter step asks for a faster trajectory).
+    ``pin`` waypoints stay at the start (and at the goal) at each end: with ``PIN`` the trajectory holds
+    still there itself, with fewer it leaves rest from its first waypoint (the costs and ``dt`` take
+    it executed from rest to rest either way). Returns :class:`OptimizeResult`.
     """
     robot = robot or default_robot()
     seeds = np.asarray(seeds, dtype=np.float64)
-    if seeds.ndim != 3 or seeds.shape[2] != 7 or seeds.shape[1] < 2 * PIN + 1 or len(seeds) == 0:
-        raise ValueError(f"expected seeds of shape (B>=1, T>={2 * PIN + 1}, 7), got {seeds.shape}")
+    if not 1 <= pin <= PIN:
+        raise ValueError(f"pin must lie in [1, {PIN}], got {pin}")
+    if seeds.ndim != 3 or seeds.shape[2] != 7 or seeds.shape[1] < 2 * pin + 1 or len(seeds) == 0:
+        raise ValueError(f"expected seeds of shape (B>=1, T>={2 * pin + 1}, 7), got {seeds.shape}")
     if not np.all(np.isfinite(seeds)):
         raise ValueError("seeds contain NaN or inf")
     B, T, _ = seeds.shape
@@ -264,8 +298,10 @@ def optimize(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray,
     problem = np.asarray(problem, dtype=int)
     if problem.min() < 0 or problem.max() >= P:
         raise ValueError(f"problem indices must lie in [0, {P}), got [{problem.min()}, {problem.max()}]")
-    return _lbfgs(Objective(robot, start_q, goal_pose, checkers, problem, config, T),
-                  np.concatenate([seeds[:, PIN:-PIN], seeds[:, -1:]], axis=1), config, until, check_every)
+    if dt is not None and (np.shape(dt) != (B,) or not np.all(np.asarray(dt) > 0)):
+        raise ValueError(f"expected positive time steps of shape ({B},), got {np.shape(dt)}")
+    return _lbfgs(Objective(robot, start_q, goal_pose, checkers, problem, config, T, dt, pin),
+                  np.concatenate([seeds[:, pin:-pin], seeds[:, -1:]], axis=1), config, until, check_every)
 
 
 def _project(P: Objective, x: np.ndarray) -> np.ndarray:

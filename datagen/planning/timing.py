@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.robot.derivatives import finite_differences
+from datagen.robot.derivatives import at_rest, finite_differences
 from datagen.robot.model import Limits
 
 DT_BOUNDS = (0.02, 0.15)  # s, cuRobo's clamp
@@ -14,18 +14,21 @@ DT_SLACK = 1e-4
 
 
 def required_dt(q: np.ndarray, limits: Limits) -> np.ndarray:
-    """Smallest uniform dt [s] at which ``q (..., T, 7)`` meets velocity, acceleration and jerk limits.
+    """Smallest uniform dt [s] at which ``q (..., T, 7)``, executed from rest to rest
+    (:func:`~datagen.robot.derivatives.at_rest`, as the benchmark scores it), meets velocity,
+    acceleration and jerk limits.
 
     With unit-step differences v₁, a₁, j₁ the limits scale as 1/dt, 1/dt², 1/dt³, so
     dt = max(|v₁|/vmax, √(|a₁|/amax), ∛(|j₁|/jmax)) (cuRobo's formula, Sundaralingam et al. 2023, at
-    dt₀ = 1). Returns ``(...)``.
+    dt₀ = 1). A trajectory that holds still at both ends itself (the optimizer's pinned blocks) gets
+    the same dt as without the rest states. Returns ``(...)``.
     """
     q = np.asarray(q, dtype=np.float64)
     if q.ndim < 2 or q.shape[-1] != 7:
         raise ValueError(f"expected waypoints of shape (..., T, 7), got {q.shape}")
     if not np.all(np.isfinite(q)):
         raise ValueError("waypoints contain NaN or inf")
-    v, a, j = finite_differences(q, 1.0)
+    v, a, j = finite_differences(at_rest(q), 1.0)
     rv = np.max(np.abs(v) / limits.velocity, axis=(-2, -1))
     ra = np.sqrt(np.max(np.abs(a) / limits.acceleration, axis=(-2, -1)))
     rj = np.cbrt(np.max(np.abs(j) / limits.jerk, axis=(-2, -1)))
@@ -37,6 +40,34 @@ def choose_dt(q: np.ndarray, limits: Limits, bounds: tuple[float, float] = DT_BO
     ``bounds`` -> ``(...)``. Above the upper bound the limits are *not* met; the ground-truth check
     rejects such trajectories (the optimizer's velocity-bound cost keeps them rare)."""
     return np.clip(required_dt(q, limits) * (1.0 + DT_SLACK), bounds[0], bounds[1])
+
+
+def plateau_profile(n: int, ramp: float) -> np.ndarray:
+    """``(n,)`` progress 0 → 1 at ``n`` uniform times whose speed rises over the first ``ramp`` of the
+    time along a quintic smoothstep, holds, and falls over the last ``ramp`` (0 < ramp ≤ 0.5): rest to
+    rest with zero acceleration at the ends of the ramps, the peak speed 1 / (1 - ramp) of the mean
+    (1.875 for a quintic ramp alone)."""
+    if not 0.0 < ramp <= 0.5:
+        raise ValueError(f"ramp must lie in (0, 0.5], got {ramp}")
+    tau = np.linspace(0.0, 1.0, 64 * n)
+    x = np.clip(np.minimum(tau, 1.0 - tau) / ramp, 0.0, 1.0)
+    speed = x**3 * (10 - 15 * x + 6 * x**2)
+    s = np.concatenate([[0.0], np.cumsum(speed[1:] + speed[:-1])])
+    return np.interp(np.linspace(0.0, 1.0, n), tau, s / s[-1])
+
+
+def plateau_resample(q: np.ndarray, limits: Limits, ramp: float = 0.3) -> np.ndarray:
+    """``q (T, 7)`` resampled along its own polyline at :func:`plateau_profile` times -> ``(T, 7)``, same
+    ends. Progress is measured in time at full speed (max over joints of |Δq| / vmax), so the slowest
+    joint sets the pace segment by segment: a first guess of a trajectory driven near its velocity
+    limits, its corners left for an optimizer to round."""
+    q = np.asarray(q, dtype=np.float64)
+    step = np.max(np.abs(np.diff(q, axis=0)) / limits.velocity, axis=1)
+    u = np.concatenate([[0.0], np.cumsum(step)])
+    if u[-1] <= 0.0:
+        return q.copy()
+    target = plateau_profile(len(q), ramp) * u[-1]
+    return np.stack([np.interp(target, u, q[:, j]) for j in range(q.shape[1])], axis=1)
 
 
 def _toppra_trajectory(path: np.ndarray, limits: Limits):
