@@ -102,6 +102,10 @@ def _worker_main(conn, planner: str, args: dict, memory_limit: float | None = No
     mappings), so a planner that allocates past it gets a MemoryError, recorded as ``memory``."""
     # The parent handles Ctrl-C; a worker must not die of it mid-query.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A process group of its own: whatever a plugin forks is in it, and ends with the worker (_Worker.kill).
+    import os
+
+    os.setpgrp()
     if memory_limit is not None:  # already clamped by worker_memory_limit
         import resource
 
@@ -190,9 +194,17 @@ class _Worker:
         self.spawn()
 
     def kill(self) -> None:
+        """End the worker and every process of its group (what a plugin forked), then close the pipe."""
+        import os
+
         if self.proc.is_alive():
             self.proc.kill()
         self.proc.join(5)
+        if self.proc.pid is not None:
+            try:  # the group outlives its leader while a member lives
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
         self.conn.close()
 
     def stop(self) -> None:

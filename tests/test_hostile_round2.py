@@ -468,3 +468,53 @@ def test_a_killed_writers_temporary_store_is_removed_by_the_next_writer(tmp_path
     old.mkdir()
     write(path, cols)
     assert not stale.exists() and live.exists() and old.exists() and path.exists()
+
+
+# ------------------------------------------------------------- low: a plugin's children end with the run
+FORKER = '''
+import subprocess
+import sys
+
+import numpy as np
+
+
+class Forks:
+    def __init__(self, pidfile):
+        self.pidfile = pidfile
+
+    def plan(self, query):
+        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+        with open(self.pidfile, "a") as f:
+            f.write(f"{child.pid} ")
+        return np.linspace(query.start_q, query.start_q, 32), 0.1
+
+
+def make(pidfile):
+    return Forks(pidfile)
+'''
+
+
+def test_a_plugins_forked_children_do_not_outlive_the_run(tmp_path):
+    import time
+
+    plugin = tmp_path / "forks.py"
+    plugin.write_text(FORKER)
+    pids = tmp_path / "pids"
+    cs, _ = cases(2)
+    run(RunSpec(f"{plugin}:make", {"pidfile": str(pids)}, observation="mesh"), cs, str(tmp_path / "o"))
+    children = [int(p) for p in pids.read_text().split()]
+    assert len(children) == 3  # the warm-up's and two problems'
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        # a zombie (reaped by init later) counts as gone
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(p) for p in children)
