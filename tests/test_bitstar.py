@@ -175,7 +175,7 @@ def test_a_path_to_a_pregoal_goes_in_to_its_goal():
     checker.pre = pregoals(checker.robot, GOAL[None], 0.1)[0]
     assert checker.motion_valid(checker.pre, GOAL, resolution=0.02)
     lim = checker.robot.limits
-    path = _run_forked(START, GOAL[None], checker, lim.lower, lim.upper, 5.0, 0.02, 3, True, checker.pre[None])
+    path = _run_forked(START, GOAL[None], checker, lim.lower, lim.upper, 5.0, 0.02, 3, True, checker.pre[None, None])
     assert path is not None and np.allclose(path[0], START)
     assert np.allclose(path[-2], checker.pre) and np.allclose(path[-1], GOAL)
     assert all(checker.motion_valid(a, b, resolution=0.02) for a, b in zip(path[:-1], path[1:]))

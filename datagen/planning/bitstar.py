@@ -27,6 +27,7 @@ if TYPE_CHECKING:
 GRACE_S = 1.0
 REWIRE_FACTOR = 2.0  # BIT*'s rewiring factor (OMPL's default 1.1): more neighbours per vertex, a first solution sooner
 APPROACH = 0.1  # m: pre-goals this far back along each goal's hand z are goal states too (the way into a pocket)
+APPROACH_STEPS = 2  # pre-goals at 1, 2 x APPROACH: the farthest whose straight way in is valid is the goal state
 
 
 def plan_bitstar(start_q: np.ndarray, goal_qs: np.ndarray, checker: PlanningChecker, time_limit: float = 5.0, *,
@@ -60,7 +61,8 @@ def plan_bitstar(start_q: np.ndarray, goal_qs: np.ndarray, checker: PlanningChec
     if len(goal_qs) == 0 or not (lim.within(start_q) and checker.config_valid(start_q[None])[0]):
         return None
     seed = int(rng.integers(1, 2**31 - 1))
-    pre = pregoals(robot, goal_qs, approach) if approach > 0 else None
+    pre = (np.stack([pregoals(robot, goal_qs, k * approach) for k in range(1, APPROACH_STEPS + 1)])
+           if approach > 0 else None)
     path = _run_forked(start_q, goal_qs, checker, lim.lower, lim.upper, time_limit, resolution, seed, lazy, pre)
     if path is None:
         return None
@@ -190,8 +192,10 @@ def _solve(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed
     (the motion between near-contact states certified), which costs ~10x more per edge and is wasted on
     the many edges that never reach the path. When one of them fails, the search runs again with the full
     check on every edge for what is left of ``time_limit``. ``lazy=False``: that full search alone.
-    ``pregoal_qs (G, 7)``, one per goal: goal states too where the motion in to their goal passes the
-    search's edge check; a path that ends at one gets its goal appended."""
+    ``pregoal_qs (L, G, 7)``: per goal, pre-goals ever farther back (layer l is l + 1 steps back); the
+    farthest whose chain of motions in to the goal passes the search's edge check is a goal state too,
+    and a path that ends there gets the chain appended (an approach in several nearly collinear steps,
+    so that a retiming spline does not cut the corner into the pocket)."""
     from ompl import util as ou
 
     deadline = time.monotonic() + time_limit
@@ -204,17 +208,25 @@ def _solve(start_q, goal_qs, checker, lower, upper, time_limit, resolution, seed
     def motion_valid(a, b):
         return checker.motion_valid(a, b, resolution=resolution)
 
-    pre = np.zeros((0, 7)) if pregoal_qs is None else np.asarray(pregoal_qs, dtype=np.float64)
+    pre = np.zeros((0, len(goal_qs), 7)) if pregoal_qs is None else np.asarray(pregoal_qs, dtype=np.float64)
 
     def search(edge_valid):
-        inward = [k for k in range(len(pre)) if edge_valid(pre[k], goal_qs[k])]
-        ends = np.concatenate([goal_qs, pre[inward]])
+        ins = []  # (goal state, the states after it on the way in)
+        for k, goal in enumerate(goal_qs):
+            way = [goal]
+            for q in pre[:, k]:
+                if not edge_valid(q, way[0]):
+                    break
+                way.insert(0, q)
+            if len(way) > 1:
+                ins.append((way[0], way[1:]))
+        ends = np.concatenate([goal_qs, np.reshape([e for e, _ in ins], (-1, 7))])
         left = deadline - time.monotonic()
         path = _search(start_q, ends, lower, upper, left, edge_valid, state_valid) if left > 0 else None
-        if path is not None and len(inward):
+        if path is not None and ins:
             k = int(np.argmin(np.abs(ends - path[-1]).max(axis=1)))
             if k >= len(goal_qs):  # it ends at a pre-goal: go in to its goal
-                path = np.concatenate([path, goal_qs[inward[k - len(goal_qs)]][None]])
+                path = np.concatenate([path, ins[k - len(goal_qs)][1]])
         return path
 
     if not lazy:
