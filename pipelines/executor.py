@@ -24,6 +24,9 @@ class PipelineError(RuntimeError):
     """A stage that could not finish (one-line message; details in the log)."""
 
 
+SCHEDULER_CONNECT_S = 30  # how long to try a --scheduler address before giving up
+
+
 def cluster_kwargs(workers: int) -> dict:
     """``LocalCluster`` settings for ``workers`` one-thread worker processes. The dashboard gets a free
     port on loopback only: a bare ``":0"`` binds all interfaces, showing the run to the whole network."""
@@ -61,7 +64,13 @@ class Executor:
         from distributed import Client, LocalCluster
 
         if self.scheduler:
-            self.client = self._stack.enter_context(Client(self.scheduler))
+            try:
+                client = Client(self.scheduler, timeout=SCHEDULER_CONNECT_S)
+            except (OSError, TimeoutError, ValueError, TypeError) as e:  # closed port, unknown host, bad address
+                why = (str(e).strip().splitlines() or [type(e).__name__])[0]
+                raise PipelineError(f"cannot reach the dask scheduler {self.scheduler} ({why}): start one "
+                                    "(`dask scheduler`), or leave out --scheduler for a local cluster") from None
+            self.client = self._stack.enter_context(client)
         else:
             # non-daemonic workers may start the solver's child process (stages: solve isolation);
             # set for this process, so workers the nanny restarts later get it too

@@ -518,3 +518,17 @@ def test_a_plugins_forked_children_do_not_outlive_the_run(tmp_path):
     while any(alive(p) for p in children) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(alive(p) for p in children)
+
+
+# --------------------------------------------------------------------- low: a scheduler that is not there
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "tcp://nohost.invalid:8786"])
+def test_a_scheduler_that_cannot_be_reached_is_one_line(tmp_path, monkeypatch, address):
+    import pipelines.executor
+    from pipelines.cli import app as data_app
+
+    monkeypatch.setattr(pipelines.executor, "SCHEDULER_CONNECT_S", 1)
+    res = CliRunner().invoke(data_app, ["run", "--scenes", "1", "--scheduler", address, "--out",
+                                        str(tmp_path / "d.zarr"), "--work", str(tmp_path / "w")])
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 1 and len(lines) == 1, res.output
+    assert lines[0].startswith(f"error: cannot reach the dask scheduler {address}"), lines[0]
