@@ -29,7 +29,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 
 from datagen.robot.model import Robot, default_robot
-from datagen.store.dataset import open_dataset
+from datagen.store.dataset import DatasetError, open_dataset
 from datagen.store.fingerprint import attrs_hash, dataset_hash
 from datagen.store.loader import ShardLoader, collate
 from diffusion.checkpoint import (
@@ -83,6 +83,16 @@ def deferred_stop_signals(loading: list[bool] | None = None) -> Iterator[list[in
             signal.signal(s, h)
     if caught:
         signal.raise_signal(caught[0])
+
+
+def worker_message(e: BaseException) -> str:
+    """The message of an exception a DataLoader worker raised: torch re-raises it here with the worker's
+    whole traceback as its text; the original message is the traceback's last line."""
+    text = str(e)
+    if "Original Traceback" not in text:
+        return text
+    last = [ln for ln in text.strip().splitlines() if ln.strip()][-1]
+    return last.split(": ", 1)[1] if ": " in last else last
 
 
 def val_batches(path: str, n: int, size: int) -> list[dict]:
@@ -346,6 +356,8 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
                             raise StopWhileLoading(stop[0])
                         loading[0] = world == 1
                         batch = next(train_iter)
+                    except DatasetError as e:  # from a loader worker, wrapped in torch's traceback text
+                        raise DatasetError(worker_message(e)) from None
                     finally:
                         loading[0] = False
                 except StopWhileLoading:

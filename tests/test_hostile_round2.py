@@ -532,3 +532,22 @@ def test_a_scheduler_that_cannot_be_reached_is_one_line(tmp_path, monkeypatch, a
     lines = res.stderr.strip().splitlines()
     assert res.exit_code == 1 and len(lines) == 1, res.output
     assert lines[0].startswith(f"error: cannot reach the dask scheduler {address}"), lines[0]
+
+
+def test_a_damaged_shard_read_by_a_training_loader_worker_is_one_line_naming_it(training_store, tmp_path):
+    import shutil
+
+    from datagen.store.loader import ShardLoader
+
+    store = tmp_path / "ds.zarr"
+    shutil.copytree(training_store, store)
+    k = ShardLoader(str(store), "train", shuffle_buffer=0).shards[0][0]
+    shard = store / "views" / "depth" / "c" / str(k) / "0" / "0"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 4] ^= 0x10
+    shard.write_bytes(bytes(data))
+    # loaded in a DataLoader worker process (the default one), and no val samples read here first
+    res = _train_cli(str(store), tmp_path, "batch: 4\nsteps: 1\nval_samples: 0\n")
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 1 and len(lines) == 1, res.output
+    assert f"views/depth shard {k} (" in lines[0] and "does not read" in lines[0], lines[0]
