@@ -10,7 +10,7 @@ import pytest
 
 from benchmark.cases import Case
 from benchmark.recording import RunSpec
-from benchmark.results import DB_NAME
+from benchmark.results import DB_NAME, decode_trajectory
 from benchmark.runner import run
 from datagen.robot.model import NEUTRAL_Q, default_robot
 from datagen.world.scene import Cuboid, Scene
@@ -36,11 +36,14 @@ def test_linear_plans_from_depth_with_perception_timed_apart(tmp_path):
     assert np.mean(c.views[0].depth > 0) > 0.05  # the camera sees the table
     run(RunSpec("linear", observation="depth", timeout=60.0), [c], str(tmp_path))
     conn = sqlite3.connect(os.path.join(tmp_path, DB_NAME))
-    success, failure, t, total, phases, err = conn.execute(
-        "SELECT success, failure, time, total_time, phase_times, translation_error_mm FROM runs "
-        "JOIN run_details ON runid = id").fetchone()
-    # the straight line leaves rest at full speed: executed from rest, ground truth rejects its acceleration
-    assert (success, failure) == (0, "acceleration"), failure
+    success, failure, t, total, phases, err, dt, n, blob = conn.execute(
+        "SELECT success, failure, time, total_time, phase_times, translation_error_mm, dt, n_waypoints, trajectory "
+        "FROM runs JOIN run_details ON runid = id").fetchone()
+    # the straight line leaves rest at full speed; choose_dt times it executed from rest, so the ground
+    # truth accepts its limits, at a step longer than its constant interior speed alone would need
+    assert (success, failure) == (1, ""), failure
+    step = np.abs(np.diff(decode_trajectory(blob, n), axis=0)).max(0)
+    assert dt > 1.5 * np.max(step / default_robot().limits.velocity)
     assert err < 0.1  # IK meets 0.1 mm
     # the ESDF build is perception: inside total time, outside plan time
     perception = json.loads(phases)["perception"]
