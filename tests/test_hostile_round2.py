@@ -551,3 +551,14 @@ def test_a_damaged_shard_read_by_a_training_loader_worker_is_one_line_naming_it(
     lines = res.stderr.strip().splitlines()
     assert res.exit_code == 1 and len(lines) == 1, res.output
     assert f"views/depth shard {k} (" in lines[0] and "does not read" in lines[0], lines[0]
+
+
+def test_a_store_pickled_to_a_loader_worker_reads_as_before(tmp_path):
+    import pickle
+
+    from datagen.store.dataset import open_dataset
+
+    cols, _ = make_columns(np.random.default_rng(0))
+    write(tmp_path / "d.zarr", cols)
+    ds = pickle.loads(pickle.dumps(open_dataset(str(tmp_path / "d.zarr"))))  # as spawned workers get it
+    np.testing.assert_array_equal(ds["views/K"][...], cols["views/K"])

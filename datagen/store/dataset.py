@@ -511,6 +511,8 @@ class StoredArray:
         self._a, self.name, self.store = array, name, store
 
     def __getattr__(self, attr):
+        if attr == "_a" or attr.startswith("__"):  # unpickling (a loader worker's copy): not the array's
+            raise AttributeError(attr)
         return getattr(self._a, attr)
 
     def __len__(self) -> int:
