@@ -518,6 +518,9 @@ class StoredArray:
     def __len__(self) -> int:
         return len(self._a)
 
+    def __array__(self, dtype=None, copy=None):  # np.asarray(array), as of the zarr array
+        return np.asarray(self[...], dtype=dtype)
+
     def __getitem__(self, sel):
         try:
             return self._a[sel]
