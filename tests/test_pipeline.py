@@ -175,7 +175,7 @@ def test_cli_bad_input_is_one_line_and_nonzero(tmp_path):
         (["info", str(tmp_path)], "error:"),
     ]
     (tmp_path / "file").write_text("")
-    cases.append((["run", "--out", str(tmp_path / "file" / "d.zarr")], "error: cannot write to"))
+    cases.append((["run", "--out", str(tmp_path / "file" / "d.zarr")], "cannot be made: "))
     os.makedirs(tmp_path / "exists.zarr")
     cases.append((["run", "--out", str(tmp_path / "exists.zarr")], "exists; pass --overwrite"))
     for args, message in cases:

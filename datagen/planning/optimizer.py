@@ -1,14 +1,17 @@
 """A cuRobo-style trajectory optimizer on the CPU: batched L-BFGS over 32×7 waypoint trajectories.
 
-Structure of a trajectory ``Q (T, 7)``: the first three waypoints are the start and the last three
-are one free goal configuration, so velocity and acceleration (backward differences, as in
-:mod:`datagen.robot.derivatives`) are zero at both ends. The free variables per seed are waypoints
-3..T-4 and the goal block, ``x (T-5, 7)``.
+Structure of a trajectory ``Q (T, 7)``: the first ``pin`` waypoints are the start and the last ``pin``
+one free goal configuration. With ``PIN = 3`` velocity and acceleration (backward differences, as in
+:mod:`datagen.robot.derivatives`) are zero at both ends of ``Q`` itself; every cost takes the trajectory
+executed from rest to rest, so with fewer (the expert's re-optimization holds one) it leaves rest from
+its first waypoint. The free variables per seed are waypoints pin..T-pin-1 and the goal block,
+``x (T-2pin+1, 7)``.
 
 Costs: the goal pose of the last waypoint (pseudo-Huber of the position error and of the rotation
 angle, θ² ≈ ``3 - tr(R_goalᵀ R)``); smoothness (acceleration² and jerk² of unit-step differences);
-hinges on joint positions and on velocity/acceleration at the longest dt; world + self collision
-from ``PlanningChecker.trajectory_cost`` (activation distance, swept midpoints).
+hinges on joint positions and on velocity/acceleration (optionally jerk) at each seed's dt, by default
+the longest; world + self collision from ``PlanningChecker.trajectory_cost`` (activation distance,
+swept midpoints).
 
 Every seed runs its own L-BFGS, preconditioned by the inverse smoothness Hessian. A step is chosen
 per seed among ``line_search`` scales, all candidates evaluated in one batched call; a step that

@@ -46,7 +46,7 @@ def plateau_profile(n: int, ramp: float) -> np.ndarray:
     """``(n,)`` progress 0 → 1 at ``n`` uniform times whose speed rises over the first ``ramp`` of the
     time along a quintic smoothstep, holds, and falls over the last ``ramp`` (0 < ramp ≤ 0.5): rest to
     rest with zero acceleration at the ends of the ramps, the peak speed 1 / (1 - ramp) of the mean
-    (1.875 for a quintic ramp alone)."""
+    (the minimum-jerk profile of the seeds peaks at 1.875)."""
     if not 0.0 < ramp <= 0.5:
         raise ValueError(f"ramp must lie in (0, 0.5], got {ramp}")
     tau = np.linspace(0.0, 1.0, 64 * n)
@@ -56,7 +56,7 @@ def plateau_profile(n: int, ramp: float) -> np.ndarray:
     return np.interp(np.linspace(0.0, 1.0, n), tau, s / s[-1])
 
 
-def plateau_resample(q: np.ndarray, limits: Limits, ramp: float = 0.3) -> np.ndarray:
+def plateau_resample(q: np.ndarray, limits: Limits, ramp: float) -> np.ndarray:
     """``q (T, 7)`` resampled along its own polyline at :func:`plateau_profile` times -> ``(T, 7)``, same
     ends. Progress is measured in time at full speed (max over joints of |Δq| / vmax), so the slowest
     joint sets the pace segment by segment: a first guess of a trajectory driven near its velocity
