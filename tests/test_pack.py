@@ -85,11 +85,14 @@ def test_two_workers_write_the_bytes_of_one_streaming_writer(work, packed, tmp_p
     one, two = packed
     f1, f2 = files(one), files(two)
     assert f1.keys() == f2.keys() and len(f1) > len(ARRAYS) * 2  # several shards per group
-    assert [k for k in f1 if f1[k] != f2[k]] == ["zarr.json"]  # the root: its cost attribute differs
-    f0 = files(work.out.replace("one", "cli"))  # packed where it was rendered
-    assert [k for k in f1 if f1[k] != f0[k]] == ["zarr.json"]
+    # only the root may differ: its cost attribute holds measured core-seconds (equal when the
+    # rounded timings happen to agree)
+    assert [k for k in f1 if k != "zarr.json" and f1[k] != f2[k]] == []
+    cli = work.out.replace("one", "cli")  # packed where it was rendered
+    f0 = files(cli)
+    assert f1.keys() == f0.keys() and [k for k in f1 if k != "zarr.json" and f1[k] != f0[k]] == []
     z1, z2 = zarr.open_group(one, mode="r"), zarr.open_group(two, mode="r")
-    assert without_cost(z1.attrs) == without_cost(z2.attrs)
+    assert without_cost(z1.attrs) == without_cost(z2.attrs) == without_cost(zarr.open_group(cli, mode="r").attrs)
     # the same arrays and attributes streamed through DatasetWriter by one process, as pack did before
     ref = str(tmp_path / "ref.zarr")
     rows = {g: z1[f"{g}/{'kind' if g == 'scenes' else 'scene'}"].shape[0] for g in ("scenes", "problems", "views")}
