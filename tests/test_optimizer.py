@@ -185,9 +185,9 @@ def test_choose_dt_just_meets_limits():
     line = np.linspace(START, GOAL_Q, 32)
     dt_line = float(choose_dt(line, lim))
     v, a, j = finite_differences(line, 1.0)
-    assert dt_line > np.max(np.abs(v) / lim.velocity)
-    if dt_line < DT_BOUNDS[1]:
-        assert gt.check_trajectory(line, dt=dt_line, rest_to_rest=True).ok
+    assert np.max(np.abs(v) / lim.velocity) < dt_line < DT_BOUNDS[1]
+    assert gt.check_trajectory(line, dt=dt_line, rest_to_rest=True).ok
+    assert not gt.check_trajectory(line, dt=0.98 * dt_line, rest_to_rest=True).ok
     # a trajectory that barely moves is clamped to the shortest step
     assert choose_dt(np.repeat(START[None], 32, 0), lim) == DT_BOUNDS[0]
     assert required_dt(np.stack([q, q]), lim).shape == (2,)
