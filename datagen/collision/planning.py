@@ -207,14 +207,7 @@ class PlanningChecker:
     def motion_valid(self, q0: np.ndarray, q1: np.ndarray, resolution: float = 0.01) -> bool:
         """Is the joint-space segment ``q0 (7,)`` -> ``q1 (7,)`` valid, checked at steps of at most
         ``resolution`` [rad] in every joint (both ends included), as :meth:`path_valid` takes them?"""
-        q0, q1 = check_q(q0), check_q(q1)
-        if q0.shape != (DOF,) or q1.shape != (DOF,):
-            raise ValueError(f"expected two configurations of shape (7,), got {q0.shape} and {q1.shape}")
-        if not resolution > 0:
-            raise ValueError(f"resolution must be positive, got {resolution}")
-        n = max(1, int(np.ceil(np.max(np.abs(q1 - q0)) / resolution)))
-        s = np.linspace(0.0, 1.0, n + 1)[:, None]
-        return self.path_valid(q0 + s * (q1 - q0))
+        return self.path_valid(_motion_states(q0, q1, resolution))
 
     def motion_states_valid(self, q0: np.ndarray, q1: np.ndarray, resolution: float = 0.01) -> bool:
         """Are the configurations :meth:`motion_valid` checks along ``q0 (7,)`` -> ``q1 (7,)`` all
@@ -222,14 +215,7 @@ class PlanningChecker:
         flagged ones, stopping at the first collision), without certifying the motion between them: a
         necessary condition of :meth:`motion_valid` at a fraction of its cost near contact (a lazy
         planner's edge check, the path certified after)."""
-        q0, q1 = check_q(q0), check_q(q1)
-        if q0.shape != (DOF,) or q1.shape != (DOF,):
-            raise ValueError(f"expected two configurations of shape (7,), got {q0.shape} and {q1.shape}")
-        if not resolution > 0:
-            raise ValueError(f"resolution must be positive, got {resolution}")
-        n = max(1, int(np.ceil(np.max(np.abs(q1 - q0)) / resolution)))
-        s = np.linspace(0.0, 1.0, n + 1)[:, None]
-        q = q0 + s * (q1 - q0)
+        q = _motion_states(q0, q1, resolution)
         if not self.robot.limits.within(q).all():
             return False
         return bool(self._all_free(q)[0])
@@ -606,3 +592,15 @@ def _clearance(q, limit, origin, parent, joint, joint_frame, moved, pairs, spher
                     break
         out[n] = best
     return out
+
+
+def _motion_states(q0: np.ndarray, q1: np.ndarray, resolution: float) -> np.ndarray:
+    """The configurations ``(n + 1, 7)`` along ``q0 (7,)`` -> ``q1 (7,)`` at steps of at most ``resolution``
+    [rad] in every joint, both ends included."""
+    q0, q1 = check_q(q0), check_q(q1)
+    if q0.shape != (DOF,) or q1.shape != (DOF,):
+        raise ValueError(f"expected two configurations of shape (7,), got {q0.shape} and {q1.shape}")
+    if not resolution > 0:
+        raise ValueError(f"resolution must be positive, got {resolution}")
+    n = max(1, int(np.ceil(np.max(np.abs(q1 - q0)) / resolution)))
+    return q0 + np.linspace(0.0, 1.0, n + 1)[:, None] * (q1 - q0)

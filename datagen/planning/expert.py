@@ -26,7 +26,7 @@ import numpy as np
 # at module level, not per call: the solver's fork server preloads this module, so its children
 # inherit the checker's modules instead of importing them per batch (~0.3 s each)
 from datagen.collision.planning import PlanningChecker
-from datagen.planning.bitstar import plan_bitstar, resample_path
+from datagen.planning.bitstar import plan_bitstar, pregoals, resample_path
 from datagen.planning.optimizer import OptimizerConfig, OptimizeResult, jitter, linear_seeds, optimize, seed_profile
 from datagen.planning.timing import DT_BOUNDS, plateau_resample, required_dt
 from datagen.robot.derivatives import finite_differences
@@ -171,20 +171,8 @@ def refine(seeds: np.ndarray, start_q: np.ndarray, goal_pose: np.ndarray, checke
 def approach_seeds(robot: Robot, start: np.ndarray, goals: np.ndarray, distance: float) -> np.ndarray:
     """Seeds ``(G, T, 7)`` that go straight (in joint space) to a pre-goal ``distance`` [m] back along
     each goal's hand z axis, then straight in along it: the way into a pocket or a drawer, which
-    straight lines to the goal cut through. Pre-goals come from a few damped least-squares steps."""
-    T_goal = robot.ee_matrix(goals)
-    target = T_goal[:, :3, 3] - distance * T_goal[:, :3, 2]
-    q = goals.copy()
-    for _ in range(4):
-        T = robot.ee_matrix(q)
-        R_err = T_goal[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2)
-        w = 0.5 * np.stack([R_err[:, 2, 1] - R_err[:, 1, 2], R_err[:, 0, 2] - R_err[:, 2, 0],
-                            R_err[:, 1, 0] - R_err[:, 0, 1]], -1)  # small-angle orientation error
-        err = np.concatenate([target - T[:, :3, 3], w], axis=1)
-        J = robot.ee_jacobian(q)
-        step = np.linalg.solve(J @ np.swapaxes(J, 1, 2) + 1e-4 * np.eye(6), err[..., None])[..., 0]
-        q = q + np.einsum("gji,gj->gi", J, step)
-        q = np.clip(q, robot.limits.lower, robot.limits.upper)
+    straight lines to the goal cut through. Pre-goals come from :func:`~datagen.planning.bitstar.pregoals`."""
+    q = pregoals(robot, goals, distance)
     return np.stack([resample_path(np.stack([start, pre, goal]), seed_profile()) for pre, goal in zip(q, goals)])
 
 
