@@ -28,7 +28,9 @@ class RunSpec:
     """A planner configuration (``planner``, ``planner_args``) on an experiment (the rest): rerunning
     the same spec resumes it. ``workers`` and ``limit`` are how it runs, not what it measures, and are
     not part of its identity; nor is ``label``, the configuration's name in results and reports
-    (default :func:`~benchmark.registry.default_label`)."""
+    (default :func:`~benchmark.registry.default_label`). ``selection`` says which of the split's problems
+    the experiment takes (:meth:`benchmark.cases.DatasetCases.selection`: sets, sample size, problems
+    per set); empty for the whole split, and then left out of the setup (older results keep theirs)."""
 
     planner: str
     planner_args: dict = field(default_factory=dict)
@@ -41,6 +43,7 @@ class RunSpec:
     dataset: str = ""
     split: str = "test"
     label: str = ""
+    selection: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.observation not in OBSERVATIONS:
@@ -64,7 +67,8 @@ class RunSpec:
 
     def setup(self) -> dict:
         """The experiment's identity (``experiments.setup``): everything but the planner."""
-        own = {k: v for k, v in asdict(self).items() if k not in ("planner", "planner_args", "label")}
+        own = {k: v for k, v in asdict(self).items() if k not in ("planner", "planner_args", "label")
+               and (k != "selection" or v)}
         return {**own, "dataset": os.path.abspath(self.dataset) if self.dataset else ""}
 
     @property
