@@ -72,14 +72,50 @@ def _tally(rows: list[dict], note: str = "") -> str:
 
 
 def _empty_split(cases, dataset: str, split: str) -> str:
-    """Why a run has nothing to do: the split has no problems, and what each split holds."""
+    """Why a run has nothing to do: the split has no problems, what each split holds, and why."""
     from datagen.store.splits import SPLITS
 
     ds = cases.dataset
     sizes = ", ".join(f"{s} {len(ds.problems_in_split(s))}" for s in SPLITS)
-    return (f"the {split} split of {dataset} has no problems (problems per split: {sizes}); scenes are split "
-            f"8/1/1 per block of 10, so a dataset of fewer than 10 scenes may have no val or test scene: make "
-            f"more scenes, or pick --split")
+    imported = ds.attrs.get("config", {}).get("import")
+    if imported:  # an import puts every scene in one split, the one its --split named
+        why = (f"an imported store has all its scenes in the split given at import ({imported.get('split')}): "
+               f"pick --split {imported.get('split')} or all")
+    else:
+        why = ("scenes are split 8/1/1 per block of 10, so a dataset of fewer than 10 scenes may have no val or test "
+               "scene: make more scenes, or pick --split")
+    return f"the {split} split of {dataset} has no problems (problems per split: {sizes}); {why}"
+
+
+def _set_names(sets: str | None) -> list[str] | None:
+    """``--sets a,b`` as names (None when not given); an empty name is a ValueError."""
+    if sets is None:
+        return None
+    names = [x.strip() for x in sets.split(",")]
+    if not all(names):
+        raise ValueError(f"--sets must be set or family names separated by commas, got {sets!r}")
+    return names
+
+
+def _taken(cases, limit: int | None) -> str:
+    """Which problems a run takes, in a line: how many of what, how chosen, and how many per set."""
+    where = ("the store" if cases.split == "all" else f"the {cases.split} split") + \
+        (f" of {', '.join(cases.sets)}" if cases.sets else "")
+    ids = cases.indices[:limit]
+    per = cases.per_set(ids)
+    counts = ", ".join(f"{k} {v}" for k, v in per.items())
+    if cases.sample is not None:
+        n_families, n_sets = len(set(cases.families[cases.pool])), len(cases.per_set(cases.pool))
+        over = f"{n_families} families" if cases.set_names is cases.families else \
+            f"{n_families} families and {n_sets} sets" if n_families > 1 else f"{n_sets} sets"
+        return (f"problems: a sample of {len(ids)} of the {len(cases.pool)} in {where}, balanced over {over} "
+                f"(--seed {cases.seed}): {counts}")
+    if limit is not None and limit < len(cases):
+        n_sets = len(cases.per_set(cases.indices))
+        missed = f" ({len(per)} of the {n_sets} sets: --sample {len(ids)} balances over them)" \
+            if len(per) < n_sets else ""
+        return f"problems: the first {len(ids)} of the {len(cases)} in {where}, in store order: {counts}{missed}"
+    return f"problems: all {len(ids)} of {where}: {counts}"
 
 
 def _thresholds(translation_mm: float, orientation_deg: float):
@@ -97,13 +133,17 @@ def run(
     split: str = typer.Option("test", help=" | ".join(SPLIT_OR_ALL)),
     observation: str = typer.Option("depth", help="depth (plan from the problem's views) | mesh (true primitives)"),
     views: int = typer.Option(1, help="views per problem in depth mode"),
-    limit: int = typer.Option(None, help="only the first N problems of the split"),
+    limit: int = typer.Option(None, help="only the first N problems of the split, in store order (a store is "
+                                         "sorted by scene: the first N are one or two sets; --sample balances)"),
+    sample: int = typer.Option(None, help="N problems balanced over the sets (an import's set names, else the "
+                                          "scene families), drawn with --seed; a larger N holds a smaller one"),
+    sets: str = typer.Option(None, help="only these sets or families, comma-separated (e.g. cubby,tabletop)"),
     timeout: float = typer.Option(30.0, help="seconds per problem before the worker is killed"),
     workers: int = typer.Option(1, help="planner worker processes"),
     memory_limit: float = typer.Option(None, help="GiB of data memory per worker, at least 0.5; a planner past it "
                                                   "fails as 'memory' (default: no limit; a limit past what the "
                                                   "system allows is none)"),
-    seed: int = typer.Option(0, help="root seed (view choice, per-problem planner seeds)"),
+    seed: int = typer.Option(0, help="root seed (view choice, per-problem planner seeds, the --sample)"),
     translation_mm: float = typer.Option(5.0, help="success threshold δt [mm]"),
     orientation_deg: float = typer.Option(2.86, help="success threshold δr [deg]"),
     overwrite: bool = typer.Option(False, help="drop this configuration's earlier results instead of resuming"),
@@ -113,8 +153,13 @@ def run(
     """Plan and score every problem of a split; rerunning the same command resumes.
 
     \b
-    Example: seeder-bench run --planner linear --dataset data/dataset.zarr --observation mesh --limit 20 --out results/
+    Example: seeder-bench run --planner linear --dataset data/dataset.zarr --observation mesh --sample 20 --out results/
+    \b
+    Example: seeder-bench run --planner expert --dataset mp.zarr --sets cubby,tabletop --sample 30 --seed 1
+    --out results/mp
     """
+    from dataclasses import replace
+
     from rich.progress import Progress
 
     from benchmark.cases import DatasetCases
@@ -129,6 +174,10 @@ def run(
         for flag, value, ok, want in (("--workers", workers, workers >= 1, ">= 1"), ("--seed", seed, seed >= 0, ">= 0"),
                                       ("--timeout", timeout, 0 < timeout < float("inf"), "a finite number > 0"),
                                       ("--limit", limit, limit is None or limit >= 1, ">= 1"),
+                                      ("--sample", sample, sample is None or sample >= 1, ">= 1"),
+                                      ("--limit", limit, limit is None or sample is None,
+                                       "left out with --sample (a sample is taken whole; a smaller one is "
+                                       "--sample N)"),
                                       ("--memory-limit", memory_limit, memory_limit is None
                                        or MIN_MEMORY_LIMIT / 2**30 <= memory_limit < float("inf"),
                                        f"a finite number >= {MIN_MEMORY_LIMIT / 2**30:g} (GiB: what a worker needs "
@@ -141,11 +190,13 @@ def run(
         spec = RunSpec(planner, args, observation=observation, views=views, timeout=timeout, seed=seed,
                        thresholds=_thresholds(translation_mm, orientation_deg), dataset=dataset, split=split,
                        label=name or "")
-        cases = DatasetCases(dataset, split)
+        cases = DatasetCases(dataset, split, sets=_set_names(sets), sample=sample, seed=seed)
+        spec = replace(spec, selection=cases.selection())  # the problems taken are the experiment's
     except (ValueError, FileNotFoundError, ImportError, OSError) as e:
         fail(str(e))
     if len(cases) == 0:
         fail(_empty_split(cases, dataset, split))
+    typer.echo(_taken(cases, limit))
     n = len(cases) if limit is None else min(limit, len(cases))
     with Progress(transient=True) as bar:
         task = bar.add_task(spec.name, total=n)
@@ -206,14 +257,17 @@ def run_all(
     observation: str = typer.Option("depth", help="depth (plan from the problem's views) | mesh (true primitives)"),
     checkpoint: str = typer.Option(None, help="model given as checkpoint= to the entries with checkpoint: true; "
                                               "those entries are skipped when the file does not exist"),
-    limit: int = typer.Option(None, help="only the first N problems of the split"),
+    limit: int = typer.Option(None, help="only the first N problems of the split, in store order (as `run`)"),
+    sample: int = typer.Option(None, help="N problems balanced over the sets, drawn with --seed (as `run`)"),
+    sets: str = typer.Option(None, help="only these sets or families, comma-separated (as `run`)"),
+    seed: int = typer.Option(0, help="root seed (view choice, per-problem planner seeds, the --sample)"),
     workers: int = typer.Option(1, help="planner worker processes"),
 ) -> None:
     """Run each entry of a runs file in order, as `run` runs one; rerunning resumes.
 
     \b
     Example: seeder-bench run-all --runs runs/paper.yaml --dataset data/dataset.zarr --observation depth
-    --out results/depth --checkpoint models/diffusion.pt
+    --out results/depth --checkpoint models/diffusion.pt --sample 50
     """
     from benchmark.registry import config_name, parse_args
     from benchmark.results import check_folder
@@ -235,8 +289,9 @@ def run_all(
         argv = ["--planner", planner, *(a for p in pairs for a in ("--planner-arg", p)), "--dataset", dataset,
                 "--out", out, "--observation", observation, "--workers", str(workers)]
         argv += ["--name", name] if name else []
-        with run_command.make_context("run", argv + ([] if limit is None else ["--limit", str(limit)]),
-                                      parent=ctx) as sub:
+        argv += ["--seed", str(seed)] + [a for flag, v in (("--limit", limit), ("--sample", sample), ("--sets", sets))
+                                         if v is not None for a in (flag, str(v))]
+        with run_command.make_context("run", argv, parent=ctx) as sub:
             run_command.invoke(sub)
 
 
