@@ -40,7 +40,7 @@ dataset: $(VENV)
 		$(if $(OVERWRITE),--overwrite)
 
 train: $(VENV)
-	.venv/bin/seeder-data train --dataset $(OUT) --out $(MODEL) $(if $(STEPS),--steps $(STEPS))
+	.venv/bin/seeder-data train --dataset $(OUT) --out $(MODEL) $(if $(STEPS),--steps $(STEPS)) $(if $(EPOCHS),--epochs $(EPOCHS))
 
 bench: $(VENV)
 	$(BENCH) run-all --runs $(RUNS) --dataset $(OUT) --observation depth --out $(RESULTS)/depth --checkpoint $(MODEL)

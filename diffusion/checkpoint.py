@@ -1,11 +1,14 @@
 """Checkpoint files: weights, optimizer state and everything needed to trust them again.
 
 Two kinds of file. A *training checkpoint* (``seeder-data train --out``) holds the resume state: weights,
-EMA weights, optimizer, learning-rate schedule, step and loader position, plus its training config, the
+EMA weights, optimizer, learning-rate schedule, step and loader position, the EMA weights of the lowest
+validation loss (``state.best``, with their step and loss; see :mod:`diffusion.stopping`) and a summary of
+the run (``training``: steps, epochs, best val loss, why it stopped), plus its training config, the
 normalisation, the hash of the dataset it was trained on
 (:func:`datagen.store.fingerprint.dataset_hash`), the robot's URDF hash, the package version and
-the loss history. A *model export* (``seeder-data export-model``) holds what inference needs: the EMA
-weights, the model config and the normalisation (and the same provenance hashes). The planners load
+the loss history. A *model export* (``seeder-data export-model``) holds what inference needs: the best EMA
+weights (the last ones when the run validated nothing), the model config and the normalisation (and the
+same provenance hashes). The planners load
 either; training resumes only from a checkpoint. Loading refuses a file of another format, robot or
 package version, with a one-line reason.
 
@@ -30,7 +33,8 @@ REQUIRED = frozenset({"format", "format_version", "package_version", "train_conf
                       "dataset_hash", "urdf_hash", "state", "history"})
 STATE = frozenset({"net", "ema", "opt", "lr_sched", "step"})  # keys of ``state`` (see Trainer.state)
 # ``state.loader`` (the loader position, see diffusion.data.LoaderPosition) is optional: checkpoints written
-# before it existed resume with the data at a fresh epoch.
+# before it existed resume with the data at a fresh epoch. So are ``state.best`` and ``training`` (a run
+# without validation has no best; checkpoints written before them have neither).
 EXPORT_FORMAT = "seeder-diffusion-model"
 EXPORT_FORMAT_VERSION = 1
 EXPORT_REQUIRED = frozenset({"format", "format_version", "package_version", "model_config", "normalisation",
@@ -100,14 +104,17 @@ def load_checkpoint(path: str, urdf_hash: str, map_location: str | torch.device 
 
 def load_model(path: str, urdf_hash: str, map_location: str | torch.device | None = None) -> dict:
     """What inference needs from a training checkpoint or a model export, checked:
-    ``{model_config (dict), normalisation (dict), weights (EMA state dict), dataset_hash}``."""
+    ``{model_config (dict), normalisation (dict), weights (EMA state dict), dataset_hash}``; of a training
+    checkpoint, the weights are the best EMA weights (lowest val loss) where it holds them."""
     ck = _check(path, _read(path, map_location), urdf_hash)
     if ck["format"] == EXPORT_FORMAT:
         return {k: ck[k] for k in ("model_config", "normalisation", "weights", "dataset_hash")}
     cfg = ck["train_config"]
     if not isinstance(cfg, dict) or not isinstance(cfg.get("model"), dict):
         raise CheckpointError(f"{path}: its train_config holds no model config")
-    return {"model_config": cfg["model"], "normalisation": ck["normalisation"], "weights": ck["state"]["ema"],
+    best = ck["state"].get("best")
+    weights = best["ema"] if isinstance(best, dict) and "ema" in best else ck["state"]["ema"]
+    return {"model_config": cfg["model"], "normalisation": ck["normalisation"], "weights": weights,
             "dataset_hash": ck["dataset_hash"]}
 
 

@@ -89,14 +89,25 @@ PAPER_MODEL = ModelConfig(image_size=256, patch=16, vit_dim=768, vit_layers=12, 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training run. ``steps`` optimizer steps of ``batch`` samples; the default fits 30 min on 2 cores.
+    """One training run of ``batch`` samples a step, until the first of: ``steps`` optimizer steps (a cap),
+    ``epochs`` passes over the train split (when > 0), or a plateau of the validation loss (when
+    ``patience`` > 0; see :mod:`diffusion.stopping`). The validation loss of the EMA model on the first
+    ``val_samples`` val samples (fixed noise) is evaluated every ``val_every`` steps; a plateau is
+    ``patience`` evaluations in a row without a relative improvement of ``plateau_tol``, the first
+    ``lr_drops`` of which multiply the learning rate by ``lr_drop``. Learning rate: linear warm-up, then
+    constant between drops with a plateau stop, or a cosine decay to 10 % at the last step without one.
 
     ``batch`` is the global batch: with N processes each takes ``batch / N`` samples a step, so a config means
     the same optimisation (batch, learning rate) however many processes train it.
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
-    steps: int = 5000
+    steps: int = 100_000  # a cap: the plateau stop ends a default run well before it
+    epochs: int = 0  # passes over the train split, 0: not bounded by epochs
+    patience: int = 10  # val evaluations without improvement that make a plateau; 0: no plateau stop
+    plateau_tol: float = 0.01  # relative val-loss improvement that counts
+    lr_drops: int = 2  # plateaus answered by a learning-rate drop before the one that stops
+    lr_drop: float = 0.3  # learning-rate factor of each drop
     batch: int = 32
     lr: float = 3e-4
     weight_decay: float = 1e-4
@@ -108,7 +119,7 @@ class TrainConfig:
     points_per_link: int = 8  # surface samples per collision mesh for the FK loss
     shuffle_buffer: int = 1024
     val_every: int = 250
-    val_samples: int = 256
+    val_samples: int = 1024  # a fixed subset: the plateau stop compares its losses
     checkpoint_every: int = 500
     seed: int = 0
     threads: int = 1  # torch CPU threads; 1 avoids a 10x slowdown on shared cores
@@ -122,11 +133,14 @@ class TrainConfig:
         _check_types(self)
         for name in ("steps", "batch", "points_per_link", "val_every", "checkpoint_every", "threads"):
             _need(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("weight_decay", "warmup", "alpha", "joint_weight", "shuffle_buffer", "val_samples", "seed"):
+        for name in ("weight_decay", "warmup", "alpha", "joint_weight", "shuffle_buffer", "val_samples", "seed",
+                     "epochs", "patience", "lr_drops"):
             _need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         _need(self.lr > 0, f"lr must be > 0, got {self.lr}")
         _need(0 <= self.ema_decay < 1, f"ema_decay must be in [0, 1), got {self.ema_decay}")
         _need(0 <= self.reverse_p <= 1, f"reverse_p must be in [0, 1], got {self.reverse_p}")
+        _need(0 <= self.plateau_tol < 1, f"plateau_tol must be in [0, 1), got {self.plateau_tol}")
+        _need(0 < self.lr_drop <= 1, f"lr_drop must be in (0, 1], got {self.lr_drop}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -161,6 +175,10 @@ class TrainConfig:
         if d.get("model") == "paper":
             d["model"] = dataclasses.asdict(PAPER_MODEL)
         return TrainConfig.from_dict(d)
+
+
+# the values of fields added since a checkpoint was written, as such a run trained: to a fixed step count
+FIELDS_BEFORE = {"epochs": 0, "patience": 0}
 
 
 def _duplicate_key(path: str) -> tuple[str, int, int] | None:

@@ -99,9 +99,12 @@ class Trainer:
         # The link points are part of the loss definition: fixed by a constant seed, not the run's.
         link, pts = link_surface_points(robot, cfg.points_per_link, np.random.default_rng(0))
         self.loss = FKLoss(LinkPointsFK(robot, link, pts), self.norm, cfg.joint_weight).to(self.device)
+        self.horizon = cfg.steps  # the last step, where the cosine decay ends (the epoch count may set it lower)
+        self.lr_scale = 1.0  # the plateau stop's drops so far (lr_drop ** drops)
         self.opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.lr_sched = torch.optim.lr_scheduler.LambdaLR(self.opt, self._lr_factor)
         self.step = 0
+        self.best: dict | None = None  # {step, val_loss, ema}: the EMA weights of the lowest val loss so far
         self.model: torch.nn.Module = TrainingPass(self.net)  # what train_step runs (DDP-wrapped by distribute)
         self.ema_model = TrainingPass(self.ema)
         cuda_bf16 = self.device.type == "cuda" and torch.cuda.is_bf16_supported()
@@ -117,10 +120,28 @@ class Trainer:
         self.model = DistributedDataParallel(TrainingPass(self.net), device_ids=ids)
 
     def _lr_factor(self, step: int) -> float:
+        """The learning rate of ``step`` over ``cfg.lr``: linear warm-up, then ``lr_scale`` with a plateau
+        stop (no end is known in advance) or a cosine decay to 10 % at ``horizon`` without one."""
         if step < self.cfg.warmup:
-            return (step + 1) / self.cfg.warmup
-        frac = min(1.0, (step - self.cfg.warmup) / max(1, self.cfg.steps - self.cfg.warmup))
+            return (step + 1) / self.cfg.warmup * self.lr_scale
+        if self.cfg.patience:
+            return self.lr_scale
+        frac = min(1.0, (step - self.cfg.warmup) / max(1, self.horizon - self.cfg.warmup))
         return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * frac))
+
+    def set_lr_scale(self, scale: float) -> None:
+        """Scale the learning rate from the next step on (a plateau's drop); the optimizer state saved after
+        this holds the new rate, so a run resumed from it continues with it."""
+        self.lr_scale = scale
+        lrs = [base * self._lr_factor(self.lr_sched.last_epoch) for base in self.lr_sched.base_lrs]
+        for group, lr in zip(self.opt.param_groups, lrs, strict=True):
+            group["lr"] = lr
+        self.lr_sched._last_lr = lrs  # what get_last_lr reports, as LambdaLR.step sets it
+
+    def keep_best(self, val_loss: float) -> None:
+        """Hold a CPU copy of the EMA weights now as the best, with their step and ``val_loss``."""
+        self.best = {"step": self.step, "val_loss": float(val_loss),
+                     "ema": {k: v.detach().to("cpu", copy=True) for k, v in self.ema.state_dict().items()}}
 
     def _losses(self, model: torch.nn.Module, batch: dict, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         missing = [k for k in BATCH_KEYS if k not in batch]
@@ -175,18 +196,23 @@ class Trainer:
             n += len(b["trajectory"])
         return total / max(n, 1)
 
-    def payload(self, dataset_hash: str, history: dict, loader: dict | None = None) -> dict:
+    def payload(self, dataset_hash: str, history: dict, loader: dict | None = None,
+                training: dict | None = None) -> dict:
         """Everything a checkpoint holds (see :mod:`diffusion.checkpoint`); ``loader`` is the loader position
-        (:class:`diffusion.data.LoaderPosition` as a dict), left out when there is none."""
+        (:class:`diffusion.data.LoaderPosition` as a dict), left out when there is none, and ``training`` the
+        run's summary (steps, epochs, best val loss, why it stopped), left out when None."""
         state = self.state() if loader is None else {**self.state(), "loader": loader}
+        extra = {} if training is None else {"training": training}
         return {"train_config": self.cfg.to_dict(), "normalisation": self.norm.to_dict(),
                 "dataset_hash": dataset_hash, "urdf_hash": self.robot.urdf_hash, "state": state,
-                "history": history}
+                "history": history, **extra}
 
     def state(self) -> dict:
-        """Weights of the bare network (no DDP ``module.`` prefix), EMA, optimizer, schedule and step."""
+        """Weights of the bare network (no DDP ``module.`` prefix), EMA, optimizer, schedule and step, and the
+        best EMA weights (:meth:`keep_best`) when there are any."""
+        best = {} if self.best is None else {"best": self.best}
         return {"net": self.net.state_dict(), "ema": self.ema.state_dict(), "opt": self.opt.state_dict(),
-                "lr_sched": self.lr_sched.state_dict(), "step": self.step}
+                "lr_sched": self.lr_sched.state_dict(), "step": self.step, **best}
 
     def load_state(self, s: dict) -> None:
         self.net.load_state_dict(s["net"])
@@ -194,3 +220,9 @@ class Trainer:
         self.opt.load_state_dict(s["opt"])
         self.lr_sched.load_state_dict(s["lr_sched"])
         self.step = int(s["step"])
+        best = s.get("best")
+        if best is not None:
+            mine = self.ema.state_dict()
+            if best["ema"].keys() != mine.keys() or any(best["ema"][k].shape != v.shape for k, v in mine.items()):
+                raise ValueError("its best EMA weights do not fit the model")
+            self.best = {"step": int(best["step"]), "val_loss": float(best["val_loss"]), "ema": best["ema"]}

@@ -3,14 +3,18 @@
 Resumable: a checkpoint is written every ``checkpoint_every`` steps, every ``CHECKPOINT_SECONDS`` of wall
 time, on SIGINT/SIGTERM (after the step in progress; the signal then takes its usual course) and at the end
 (atomically), so a killed run loses minutes, not the run; and a run pointed at an existing checkpoint
-continues from it if it was made by the same config on the same dataset (``steps`` may grow); anything
-else is refused unless ``overwrite``. The checkpoint holds the loader position and each step's noise and
-augmentation come from ``(seed, rank, step)``, so a resumed run on the same layout (processes, loader
-workers) continues the data stream where it stopped (see :mod:`diffusion.data`).
+continues from it if it was made by the same config on the same dataset (``steps`` and ``epochs`` may
+grow); anything else is refused unless ``overwrite``. A run ends at the first of its step cap, its epoch
+count and a plateau of the validation loss (:mod:`diffusion.stopping`), whose bookkeeping is read from the
+validation history in the checkpoint: a resumed run stops where the uninterrupted one would. The
+checkpoint holds the loader position and each step's noise and augmentation come from
+``(seed, rank, step)``, so a resumed run on the same layout (processes, loader workers) continues the
+data stream where it stopped (see :mod:`diffusion.data`).
 
 Several processes (``nproc``, or under ``torchrun``): each rank trains on its share of every epoch with
 ``batch / N`` samples a step under DistributedDataParallel (gloo on CPU, nccl on CUDA); rank 0 alone
-validates, writes checkpoints and reports. A loss-curve PNG is written beside the checkpoint.
+validates, writes checkpoints and reports, and its plateau decisions (learning-rate drops, the stop) reach
+the other ranks in the all-reduce every step makes. A loss-curve PNG is written beside the checkpoint.
 """
 
 from __future__ import annotations
@@ -37,7 +41,8 @@ from diffusion.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from diffusion.config import TrainConfig
+from diffusion.config import FIELDS_BEFORE, TrainConfig
+from diffusion.stopping import STOP_REASONS, Plateau, end_step, epochs_done, plateau
 
 CHECKPOINT_SECONDS = 300.0  # wall time between checkpoints, whatever checkpoint_every says
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -105,7 +110,8 @@ def _resume_state(out: str, cfg: TrainConfig, dhash: str, robot: Robot, overwrit
                   old_hash: str | None = None) -> dict | None:
     """The checkpoint at ``out`` to resume, or None (none there, or ``overwrite``); refused unless it was
     trained on the dataset of hash ``dhash`` (or ``old_hash``, the same dataset's hash as checkpoints
-    recorded it before: :func:`~datagen.store.fingerprint.attrs_hash`) with ``cfg`` (``steps`` aside)."""
+    recorded it before: :func:`~datagen.store.fingerprint.attrs_hash`) with ``cfg`` (``steps`` and ``epochs``
+    aside; a field the checkpoint predates reads as :data:`~diffusion.config.FIELDS_BEFORE`)."""
     if overwrite or not os.path.exists(out):
         return None
     ck = load_checkpoint(out, robot.urdf_hash, map_location="cpu")
@@ -113,7 +119,8 @@ def _resume_state(out: str, cfg: TrainConfig, dhash: str, robot: Robot, overwrit
         raise CheckpointError(f"{out} was trained on another dataset (hash {ck['dataset_hash']} != {dhash}); "
                               f"pass --overwrite to start over")
     try:
-        theirs = dataclasses.replace(TrainConfig.from_dict(ck["train_config"]), steps=cfg.steps)
+        theirs = dataclasses.replace(TrainConfig.from_dict({**FIELDS_BEFORE, **ck["train_config"]}), steps=cfg.steps,
+                                     epochs=cfg.epochs)
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{out}: its train_config does not read ({type(e).__name__}: {e}); "
                               f"pass --overwrite to start over") from None
@@ -124,8 +131,36 @@ def _resume_state(out: str, cfg: TrainConfig, dhash: str, robot: Robot, overwrit
     return ck
 
 
-def plot_history(history: dict, path: str) -> None:
-    """Training loss (smoothed) and validation loss against step, log scale, as a PNG."""
+def plateau_of(history: dict, cfg: TrainConfig) -> Plateau:
+    """The plateau bookkeeping of ``history``'s validation losses under ``cfg``."""
+    return plateau(history["val_loss"], cfg.plateau_tol, cfg.patience, cfg.lr_drops)
+
+
+def summary(history: dict, cfg: TrainConfig, step: int, samples: int, stopped: str | None) -> dict:
+    """What a checkpoint records of its run (``training``): ``steps``, ``epochs`` over the ``samples`` of the
+    train split, ``end_step`` (the step and epoch cap), ``best_step`` and ``best_val_loss`` (None without
+    validation), ``lr_drop_steps`` and ``stopped`` (a key of :data:`~diffusion.stopping.STOP_REASONS`, None
+    while it runs)."""
+    best = plateau_of(history, cfg).best
+    return {"steps": step, "epochs": epochs_done(step, samples, cfg.batch), "train_samples": samples,
+            "end_step": end_step(cfg.steps, cfg.epochs, samples, cfg.batch),
+            "best_step": None if best is None else int(history["val_step"][best]),
+            "best_val_loss": None if best is None else float(history["val_loss"][best]),
+            "lr_drop_steps": [int(history["val_step"][i]) for i in plateau_of(history, cfg).drops],
+            "stopped": stopped}
+
+
+def describe(training: dict) -> str:
+    """One line of a run's :func:`summary`: steps, epochs, best val loss and why it stopped."""
+    best = "" if training["best_val_loss"] is None else (f", best val loss {training['best_val_loss']:.3e} at step "
+                                                         f"{training['best_step']}")
+    why = f": {STOP_REASONS[training['stopped']]}" if training["stopped"] else ""
+    return f"{training['steps']} steps ({training['epochs']:.2f} epochs){best}{why}"
+
+
+def plot_history(history: dict, path: str, training: dict | None = None) -> None:
+    """Training loss (smoothed) and validation loss against step, log scale, as a PNG; with ``training`` (a
+    :func:`summary`) the best validation point, the learning-rate drops and a title saying how the run ended."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -139,6 +174,13 @@ def plot_history(history: dict, path: str) -> None:
         ax.plot(np.arange(len(smooth)) + w, smooth, label="train (online model)")
     if history["val_step"]:
         ax.plot(history["val_step"], history["val_loss"], "o-", label="val (EMA model)")
+    if training is not None:
+        for i, s in enumerate(training["lr_drop_steps"]):
+            ax.axvline(s, color="grey", ls=":", label="learning rate dropped" if i == 0 else None)
+        if training["best_step"] is not None:
+            ax.plot([training["best_step"]], [training["best_val_loss"]], "*", ms=12, color="C3",
+                    label="best val (kept)")
+        ax.set_title(describe(training), fontsize=7)
     ax.set_yscale("log")
     ax.set_xlabel("step")
     ax.set_ylabel("loss (FK m² + joint term)")
@@ -237,9 +279,10 @@ def _prepare(dataset: str, out: str, cfg: TrainConfig, overwrite: bool, robot: R
 def train(dataset: str, out: str, cfg: TrainConfig, overwrite: bool = False, device: str | None = None,
           robot: Robot | None = None, progress: bool = True, log: Callable[[str], None] = print,
           workers: int = LOADER_WORKERS, nproc: int = 1) -> dict:
-    """Train (or resume) to ``cfg.steps`` with ``workers`` DataLoader workers per process; returns the history
-    ``{loss, val_step, val_loss, step}``. ``nproc > 1`` spawns that many processes (DDP); under ``torchrun``
-    (``WORLD_SIZE`` set) this process is one rank of its world."""
+    """Train (or resume) until ``cfg``'s step cap, epoch count or val-loss plateau, with ``workers`` DataLoader
+    workers per process; returns the history ``{loss, val_step, val_loss, step, training}`` (``training``: the
+    run's :func:`summary`). ``nproc > 1`` spawns that many processes (DDP); under ``torchrun`` (``WORLD_SIZE``
+    set) this process is one rank of its world."""
     robot = robot or default_robot()
     world_env = int(os.environ.get("WORLD_SIZE", "1"))
     if nproc < 1:
@@ -249,11 +292,17 @@ def train(dataset: str, out: str, cfg: TrainConfig, overwrite: bool = False, dev
     world = max(nproc, world_env)
     rank = int(os.environ.get("RANK", "0")) if world_env > 1 else 0
     prepared = _prepare(dataset, out, cfg, overwrite, robot, world, workers, rank, device)
-    ck = prepared[1]
-    if ck is not None and int(ck["state"]["step"]) >= cfg.steps:
-        if rank == 0:
-            log(f"{out} is already trained to step {ck['state']['step']}")
-        return {**ck["history"], "step": int(ck["state"]["step"])}
+    ck, samples = prepared[1], len(prepared[4].loader)
+    if ck is not None:
+        step = int(ck["state"]["step"])
+        ended = "plateau" if plateau_of(ck["history"], cfg).converged else \
+            "steps" if step >= cfg.steps else "epochs" if step >= end_step(cfg.steps, cfg.epochs, samples, cfg.batch) \
+            else None
+        if ended:
+            training = summary(ck["history"], cfg, step, samples, ended)
+            if rank == 0:
+                log(f"{out} is already trained: {describe(training)}")
+            return {**ck["history"], "step": step, "training": training}
     kw = dict(dataset=dataset, out=out, cfg=cfg, overwrite=overwrite, device=device, robot=robot, progress=progress,
               workers=workers)
     if nproc == 1:
@@ -261,7 +310,7 @@ def train(dataset: str, out: str, cfg: TrainConfig, overwrite: bool = False, dev
     del prepared, ck  # the spawned ranks read the checkpoint themselves
     _spawn(nproc, kw)
     ck = load_checkpoint(out, robot.urdf_hash, map_location="cpu")
-    return {**ck["history"], "step": int(ck["state"]["step"])}
+    return {**ck["history"], "step": int(ck["state"]["step"]), "training": ck.get("training")}
 
 
 def _rank_device(device: str | None, world: int, rank: int):
@@ -275,16 +324,19 @@ def _rank_device(device: str | None, world: int, rank: int):
     return dev
 
 
-def _agree(loss: float, stop: bool, world: int, device) -> tuple[float, bool]:
-    """The mean loss over the ranks, and whether any rank was asked to stop (one all-reduce)."""
+def _agree(loss: float, stop: bool, drops: int, converged: bool, lead: bool, world: int, device
+           ) -> tuple[float, bool, int, bool]:
+    """The mean loss over the ranks, whether any rank was asked to stop, and rank 0's learning-rate drops and
+    plateau stop (it alone validates), in one all-reduce."""
     if world == 1:
-        return loss, stop
+        return loss, stop, drops, converged
     import torch
     import torch.distributed as dist
 
-    t = torch.tensor([loss, float(stop)], dtype=torch.float64, device=device)
+    t = torch.tensor([loss, float(stop), drops if lead else 0, float(converged and lead)], dtype=torch.float64,
+                     device=device)
     dist.all_reduce(t)
-    return float(t[0]) / world, bool(t[1] > 0)
+    return float(t[0]) / world, bool(t[1] > 0), int(t[2]), bool(t[3] > 0)
 
 
 def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwrite: bool, device: str | None,
@@ -308,6 +360,9 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
                                 world_size=world)
     try:
         trainer = Trainer(cfg, robot, dev)
+        n_train = len(samples.loader)
+        end = end_step(cfg.steps, cfg.epochs, n_train, cfg.batch)
+        trainer.horizon = end
         history = {"loss": [], "val_step": [], "val_loss": []}
         if ck is not None:
             try:
@@ -318,25 +373,36 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
                                       f"start over") from None
             history = ck["history"]
             if lead:
-                log(f"resuming {out} at step {trainer.step} of {cfg.steps}" + (f" ({note})" if note else ""))
+                log(f"resuming {out} at step {trainer.step} of {end}" + (f" ({note})" if note else ""))
         ck_step = None if ck is None else trainer.step
         del ck  # the resumed tensors are in the trainer now
         if world > 1:
             trainer.distribute()
+        state = plateau_of(history, cfg)  # every rank reads it from the same checkpoint
+        trainer.lr_scale = cfg.lr_drop ** len(state.drops)  # the saved optimizer holds the rate already
         val = [decoded(trainer.norm, cfg.model, b) for b in val_batches(dataset, cfg.val_samples, cfg.batch)] \
             if lead else []
         if lead and not val:
-            log(f"warning: {dataset} has no val samples; training without validation loss")
+            log(f"warning: {dataset} has no val samples; training without validation loss"
+                + (" or plateau stop" if cfg.patience else ""))
         png = os.path.splitext(out)[0] + "_loss.png"
 
-        def checkpoint():
-            save_checkpoint(out, trainer.payload(dhash, history, position.to_dict()))
-            plot_history(history, png)
+        def checkpoint(stopped: str | None = None):
+            training = summary(history, cfg, trainer.step, n_train, stopped)
+            save_checkpoint(out, trainer.payload(dhash, history, position.to_dict(), training))
+            plot_history(history, png, training)
+            return training
 
-        def validate():
+        def validate() -> Plateau:
+            """Evaluate, keep the best EMA weights, and return the plateau bookkeeping."""
             if val:
                 history["val_step"].append(trainer.step)
                 history["val_loss"].append(trainer.eval_loss(val))
+                now = plateau_of(history, cfg)
+                if now.best == len(history["val_loss"]) - 1:
+                    trainer.keep_best(history["val_loss"][-1])
+                return now
+            return state
 
         cols = (TextColumn("train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                 TimeRemainingColumn())
@@ -346,9 +412,9 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
         with deferred_stop_signals(loading if world == 1 else None) as stop, \
                 batches(data_loader(samples, trainer.norm, cfg.model)) as train_iter, \
                 Progress(*cols, disable=not (progress and lead)) as bar:
-            task = bar.add_task("train", total=cfg.steps, completed=trainer.step, info="")
+            task = bar.add_task("train", total=end, completed=trainer.step, info="")
             saved_at = time.monotonic()
-            while trainer.step < cfg.steps:
+            while trainer.step < end and not state.converged:
                 rng = np.random.default_rng([cfg.seed, rank, trainer.step])
                 try:
                     try:
@@ -365,35 +431,52 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
                 if batch is None:  # stopped while the batch loaded: what is trained so far is kept
                     why = signal.Signals(stop[0]).name
                     if trainer.step > 0 or ck_step is not None:
-                        checkpoint()
+                        checkpoint("signal")
                         log(f"{why} while loading data at step {trainer.step}: checkpoint {out} (run again to "
                             f"resume)")
                     else:
                         log(f"{why} while loading data, before the first step: nothing to keep")
                     return {**history, "step": trainer.step}
-                loss, stopping = _agree(trainer.train_step(batch, rng), bool(stop), world, dev)
+                loss = trainer.train_step(batch, rng)
+                if lead and trainer.step % cfg.val_every == 0:  # before the all-reduce that shares its verdict
+                    state = validate()
+                loss, stopping, drops, converged = _agree(loss, bool(stop), len(state.drops), state.converged,
+                                                          lead, world, dev)
                 history["loss"].append(loss)
-                if lead and trainer.step % cfg.val_every == 0:
-                    validate()
+                if not lead:  # rank 0's verdict; its drop steps are read from the history it writes
+                    state = dataclasses.replace(state, drops=(0,) * drops, converged=converged)
+                if cfg.lr_drop ** drops != trainer.lr_scale:
+                    trainer.set_lr_scale(cfg.lr_drop ** drops)
+                    if lead:
+                        log(f"val loss plateaued at step {trainer.step}: learning rate x {cfg.lr_drop} "
+                            f"({drops} of {cfg.lr_drops} drops)")
                 due = trainer.step % cfg.checkpoint_every == 0 or time.monotonic() - saved_at >= CHECKPOINT_SECONDS
+                if converged:  # rank 0 checkpoints below, before a signal that came with it acts
+                    break
                 if lead and (stopping or due):
-                    checkpoint()
+                    checkpoint("signal" if stopping else None)
                     saved_at = time.monotonic()
                 if stopping:
                     why = signal.Signals(stop[0]).name if stop else "a stop signal to another process"
                     if lead:
                         log(f"{why} at step {trainer.step}: checkpoint {out} (run again to resume)")
-                    return {**history, "step": trainer.step}
+                    return {**history, "step": trainer.step,
+                            "training": summary(history, cfg, trainer.step, n_train, "signal")}
                 recent = np.mean(history["loss"][-50:])
                 vl = f" val {history['val_loss'][-1]:.2e}" if history["val_loss"] else ""
+                if cfg.patience and state.best is not None:
+                    vl += f" (best {history['val_loss'][state.best]:.2e}, {state.waiting}/{cfg.patience} not better)"
                 bar.update(task, completed=trainer.step, info=f"loss {recent:.2e}{vl}")
+            stopped = "plateau" if state.converged else "steps" if trainer.step >= cfg.steps else "epochs"
+            if lead:
+                if not state.converged and (not history["val_step"] or history["val_step"][-1] != trainer.step):
+                    validate()  # the last model's val loss (it may be the best)
+                checkpoint(stopped)
+            training = summary(history, cfg, trainer.step, n_train, stopped)
         if lead:
-            if not history["val_step"] or history["val_step"][-1] != trainer.step:
-                validate()
-            checkpoint()
-            vl = f", val loss {history['val_loss'][-1]:.3e}" if history["val_loss"] else ""
-            log(f"trained {trainer.step} steps{vl}: {out} (loss curve {png})")
-        return {**history, "step": trainer.step}
+            log(f"trained {describe(training)}: {out} (loss curve {png}; the planners load the "
+                f"{'best' if trainer.best is not None else 'last'} EMA weights)")
+        return {**history, "step": trainer.step, "training": training}
     finally:
         if world > 1:
             dist.destroy_process_group()

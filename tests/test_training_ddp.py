@@ -1,6 +1,6 @@
 """`seeder-data train --nproc 2`: two gloo ranks under DistributedDataParallel on the CPU train a checkpoint
-in the one-process format that the planner loads, share a stop signal sent to their parent, and a run
-resumed with another layout says where its data restarts."""
+in the one-process format that the planner loads, share a stop signal sent to their parent and rank 0's
+plateau verdicts, and a run resumed with another layout says where its data restarts."""
 
 import dataclasses
 import json
@@ -54,6 +54,20 @@ def test_two_processes_write_the_one_process_format(training_store, tmp_path):
                  log=logs.append, workers=0)
     assert more["step"] == 5 and logs[0] == (f"resuming {out} at step 4 of 5 (loader layout changed (world_size "
                                              f"2 -> 1, workers 1 -> 0, batch 4 -> 8): the data restarts at epoch 9)")
+
+
+def test_rank_0s_plateau_verdicts_reach_the_other_rank(training_store, tmp_path):
+    """Rank 0 alone validates: the learning-rate drop at step 4 and the stop at step 6 must reach rank 1 too
+    (a rank left training would wait forever in the next all-reduce, and the run fail after the grace)."""
+    out = str(tmp_path / "m.pt")
+    forced = dataclasses.replace(CFG, steps=100, warmup=1, val_every=2, checkpoint_every=100, patience=1,
+                                 plateau_tol=0.99, lr_drops=1)  # no evaluation after the first improves
+    history = train(training_store, out, forced, device="cpu", progress=False, nproc=2, workers=0)
+    assert history["step"] == 6 and history["val_step"] == [2, 4, 6]
+    assert history["training"]["stopped"] == "plateau" and history["training"]["lr_drop_steps"] == [4]
+    ck = load_checkpoint(out, ROBOT.urdf_hash, map_location="cpu")
+    assert ck["state"]["opt"]["param_groups"][0]["lr"] == forced.lr * forced.lr_drop
+    assert ck["state"]["best"]["step"] == 2
 
 
 def test_layouts_that_cannot_run_are_one_line_errors(training_store, tmp_path):

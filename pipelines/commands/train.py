@@ -46,7 +46,13 @@ def register(app: typer.Typer) -> None:
     def train(
         dataset: str = typer.Option(..., "--dataset", help="dataset store (zarr) made by `seeder-data run`"),
         out: str = typer.Option("models/diffusion.pt", "--out", help="checkpoint to write (resumed if it exists)"),
-        steps: int = typer.Option(None, "--steps", help=f"optimizer steps (the config's, else {TrainConfig().steps})"),
+        steps: int = typer.Option(None, "--steps", help=f"step cap (the config's, else {TrainConfig().steps:,}; "
+                                  "with --patience 0, exactly this many steps)"),
+        epochs: int = typer.Option(None, "--epochs", help="train this many passes over the train split (cosine "
+                                   "learning rate over them); turns the plateau stop off unless --patience is "
+                                   "given"),
+        patience: int = typer.Option(None, "--patience", help="val evaluations without improvement that make a "
+                                     f"plateau (the config's, else {TrainConfig().patience}; 0: no plateau stop)"),
         config: str = typer.Option(None, "--config", help="YAML of TrainConfig fields (model: {...} or paper)"),
         device: str = typer.Option(None, "--device", help="cpu or cuda (default: cuda when present)"),
         overwrite: bool = typer.Option(False, "--overwrite", help="start over instead of resuming"),
@@ -55,10 +61,17 @@ def register(app: typer.Typer) -> None:
         nproc: int = typer.Option(1, "--nproc", help="training processes (DistributedDataParallel: gloo on CPU, "
                                   "a GPU each with nccl on CUDA); each takes batch / N samples a step"),
     ):
-        """Train the diffusion seeder; writes the checkpoint and a loss-curve PNG beside it.
+        """Train the diffusion seeder until its val loss plateaus (or a step cap, or --epochs); writes the
+        checkpoint (the best EMA weights in it, for the planners) and a loss-curve PNG beside it.
 
         \b
-        Example: seeder-data train --dataset data/dataset.zarr --out models/diffusion.pt --steps 4000
+        By default the val loss (EMA model, first 1024 val samples) is evaluated every 250 steps; after 10
+        evaluations without a 1 % improvement the learning rate drops x0.3, twice, and the third such
+        plateau ends the run; 100,000 steps at most. Rerun the same command to resume a stopped run.
+        \b
+        Example: seeder-data train --dataset data/dataset.zarr --out models/diffusion.pt
+        20 epochs, cosine learning rate: seeder-data train --dataset data/dataset.zarr --epochs 20
+        5,000 steps exactly: seeder-data train --dataset data/dataset.zarr --steps 5000 --patience 0
         Two processes: seeder-data train --dataset data/dataset.zarr --nproc 2
         (or: torchrun --nproc_per_node 2 --no-python seeder-data train --dataset data/dataset.zarr)
         """
@@ -75,10 +88,15 @@ def register(app: typer.Typer) -> None:
             check_device(device)
             check_processes(nproc, device)
             cfg = TrainConfig.from_yaml(config) if config else TrainConfig()
-            if steps is not None:
-                if steps < 1:
-                    raise ValueError(f"--steps must be >= 1, got {steps}")
-                cfg = dataclasses.replace(cfg, steps=steps)
+            for flag, value in (("--steps", steps), ("--epochs", epochs)):
+                if value is not None and value < 1:
+                    raise ValueError(f"{flag} must be >= 1, got {value}")
+            if patience is not None and patience < 0:
+                raise ValueError(f"--patience must be >= 0, got {patience}")
+            if epochs is not None and patience is None:
+                patience = 0  # E epochs asked for: all of them
+            given = {"steps": steps, "epochs": epochs, "patience": patience}
+            cfg = dataclasses.replace(cfg, **{k: v for k, v in given.items() if v is not None})
             check_writable(os.path.dirname(os.path.abspath(out)))
             run(dataset, out, cfg, overwrite=overwrite, device=device, log=typer.echo, workers=loader_workers,
                 nproc=nproc)
