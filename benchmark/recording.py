@@ -16,8 +16,8 @@ from dataclasses import asdict, dataclass, field
 from benchmark.cases import Case
 from benchmark.protocol import MAX_WAYPOINTS, Plan, split_times
 from benchmark.registry import default_label
-from benchmark.results import ResultsDB, encode_trajectory, experiment_name
-from benchmark.scoring import DELTA, DELTA_LOOSE, Thresholds, score_plan
+from benchmark.results import UNTIMED, ResultsDB, encode_trajectory, experiment_name
+from benchmark.scoring import DELTA, DELTA_LOOSE, Thresholds, failure_detail, score_plan
 from datagen.store.fingerprint import dataset_hash
 
 OBSERVATIONS = ("depth", "mesh")
@@ -191,7 +191,9 @@ def score_row(case: Case, views: list[int], outcome: Outcome, checker, robot, sp
            "views": json.dumps(views), "failure": outcome.failure, "failure_detail": outcome.detail,
            "solved": outcome.plan is not None, "success": False, "success_loose": False, "collision": False}
     plan = outcome.plan
-    row["time"], row["total_time"] = split_times(outcome.wall, plan.phase_times if plan else {})
+    # a run the planner never saw has no plan time: NULL, so OMPL's tools average only real ones
+    row["time"], row["total_time"] = (None, None) if outcome.failure in UNTIMED else \
+        split_times(outcome.wall, plan.phase_times if plan else {})
     if plan is not None and len(plan.waypoints) > MAX_WAYPOINTS:  # as_plan refuses these: never scored
         row.update(failure="too_long", solved=False, failure_detail=f"{len(plan.waypoints)} waypoints, more than "
                    f"the {MAX_WAYPOINTS} a plan may have")
@@ -200,7 +202,8 @@ def score_row(case: Case, views: list[int], outcome: Outcome, checker, robot, sp
         return row
     s = score_plan(checker, robot, plan.waypoints, plan.dt, case.problem.goal_pose, spec.thresholds, spec.loose)
     row.update(success=s.success, success_loose=s.success_loose, collision=s.collision, failure=s.failure,
-               collision_waypoint=s.waypoint, penetration=s.penetration,
+               failure_detail=failure_detail(s, spec.thresholds) or outcome.detail,
+               collision_waypoint=s.waypoint, penetration_mm=s.penetration_mm,
                translation_error_mm=s.translation_error_mm, orientation_error_deg=s.orientation_error_deg,
                max_jerk=s.max_jerk, max_jerk_interior=s.max_jerk_interior,
                path_length_joint_rad=s.path_length_joint_rad, path_length_position_m=s.path_length_position_m,

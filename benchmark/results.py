@@ -4,13 +4,17 @@ opens it.
 As in OMPL, an *experiment* is a problem set — here (dataset, split, observation, and the settings that
 make runs comparable: views, timeout, seed, thresholds) — and its runs are those of many planners, one
 ``plannerConfigs`` row per configuration. Planner Arena plots every ``runs`` column after its three keys,
-so ``runs`` holds numbers only (BOOLEAN / REAL / INTEGER / ENUM); each run's text and bytes (failure
-reason, trajectory, phases) are in ``run_details``, keyed by the run's id. ``enums`` names the
-``status`` codes; ``sessions`` records each invocation that added runs (versions, machine, ``--limit``,
-the dataset's hash). A unique index on (experimentid, plannerid, problem) makes resuming append-only.
+so ``runs`` holds measures only (BOOLEAN / REAL / ENUM, units in their names); what identifies or
+describes a run — its problem, the problem's difficulty label, the plan's step and length, text and
+bytes (failure reason, trajectory, phases) — is in ``run_details``, keyed by the run's id. A measure
+that was not taken is NULL, as OMPL leaves it: a run that never called the planner (``no_view``) has no
+plan time. ``enums`` names the ``status`` codes; ``sessions`` records each invocation that added runs
+(versions, machine, ``--limit``, the dataset's hash). One run per (experiment, planner, problem),
+checked under the file's write lock, makes resuming append-only.
 
-Files of the older layout (one experiment per configuration, text columns in ``runs``) are read as
-they are and migrated in place when opened for writing (:class:`ResultsDB`), so they resume.
+Files of older layouts (one experiment per configuration; text, problem and step columns in ``runs``;
+``penetration`` in metres; ``no_view`` runs timed 0 s) are read as if they were of this one, and
+migrated in place when opened for writing (:class:`ResultsDB`), so they resume.
 """
 
 from __future__ import annotations
@@ -33,13 +37,13 @@ FAILURES = ("", "no_solution", "exception", "timeout", "crash", "wrong_shape", "
             "collision", "self_collision", "joint_limits", "velocity", "acceleration", "jerk",
             "goal_translation", "goal_orientation", "too_long", "memory")  # new codes last: stored indices stay
 
-# ``runs``: what Planner Arena plots, the headline first.
+# ``runs``: what Planner Arena plots, the headline first (measures only; NULL where not measured).
 RUN_COLUMNS = {
     "success": "BOOLEAN",  # collision-free, within limits from rest to rest, goal within δ
     "success_loose": "BOOLEAN",  # same with δ'
     "solved": "BOOLEAN",  # OMPL's meaning: a solution by the planner's own account (a scorable trajectory)
-    "time": "REAL",  # plan time [s] = wall time of plan() minus perception phases
-    "total_time": "REAL",  # wall time of plan() [s]
+    "time": "REAL",  # plan time [s] = wall time of plan() minus perception phases; NULL if plan() never ran
+    "total_time": "REAL",  # wall time of plan() [s]; NULL if it never ran
     "translation_error_mm": "REAL",
     "orientation_error_deg": "REAL",
     "max_jerk": "REAL",  # rad/s³ as executed: at the planner's timing, from rest to rest
@@ -50,23 +54,27 @@ RUN_COLUMNS = {
     "motion_time": "REAL",  # (T - 1) · dt [s]
     "optimal_time": "REAL",  # toppra time-optimal duration [s] (velocity + acceleration limits)
     "collision": "BOOLEAN",  # ground truth found a world or self contact
-    "collision_waypoint": "REAL",  # first failing (fractional) waypoint of the ground-truth check
-    "penetration": "REAL",  # m, as the ground-truth checker reports it
+    "penetration_mm": "REAL",  # deepest penetration at the first contact, as the ground-truth checker finds it
     "status": "ENUM",  # FAILURES index of `failure`
-    "graph_planner": "BOOLEAN",  # difficulty: the expert needed the graph planner for this problem
-    "problem": "INTEGER",  # index in the dataset's problems
-    "n_waypoints": "INTEGER",
-    "dt": "REAL",
 }
-# ``run_details``: a run's text and bytes, kept out of what Planner Arena plots.
+# ``run_details``: what identifies or describes a run, kept out of what Planner Arena plots.
 DETAIL_COLUMNS = {
+    "problem": "INTEGER",  # index in the dataset's problems
+    "graph_planner": "BOOLEAN",  # the dataset's label: its expert needed the graph planner for this problem
+    "collision_waypoint": "REAL",  # first failing (fractional) waypoint of the ground-truth check
+    "n_waypoints": "INTEGER",
+    "dt": "REAL",  # the plan's step [s]
     "failure": "VARCHAR(32)",  # reason code, '' on success
-    "failure_detail": "TEXT",  # exception text, exit signal, ...
+    "failure_detail": "TEXT",  # exception text, exit signal, which link hit what, ...
     "scene_kind": "VARCHAR(32)",
     "views": "VARCHAR(64)",  # JSON list of view indices given to the planner
     "phase_times": "TEXT",  # JSON of the planner's phases [s]
     "trajectory": "BLOB",  # float32, row-major n_waypoints × 7
 }
+# Failure codes given before the planner was called: such a run has no plan time (NULL, not 0 s).
+UNTIMED = ("no_view",)
+# Columns of older layouts and how this one holds them: name -> (new name, factor).
+RENAMED = {"penetration": ("penetration_mm", 1000.0)}
 COLUMNS = {**RUN_COLUMNS, **DETAIL_COLUMNS}  # a run's row
 SESSION_COLUMNS = {"date": "DATETIME", "version": "VARCHAR(128)", "git_commit": "VARCHAR(64)",
                    "hostname": "VARCHAR(1024)", "cpuinfo": "TEXT", "problem_limit": "INTEGER",
@@ -105,8 +113,10 @@ CREATE TABLE IF NOT EXISTS sessions
    FOREIGN KEY (experimentid) REFERENCES experiments(id) ON DELETE CASCADE,
    FOREIGN KEY (plannerid) REFERENCES plannerConfigs(id) ON DELETE CASCADE);
 """
-# One row per key, whoever writes: two `seeder-bench run` on one folder share experiments, planners and runs.
-_INDEXES = ("CREATE UNIQUE INDEX IF NOT EXISTS runs_planner_problem ON runs (experimentid, plannerid, problem)",
+# One row per key, whoever writes: two `seeder-bench run` on one folder share experiments, planners and runs
+# (a run's problem is in run_details, so its uniqueness is checked under the write lock: ResultsDB._insert).
+_INDEXES = ("CREATE INDEX IF NOT EXISTS runs_planner ON runs (experimentid, plannerid)",
+            "CREATE INDEX IF NOT EXISTS run_details_problem ON run_details (problem)",
             "CREATE UNIQUE INDEX IF NOT EXISTS experiments_setup ON experiments (setup)",
             "CREATE UNIQUE INDEX IF NOT EXISTS planner_settings ON plannerConfigs (settings)")
 
@@ -224,6 +234,27 @@ def read_entries(path: str) -> list[dict]:
         raise ResultsError(f"{path} is not a results database of seeder-bench ({type(e).__name__}: {e})") from None
 
 
+def _select(in_runs: set[str], in_details: set[str]) -> list[str]:
+    """SQL expressions for :data:`COLUMNS` over ``runs r`` and ``run_details d`` of a file of any layout
+    (whose tables have the columns ``in_runs`` and ``in_details``): a column where it is, an older name
+    converted (:data:`RENAMED`), NULL where the file has none, and no plan time for an untimed run."""
+    old = {new: (name, factor) for name, (new, factor) in RENAMED.items()}
+    where = {c: f"d.{c}" if c in in_details else f"r.{c}" for c in in_runs | in_details}
+    failure = where.get("failure", "NULL")
+    out = []
+    for c in COLUMNS:
+        if c in where:
+            e = where[c]
+        elif c in old and old[c][0] in where:
+            e = f"{where[old[c][0]]} * {old[c][1]!r}"
+        else:
+            e = "NULL"
+        if c in ("time", "total_time"):  # older files timed them 0 s
+            e = f"CASE WHEN {failure} IN ({', '.join(repr(f) for f in UNTIMED)}) THEN NULL ELSE {e} END"
+        out.append(f"{e} AS {c}")
+    return out
+
+
 def _read_entries(path: str) -> list[dict]:
     # query_only, not mode=ro: a read-only connection cannot remove the -wal / -shm files it makes
     conn = sqlite3.connect(path)
@@ -231,11 +262,10 @@ def _read_entries(path: str) -> list[dict]:
     try:
         conn.execute("PRAGMA query_only = ON")
         in_runs, in_details = set(_columns(conn, "runs")), set(_columns(conn, "run_details"))
-        select = [f"r.{c}" if c in in_runs else f"d.{c}" if c in in_details else f"NULL AS {c}" for c in COLUMNS]
         join = " LEFT JOIN run_details d ON d.runid = r.id" if in_details else ""
         rows: dict[tuple[int, int], list[dict]] = {}
-        for r in conn.execute(f"SELECT r.experimentid, r.plannerid, {', '.join(select)} FROM runs r{join} "
-                              "ORDER BY r.experimentid, r.plannerid, r.problem"):
+        for r in conn.execute(f"SELECT r.experimentid, r.plannerid, {', '.join(_select(in_runs, in_details))} "
+                              f"FROM runs r{join} ORDER BY r.experimentid, r.plannerid, problem"):
             rows.setdefault((r[0], r[1]), []).append({c: r[i + 2] for i, c in enumerate(COLUMNS)})
         sessions: dict[tuple[int, int], list[dict]] = {}
         if _columns(conn, "sessions"):
@@ -316,21 +346,32 @@ class ResultsDB:
         self.conn.commit()
 
     def _migrate(self) -> None:
-        """Bring a file of the older layout to this one: new columns added, text columns moved to
-        ``run_details``, one experiment per problem set instead of one per planner."""
+        """Bring a file of an older layout to this one: new columns added, renamed ones converted
+        (:data:`RENAMED`), identifiers and text moved to ``run_details``, untimed runs' times NULL, one
+        experiment per problem set instead of one per planner."""
         c = self.conn
-        for table, wanted in (("runs", RUN_COLUMNS), ("experiments", EXPERIMENT_EXTRA), ("sessions", SESSION_COLUMNS)):
+        for table, wanted in (("runs", RUN_COLUMNS), ("run_details", DETAIL_COLUMNS),
+                              ("experiments", EXPERIMENT_EXTRA), ("sessions", SESSION_COLUMNS)):
             have = set(_columns(c, table))
             for col, sql_type in wanted.items():
                 if col not in have:
                     c.execute(f"ALTER TABLE {table} ADD COLUMN {col} {sql_type}")
+        # indexes of older layouts on columns that move: (experimentid, problem), (experimentid, plannerid, problem)
+        for index in ("runs_problem", "runs_planner_problem"):
+            c.execute(f"DROP INDEX IF EXISTS {index}")
+        for name, (new, factor) in RENAMED.items():
+            if name in _columns(c, "runs"):
+                c.execute(f"UPDATE runs SET {new} = {name} * ? WHERE {new} IS NULL", (factor,))
+                c.execute(f"ALTER TABLE runs DROP COLUMN {name}")
         moved = [col for col in DETAIL_COLUMNS if col in _columns(c, "runs")]
-        if moved:
-            c.execute(f"INSERT OR IGNORE INTO run_details (runid, {', '.join(moved)}) "
-                      f"SELECT id, {', '.join(moved)} FROM runs")
+        if moved:  # into the run's details row, made where the file had none
+            c.execute(f"INSERT INTO run_details (runid, {', '.join(moved)}) SELECT id, {', '.join(moved)} FROM runs "
+                      f"WHERE true ON CONFLICT (runid) DO UPDATE SET "
+                      + ", ".join(f"{col} = excluded.{col}" for col in moved))
             for col in moved:
                 c.execute(f"ALTER TABLE runs DROP COLUMN {col}")
-        c.execute("DROP INDEX IF EXISTS runs_problem")  # the older (experimentid, problem) index
+        c.execute(f"UPDATE runs SET time = NULL, total_time = NULL WHERE status IN "
+                  f"({', '.join(str(FAILURES.index(f)) for f in UNTIMED)})")
         c.row_factory = sqlite3.Row
         legacy = [dict(e) for e in c.execute("SELECT * FROM experiments ORDER BY id")
                   if "planner" in json.loads(e["setup"] or "{}")]
@@ -361,13 +402,17 @@ class ResultsDB:
                 if keep is None or dup == keep:
                     continue
                 for child in ("runs", "sessions"):
-                    c.execute(f"UPDATE OR IGNORE {child} SET {ref} = ? WHERE {ref} = ?", (keep, dup))
+                    c.execute(f"UPDATE {child} SET {ref} = ? WHERE {ref} = ?", (keep, dup))
                 if table == "experiments":
                     c.execute("UPDATE experiments SET totaltime = totaltime + (SELECT totaltime FROM experiments "
                               "WHERE id = ?) WHERE id = ?", (dup, keep))
-                c.execute(f"DELETE FROM {table} WHERE id = ?", (dup,))  # with the runs it duplicated
+                c.execute(f"DELETE FROM {table} WHERE id = ?", (dup,))
                 merged = True
-        if merged:
+        if merged:  # the runs that came twice: a problem's first kept (details go with their run)
+            c.execute("DELETE FROM runs WHERE id IN (SELECT r.id FROM runs r JOIN run_details d ON d.runid = r.id "
+                      "WHERE EXISTS (SELECT 1 FROM runs o JOIN run_details e ON e.runid = o.id WHERE "
+                      "o.experimentid = r.experimentid AND o.plannerid = r.plannerid AND e.problem = d.problem "
+                      "AND o.id < r.id))")
             c.execute("UPDATE experiments SET runcount = "
                       "(SELECT count(*) FROM runs WHERE experimentid = experiments.id)")
 
@@ -434,7 +479,8 @@ class ResultsDB:
 
     def done(self, experiment_id: int | None, planner_id: int | None) -> set[int]:
         """Problems already recorded for this planner in this experiment."""
-        return {r[0] for r in self.conn.execute("SELECT problem FROM runs WHERE experimentid = ? AND plannerid = ?",
+        return {r[0] for r in self.conn.execute("SELECT d.problem FROM runs r JOIN run_details d ON d.runid = r.id "
+                                                "WHERE r.experimentid = ? AND r.plannerid = ?",
                                                 (experiment_id, planner_id))}
 
     def add_run(self, experiment_id: int, planner_id: int, row: dict) -> bool:
@@ -448,17 +494,20 @@ class ResultsDB:
         return added
 
     def _insert(self, experiment_id: int, planner_id: int, row: dict) -> bool:
-        """Insert one run and its details unless (experiment, planner, problem) has one; whether it did."""
+        """Insert one run and its details unless (experiment, planner, problem) has one; whether it did.
+        Called inside a write transaction (or on a file no other process writes), so no run of the same
+        key slips in between the look-up and the insert."""
         unknown = set(row) - set(COLUMNS)
         if unknown:
             raise KeyError(f"unknown run columns: {sorted(unknown)}")
+        if self.conn.execute("SELECT 1 FROM runs r JOIN run_details d ON d.runid = r.id WHERE r.experimentid = ? "
+                             "AND r.plannerid = ? AND d.problem = ?",
+                             (experiment_id, planner_id, row.get("problem"))).fetchone():
+            return False
         runs = {k: v for k, v in row.items() if k in RUN_COLUMNS}
         cols = ["experimentid", "plannerid", *runs]
-        cur = self.conn.execute(f"INSERT INTO runs ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))}) "
-                                f"ON CONFLICT (experimentid, plannerid, problem) DO NOTHING",
+        cur = self.conn.execute(f"INSERT INTO runs ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
                                 (experiment_id, planner_id, *runs.values()))
-        if cur.rowcount == 0:
-            return False
         details = {k: v for k, v in row.items() if k in DETAIL_COLUMNS}
         self.conn.execute(f"INSERT INTO run_details (runid, {', '.join(details)}) "
                           f"VALUES (?, {', '.join('?' * len(details))})", (cur.lastrowid, *details.values()))

@@ -49,7 +49,8 @@ class Score:
     self_collision, joint_limits, velocity, acceleration, jerk) or goal_translation / goal_orientation.
     ``waypoint`` the first failing (fractional) waypoint of the ground-truth check, None when it passed.
     ``collision`` whether the path touches the world or itself anywhere (also past an earlier limit
-    failure), ``penetration`` [m] the deepest at the first contact.
+    failure); ``contacts`` the (link, obstacle or link) pairs touching at its first contact, at
+    ``contact_waypoint`` (fractional; None without contact), ``penetration_mm`` the deepest there.
     ``success_loose`` uses δ'. ``max_jerk`` [rad/s³] as executed (rest to rest), ``max_jerk_interior``
     between the waypoints only. Path lengths: joint space [rad], ``panda_hand`` position [m] and
     orientation [rad]. Times [s]; ``optimal_time`` is toppra's time-optimal duration of the same path
@@ -61,7 +62,9 @@ class Score:
     collision: bool
     failure: str
     waypoint: float | None
-    penetration: float
+    contacts: tuple[tuple[str, str], ...]
+    contact_waypoint: float | None
+    penetration_mm: float
     translation_error_mm: float
     orientation_error_deg: float
     max_jerk: float
@@ -130,7 +133,9 @@ def score_plan(checker: GroundTruthChecker, robot: Robot, waypoints: np.ndarray,
         collision=contact.reason in CONTACTS,
         failure=failure,
         waypoint=None if check.ok else float(check.waypoint),
-        penetration=float(contact.penetration or 0.0),
+        contacts=contact.bodies if contact.reason in CONTACTS else (),
+        contact_waypoint=float(contact.waypoint) if contact.reason in CONTACTS else None,
+        penetration_mm=1000.0 * float(contact.penetration or 0.0),
         translation_error_mm=mm,
         orientation_error_deg=deg,
         max_jerk=max_jerk(q, dt),
@@ -141,3 +146,20 @@ def score_plan(checker: GroundTruthChecker, robot: Robot, waypoints: np.ndarray,
         motion_time=float((len(q) - 1) * dt),
         optimal_time=optimal,
     )
+
+
+def failure_detail(score: Score, thresholds: Thresholds = DELTA) -> str:
+    """What went wrong with a scored plan, in words ('' on success): which link hit which obstacle (or
+    link) at which waypoint and how deep [mm], the limit first exceeded and where, or how far the hand
+    ended from the goal; a contact past an earlier limit failure is said too."""
+    parts = []
+    if score.failure in ("goal_translation", "goal_orientation"):
+        parts.append(f"hand {score.translation_error_mm:.1f} mm, {score.orientation_error_deg:.2f}° from the goal "
+                     f"(δ {thresholds.translation_mm:g} mm, {thresholds.orientation_deg:g}°)")
+    elif score.failure and score.failure not in CONTACTS and score.waypoint is not None:
+        parts.append(f"{score.failure.replace('_', ' ')} exceeded at waypoint {score.waypoint:.1f}")
+    if score.contacts:
+        (link, other), more = score.contacts[0], len(score.contacts) - 1
+        parts.append(f"{link} hits {other} at waypoint {score.contact_waypoint:.1f}, {score.penetration_mm:.1f} mm "
+                     "deep" + (f" (+{more} more pair{'s' * (more > 1)})" if more else ""))
+    return "; ".join(parts)

@@ -37,7 +37,7 @@ def half_width(success: float, n: int) -> float:
 
 
 def point(dataset: str, results: str, quality: str | None = None) -> dict:
-    from benchmark.report import load_columns, summary
+    from benchmark.columns import load_columns, summary
     from datagen.store.dataset import open_dataset
 
     ds = open_dataset(dataset)

@@ -9,7 +9,9 @@ import pytest
 from benchmark.cases import Case
 from benchmark.offline import load_trajectories, score_file
 from benchmark.recording import RunSpec
-from benchmark.report import load_columns, summary, tables, write_report
+from benchmark.columns import load_columns, summary
+from benchmark.report import write_report
+from benchmark.tables import sections
 from benchmark.results import DB_NAME
 from datagen.robot.model import NEUTRAL_Q, default_robot
 from datagen.world.scene import Cuboid, Scene
@@ -87,10 +89,15 @@ def test_report_tables_plots_and_merged_database(tmp_path):
     out = str(tmp_path / "report")
     paths = write_report([a, b], out)
     md = open(os.path.join(out, "report.md")).read()
-    assert "| success rate δ (5 mm, 2.86°) % | 50.0 | 50.0 |" in md
-    assert "| plan time mean s | 0.015 | 0.100 |" in md
-    assert "| cubby | 50.0 % · 0.010 s (n=2) | 50.0 % · 0.100 s (n=2) |" in md
-    assert "| needed the graph planner | 100.0 % · 0.020 s (n=1) | 100.0 % · 0.100 s (n=1) |" in md
+    # one section for the problem set and observation, a row per planner
+    assert md.count("## (no dataset) (all) · depth") == 1
+    assert "| planner | problems | success δ % | plan time mean s | p75 s | p98 s |" in md
+    assert "| good | 4 | 50.0 | 0.015 |" in md and "| half | 4 | 50.0 | 0.100 | 0.100 | 0.100 |" in md
+    assert "| planner | cubby (n=2) | tabletop (n=2) | all (n=4) |" in md
+    assert "| good | 50.0 % · 0.010 s | 50.0 % · 0.020 s | 50.0 % · 0.015 s |" in md
+    # no expert run and no dataset: the expert's effort is unknown, said as such
+    assert "| good | 50.0 % · 0.015 s |" in md and "expert: unknown (n=4)" in md
+    assert "no expert run on this dataset in the report" in md
     assert "Plan time against expert" not in md  # no expert among these runs
     # a `linear` run marks the problems whose straight line collides: here 1 and 3 (given 1's line)
     lin = q.copy()
@@ -100,24 +107,31 @@ def test_report_tables_plots_and_merged_database(tmp_path):
     cols = {c.label: c for c in load_columns([a, b])}
     # plan-time ratios against a reference: good's successes take 0.01 and 0.02 s, half's 0.1 s; on the
     # problems whose line collides only problem 3 succeeds (0.02 s against 0.1 s)
-    got = {t[0]: t for t in tables(list(cols.values()), reference="good")}
-    (_, header, rows), = [v for k, v in got.items() if k.startswith("Plan time against good")]
-    assert header[1:5] == ["mean", "p75", "p98", "mean, both solved"]
-    one = ["×0.20 (1 success)"] * 3 + ["×0.20 (n=1)"]
-    assert rows[0] == ["half [depth]", "×0.15", "×0.18", "×0.20", "×0.15 (n=2)", *one, *one]
+    (_, got), *rest = sections(list(cols.values()), reference="good")
+    got = {t.title: t for t in got}
+    speed = got["Plan time against good"]
+    # no column for the expert's tail (nothing says which problems it is), one for the straight line's
+    assert speed.header == ["planner", "mean", "p75", "p98", "mean, both solved",
+                            "mean, both solved: straight line collides"]
+    assert speed.rows[0] == ["half", "×0.15", "×0.18", "×0.20", "×0.15 (n=2)", "×0.20 (n=1)"]
     # linear succeeds on problem 0 only (0.001 s; good: 0.01 s there, 0.015 s on average over its two):
     # the per-planner ratio compares different problems (marked: one success behind it), both-solved
-    # compares problem 0 alone
-    assert rows[1][:5] == ["linear [depth]", "×15.00 (1 success)", "×17.50 (1 success)", "×19.80 (1 success)",
-                           "×10.00 (n=1)"]
-    (_, _, rows), = [v for k, v in got.items() if k.startswith("By difficulty")]
-    assert rows[-1][:3] == ["straight line collides (linear's collision)", "50.0 % · 0.020 s (n=2)",
-                            "50.0 % · 0.100 s (n=2)"]
+    # compares problem 0 alone; on the problems its line collides it has no success
+    assert speed.rows[1] == ["linear", "×15.00 (1 success)", "×17.50 (1 success)", "×19.80 (1 success)",
+                             "×10.00 (n=1)", "–"]
+    by = got["By difficulty: success · mean plan time"]
+    assert by.header == ["planner", "expert: unknown (n=4)", "straight line collides (n=2)",
+                         "straight line free (n=2)"]
+    assert by.rows[0] == ["good", "50.0 % · 0.015 s", "50.0 % · 0.020 s", "50.0 % · 0.010 s"]
+    assert "the straight line from the linear [depth] run" in by.note
+    tail = got["Tail: the straight line collides, by set"]
+    assert tail.header == ["planner", "cubby (n=1)", "tabletop (n=1)", "all (n=2)"]
+    assert tail.rows[1] == ["half", "0.0 % · – s", "100.0 % · 0.100 s", "50.0 % · 0.100 s"]
     assert "| collision | 1 (25.0 %) | 1 (25.0 %) |" in md and "| no_solution | 0 (0.0 %) | 1 (25.0 %) |" in md
     assert "<table>" in open(os.path.join(out, "report.html")).read()
     for png in ("plan_time.png", "success_vs_budget.png"):
         assert os.path.getsize(os.path.join(out, png)) > 10_000
-    assert "failure pictures skipped" in md  # hand-made cases have no dataset to draw from
+    assert "failed plans of runs whose dataset is not at its recorded path are not drawn" in md  # hand-made cases
     assert_planner_arena_layout(os.path.join(out, DB_NAME), planners=2, runs=8)
     assert os.path.join(out, DB_NAME) in paths
 
@@ -133,7 +147,8 @@ def assert_planner_arena_layout(path: str, planners: int, runs: int) -> None:
     assert conn.execute("SELECT count(DISTINCT plannerid), count(*) FROM runs").fetchone() == (planners, runs)
     info = conn.execute("PRAGMA table_info(runs)").fetchall()
     assert [r[1] for r in info[:3]] == ["id", "experimentid", "plannerid"] and info[3][1] == "success"
-    assert {r[2] for r in info[3:]} <= {"BOOLEAN", "REAL", "INTEGER", "ENUM"}
+    assert {r[2] for r in info[3:]} <= {"BOOLEAN", "REAL", "ENUM"}  # measures: no identifier, no count
+    assert not {"problem", "dt", "n_waypoints", "graph_planner"} & {r[1] for r in info}
     assert {"trajectory", "phase_times", "failure"} <= {r[1] for r in conn.execute("PRAGMA table_info(run_details)")}
     assert [r[1] for r in conn.execute("PRAGMA table_info(experiments)")][12:] == ["observation"]
     version, observation = conn.execute("SELECT version, observation FROM experiments").fetchone()
@@ -148,7 +163,7 @@ def test_report_needs_results(tmp_path):
 
 
 def test_failure_table_groups_no_solution_by_the_planners_reason():
-    from benchmark.report import failure_reason
+    from benchmark.tables import failure_reason
 
     a = failure_reason("no_solution",
                        "start in collision for the planning model (world, link hulls: penetration 2.1 mm)")
@@ -201,11 +216,13 @@ def test_report_by_problem_set_with_provenance_and_names(tmp_path):
     write_report([res], out)
     md = open(os.path.join(out, "report.md")).read()
     # successes: 0 (global), 3 (hybrid); 1 collides, 2 misses the goal by 6 mm; a set without problems is left out
-    assert "| planner | global_solvable (n=2) | hybrid_solvable (n=2) | all |" in md
-    assert "| mine, tuned [depth] | 50.0 | 50.0 | 50.0 |" in md  # success δ %
-    assert "| mine, tuned [depth] | 0.010 | 0.020 | 0.015 |" in md  # mean plan time over successes
-    # provenance: the dataset, its hash, split, seed; the planner's problems, --limit, version, machine
-    assert f"| sets.zarr all [depth] | {os.path.abspath(store)} | {dataset_hash(store)} | all | depth | 0 |" in md
+    assert "| planner | global_solvable (n=2) | hybrid_solvable (n=2) | all (n=4) |" in md
+    # success δ and mean plan time over successes
+    assert "| mine, tuned | 50.0 % · 0.010 s | 50.0 % · 0.020 s | 50.0 % · 0.015 s |" in md
+    # provenance: the dataset, its hash, split, which problems, seed; the planner's problems, --limit, version,
+    # machine
+    assert (f"| sets.zarr all [depth] | {os.path.abspath(store)} | {dataset_hash(store)} | all | all of the split | "
+            "depth | 0 |") in md
     assert "| mine, tuned [depth] | 4 | all | seeder " in md and machine() in md
     # the failure pictures come from the store: the collision is drawn
     assert os.path.getsize(os.path.join(out, "failures.png")) > 10_000
@@ -253,7 +270,7 @@ def test_report_on_an_experiment_without_successes(tmp_path):
     score_file(f, cases(), str(tmp_path / "res"), RunSpec("nothing", {}, split="all"))
     write_report([str(tmp_path / "res")], str(tmp_path / "out"))  # used to fail: log scale of no values
     md = open(tmp_path / "out" / "report.md").read()
-    assert "| success rate δ (5 mm, 2.86°) % | 0.0 |" in md and "| plan time mean s | – |" in md
+    assert "| nothing | 4 | 0.0 | – | – | – |" in md
     assert "| no_solution | 4 (100.0 %) |" in md
     for png in ("plan_time.png", "success_vs_budget.png"):
         assert os.path.getsize(tmp_path / "out" / png) > 10_000
@@ -282,6 +299,7 @@ def test_report_into_its_own_input_folder_keeps_the_results(tmp_path):
 
 # The layout results files had before experiments were problem sets (one experiment per planner, text
 # columns in `runs`): such a file must still load and resume.
+# (`penetration` in metres; `no_view` runs timed 0 s)
 LEGACY_RUNS = ("problem INTEGER, solved BOOLEAN, success BOOLEAN, success_loose BOOLEAN, time REAL, total_time REAL, "
                "translation_error_mm REAL, orientation_error_deg REAL, max_jerk REAL, motion_time REAL, "
                "optimal_time REAL, collision BOOLEAN, collision_waypoint REAL, penetration REAL, failure VARCHAR(32), "
@@ -301,6 +319,15 @@ CREATE TABLE progress (runid INTEGER, time REAL, PRIMARY KEY (runid, time));
 """
 
 
+def old_value(row: dict, column: str):
+    """A run's value as the older code stored it: penetration in metres, a run without a plan call 0 s."""
+    if column == "penetration":
+        return None if row["penetration_mm"] is None else row["penetration_mm"] / 1000
+    if column in ("time", "total_time") and row["failure"] == "no_view":
+        return 0.0
+    return row[column]
+
+
 def legacy_file(folder: str, specs: dict, rows: dict) -> None:
     """Write ``rows[name]`` (run rows) of each ``specs[name]`` as the older code did."""
     import json
@@ -317,7 +344,7 @@ def legacy_file(folder: str, specs: dict, rows: dict) -> None:
         pid = conn.execute("INSERT INTO plannerConfigs (name, settings) VALUES (?, '{}')", (name,)).lastrowid
         for r in rows[name]:
             conn.execute(f"INSERT INTO runs (experimentid, plannerid, {', '.join(cols)}) "
-                         f"VALUES (?, ?, {', '.join('?' * len(cols))})", (eid, pid, *(r[c] for c in cols)))
+                         f"VALUES (?, ?, {', '.join('?' * len(cols))})", (eid, pid, *(old_value(r, c) for c in cols)))
     conn.commit()
     conn.close()
 
@@ -374,5 +401,8 @@ def test_merged_database_opens_in_planner_arena(tmp_path):
     data = database.load_database(str(tmp_path / "out" / DB_NAME))
     assert data["problem_names"] == ["(no dataset) all [depth]"]
     assert sorted(data["runs"]["planner"].cast(str).unique().to_list()) == ["good", "slow"]
-    assert "success" in data["attributes"] and "trajectory" not in data["attributes"]
+    assert "success" in data["attributes"] and "penetration mm" in data["attributes"]  # its names: _ as space
+    assert not {"trajectory", "problem", "dt", "n waypoints", "graph planner"} & set(data["attributes"])
+    # a planner's mean time over its runs is over the runs that planned: none here is untimed
+    assert data["runs"]["time"].null_count() == 0
     assert data["parameters"] == ["observation"]

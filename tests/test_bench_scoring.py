@@ -2,6 +2,8 @@
 trajectory first hits an obstacle, hand-computed goal offsets, jerk from rest to rest, path lengths
 and duration."""
 
+import re
+
 import numpy as np
 import pybullet as pb
 import pytest
@@ -10,6 +12,7 @@ from benchmark.scoring import (
     DELTA,
     DELTA_LOOSE,
     Thresholds,
+    failure_detail,
     max_jerk,
     path_length_joint_rad,
     path_length_orientation_rad,
@@ -51,6 +54,29 @@ def pybullet_first_contact(q: np.ndarray, box: Cuboid) -> int:
         pb.disconnect(cid)
 
 
+def pybullet_contacts(q: np.ndarray, box: Cuboid) -> dict[str, float]:
+    """Links of the arm at ``q (7,)`` that pybullet finds touching ``box``: name -> penetration [mm]."""
+    cid = pb.connect(pb.DIRECT)
+    try:
+        arm = pb.loadURDF(urdf_path(), useFixedBase=True, physicsClientId=cid)
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(box.dims / 2).tolist(), physicsClientId=cid)
+        body = pb.createMultiBody(0, shape, basePosition=box.center.tolist(), physicsClientId=cid)
+        info = [pb.getJointInfo(arm, i, physicsClientId=cid) for i in range(pb.getNumJoints(arm, physicsClientId=cid))]
+        joints = {j[1].decode(): j[0] for j in info}
+        for name in ("panda_finger_joint1", "panda_finger_joint2"):
+            pb.resetJointState(arm, joints[name], ROBOT.finger_width, physicsClientId=cid)
+        for j in range(7):
+            pb.resetJointState(arm, joints[f"panda_joint{j + 1}"], q[j], physicsClientId=cid)
+        pb.performCollisionDetection(physicsClientId=cid)
+        out = {}
+        for c in pb.getClosestPoints(arm, body, 0.0, physicsClientId=cid):
+            link = info[c[3]][12].decode()
+            out[link] = max(out.get(link, 0.0), -1000 * c[8])
+        return out
+    finally:
+        pb.disconnect(cid)
+
+
 def checker(*cuboids) -> GroundTruthChecker:
     return GroundTruthChecker(Scene.from_primitives("cubby", list(cuboids)), ROBOT)
 
@@ -61,7 +87,32 @@ def test_trajectory_through_an_obstacle_is_a_collision_at_the_right_waypoint():
     s = score_plan(checker(BOX), ROBOT, SWEEP, 0.1, ROBOT.ee_pose(SWEEP[-1]))
     assert (s.failure, s.collision, s.success, s.success_loose) == ("collision", True, False, False)
     assert k - 1 < s.waypoint <= k + 0.05  # dense check finds the contact between waypoints k-1 and k
-    assert s.penetration >= 0
+    assert s.penetration_mm >= 0
+
+
+def test_a_collision_says_which_link_hit_which_obstacle_where_and_how_deep():
+    s = score_plan(checker(BOX), ROBOT, SWEEP, 0.1, ROBOT.ee_pose(SWEEP[-1]))
+    m = re.fullmatch(r"(\w+) hits cuboid 0 at waypoint (\d+\.\d), (\d+\.\d) mm deep", failure_detail(s))
+    assert m, failure_detail(s)
+    w = s.contact_waypoint
+    k = int(w)
+    at = SWEEP[k] + (w - k) * (SWEEP[k + 1] - SWEEP[k])
+    touching = pybullet_contacts(at, BOX)
+    # pybullet's link is the one named; its depth agrees within its collision margin (< 1 mm here); the
+    # path moves on into the box, so the named depth is the first contact's, not the deepest
+    assert m.group(1) in touching and float(m.group(2)) == round(w, 1) == round(s.waypoint, 1)
+    assert abs(touching[m.group(1)] - s.penetration_mm) < 1.0 and s.penetration_mm > 0
+    assert pybullet_contacts(SWEEP[k + 1], BOX)[m.group(1)] > touching[m.group(1)] + 1.0
+
+
+def test_failure_details_of_limits_and_goals():
+    s = score_plan(checker(BOX), ROBOT, SWEEP, 0.02, ROBOT.ee_pose(SWEEP[-1]))
+    assert re.fullmatch(r"acceleration exceeded at waypoint 1\.0; panda_\w+ hits cuboid 0 at waypoint \d+\.\d, "
+                        r"\d+\.\d mm deep", failure_detail(s))
+    goal = ROBOT.ee_pose(SWEEP[-1]) + np.array([0.006, 0, 0, 0, 0, 0, 0])
+    assert failure_detail(score_plan(checker(), ROBOT, SWEEP, 0.1, goal)) == \
+        "hand 6.0 mm, 0.00° from the goal (δ 5 mm, 2.86°)"
+    assert failure_detail(score_plan(checker(), ROBOT, SWEEP, 0.1, ROBOT.ee_pose(SWEEP[-1]))) == ""
 
 
 def test_a_path_through_an_obstacle_is_a_collision_even_past_an_earlier_limit_failure():
@@ -70,7 +121,7 @@ def test_a_path_through_an_obstacle_is_a_collision_even_past_an_earlier_limit_fa
     k = pybullet_first_contact(SWEEP, BOX)
     s = score_plan(checker(BOX), ROBOT, SWEEP, 0.02, ROBOT.ee_pose(SWEEP[-1]))
     assert k > 1 and (s.failure, s.waypoint) == ("acceleration", 1.0)
-    assert s.collision and s.penetration > 0
+    assert s.collision and s.penetration_mm > 0
     assert not score_plan(checker(), ROBOT, SWEEP, 0.02, ROBOT.ee_pose(SWEEP[-1])).collision
 
 

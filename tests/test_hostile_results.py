@@ -50,7 +50,7 @@ def test_a_problem_recorded_by_two_runs_keeps_one_row(tmp_path):
     assert a.add_run(eid, pid, {"problem": 0, "failure": "", "time": 1.0})
     assert not b.add_run(eid, pid, {"problem": 0, "failure": "timeout", "time": 2.0})  # no IntegrityError
     assert b.add_run(eid, pid, {"problem": 1, "failure": "", "time": 3.0})
-    rows = a.conn.execute("SELECT problem, time FROM runs ORDER BY problem").fetchall()
+    rows = a.conn.execute("SELECT problem, time FROM runs JOIN run_details ON runid = id ORDER BY problem").fetchall()
     assert rows == [(0, 1.0), (1, 3.0)]
     assert a.conn.execute("SELECT runcount FROM experiments").fetchone()[0] == 2
     assert a.conn.execute("SELECT count(*) FROM run_details").fetchone()[0] == 2
@@ -69,14 +69,17 @@ def test_a_file_with_duplicates_from_an_earlier_race_is_merged_on_open(tmp_path)
     raw.execute("INSERT INTO experiments (name, setup, runcount, totaltime) "
                 "SELECT name, setup, 2, 5.0 FROM experiments")
     raw.execute("INSERT INTO plannerConfigs (name, settings) SELECT name, settings FROM plannerConfigs")
-    raw.execute("INSERT INTO runs (experimentid, plannerid, problem, time) VALUES (2, 2, 0, 9.0), (2, 2, 1, 4.0)")
+    for problem, time in ((0, 9.0), (1, 4.0)):
+        rid = raw.execute("INSERT INTO runs (experimentid, plannerid, time) VALUES (2, 2, ?)", (time,)).lastrowid
+        raw.execute("INSERT INTO run_details (runid, problem) VALUES (?, ?)", (rid, problem))
     raw.commit()
     raw.close()
     with ResultsDB(str(tmp_path)) as db:
         c = db.conn
         assert c.execute("SELECT id, runcount FROM experiments").fetchall() == [(eid, 2)]
         assert c.execute("SELECT id FROM plannerConfigs").fetchall() == [(pid,)]
-        assert c.execute("SELECT problem, time FROM runs ORDER BY problem").fetchall() == [(0, 1.0), (1, 4.0)]
+        assert c.execute("SELECT problem, time FROM runs JOIN run_details ON runid = id "
+                         "ORDER BY problem").fetchall() == [(0, 1.0), (1, 4.0)]
 
 
 @pytest.mark.parametrize("flag, value, message", [

@@ -23,11 +23,12 @@ class _Classical:
 
     def plan(self, query: Query) -> Plan:
         world, t_perception = planning_world(query, self.voxel)
-        q, dt = self._solve(query, world, np.random.default_rng(query.seed))
-        return Plan(q, dt, {"perception": t_perception})
+        q, dt, phases = self._solve(query, world, np.random.default_rng(query.seed))
+        return Plan(q, dt, {"perception": t_perception, **phases})
 
-    def _solve(self, query: Query, world, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        """``(waypoints (T, 7), dt)``; raises :func:`~benchmark.protocol.no_solution` saying why when it finds none."""
+    def _solve(self, query: Query, world, rng: np.random.Generator) -> tuple[np.ndarray, float, dict[str, float]]:
+        """``(waypoints (T, 7), dt, phase_times)``; raises :func:`~benchmark.protocol.no_solution` saying why
+        when it finds none."""
         raise NotImplementedError
 
 
@@ -46,7 +47,7 @@ class _IKFirst(_Classical):
         goals = goal_solutions(query.robot, query.goal_pose, checker, rng, self.ik_starts, self.ik_solutions)
         if len(goals) == 0:
             raise no_solution(no_goal_reason(query.robot, query.goal_pose, checker, rng, self.ik_starts))
-        return self._from_goals(query, goals, checker, rng)
+        return *self._from_goals(query, goals, checker, rng), {}
 
     def _from_goals(self, query, goals, checker, rng) -> tuple[np.ndarray, float]:
         raise NotImplementedError
@@ -114,7 +115,7 @@ class _Expert(_Classical):
         result = solve(problem, world, rng, config=self.config, use_graph=self.use_graph, robot=query.robot)
         if result.trajectory is None:
             raise no_solution(result.reason.removeprefix("unsolved: "))
-        return result.trajectory.q, result.trajectory.dt
+        return result.trajectory.q, result.trajectory.dt, result.phase_times  # attempts and graph: difficulty
 
 
 @forwards(_Linear)

@@ -71,13 +71,17 @@ class ExpertConfig:
 @dataclass(frozen=True)
 class SolveResult:
     """``trajectory`` (None if unsolved), whether BIT* seeded it, wall ``solve_time`` [s], optimizer
-    ``iterations`` summed over calls, and ``reason`` ('' when solved, else "unsolved: ...")."""
+    ``iterations`` summed over calls, ``reason`` ('' when solved, else "unsolved: ...") and
+    ``phase_times``, seconds per stage that ran, in order: ``goal IK``, ``attempt 1``, ``attempt 2``, …
+    (the straight-line seeds' optimizations), ``graph`` (BIT* and the optimization of its seeds) — so a
+    benchmark can tell the problems the expert solved at its first attempt from those that needed more."""
 
     trajectory: Trajectory | None
     graph_planner: bool
     solve_time: float
     iterations: int
     reason: str
+    phase_times: dict[str, float] = field(default_factory=dict)
 
 
 Accept = Callable[[Trajectory], tuple[bool, str]]
@@ -94,11 +98,16 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
     start, goal_pose = _check_problem(problem)
     robot = robot or default_robot()
     checker = PlanningChecker(world, robot=robot)
-    iterations = 0
+    iterations, phases, t_stage = 0, {}, t0
+
+    def stage(name: str) -> None:  # the stage that ran since the last one ended
+        nonlocal t_stage
+        now = time.perf_counter()
+        phases[name], t_stage = now - t_stage, now
 
     def done(traj: Trajectory | None, reason: str) -> SolveResult:
         return SolveResult(traj, bool(traj is not None and traj.graph_planner), time.perf_counter() - t0,
-                           iterations, reason)
+                           iterations, reason, phases)
 
     if why := start_invalid(checker, start):
         return done(None, f"unsolved: {why}")
@@ -113,6 +122,7 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
         from datagen.robot.ik import no_goal_reason
 
         return done(None, f"unsolved: {no_goal_reason(robot, goal_pose, checker, rng)}")
+    stage("goal IK")
     why = "no straight-line attempts"
     for attempt in range(config.attempts):
         if attempt > 0:
@@ -125,16 +135,19 @@ def solve(problem: Problem, world, rng: np.random.Generator, config: ExpertConfi
         seeds = np.concatenate([seeds, jitter(seeds, max(0, config.n_seeds - len(seeds)), rng, config.jitter)])
         traj, why, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=False)
         iterations += n
+        stage(f"attempt {attempt + 1}")
         if traj is not None:
             return done(traj, "")
     if not use_graph:
         return done(None, f"unsolved: {why}")
     path = plan_bitstar(start, goals, checker, config.graph_time_limit, rng=rng, robot=robot)
     if path is None:
+        stage("graph")
         return done(None, f"unsolved: {why}; BIT* found no path in {config.graph_time_limit:g} s")
     seeds = np.concatenate([path[None], jitter(path[None], max(0, config.n_seeds - 1), rng, config.graph_jitter)])
     traj, gwhy, n = _optimize_and_pick(seeds, start, goal_pose, checker, robot, config, accept, graph=True)
     iterations += n
+    stage("graph")
     return done(traj, "" if traj is not None else f"unsolved: {why}; from BIT* seeds: {gwhy}")
 
 
