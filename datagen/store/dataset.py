@@ -26,6 +26,8 @@ DEPTH_SCALE = 1000.0  # stored depth unit: millimetres per metre
 GROUPS = ("scenes", "problems", "views")
 # Scene kind codes: our families, then ``external`` for imported scenes of other families.
 SCENE_KINDS = KINDS + ("external",)
+# An imported store's flags of problems kept with an end outside the joint limits (pipelines.interop).
+FLAGGED_OUTSIDE_LIMITS = ("problems/start_outside_limits", "problems/goal_outside_limits")
 
 
 @dataclass(frozen=True)
@@ -754,8 +756,14 @@ def validate_structure(ds: Dataset, robot=None) -> list[str]:
     traj = data["problems/trajectory"]
     lim = robot.limits
     tol = 1e-5
-    for name, q in (("start_q", data["problems/start_q"]), ("goal_q", data["problems/goal_q"]),
-                    ("trajectory", traj.reshape(-1, 7))):
+    # problems an importer kept with an end outside the limits (its flags) are the caller's to report
+    kept = np.zeros(P, bool)
+    for flag in FLAGGED_OUTSIDE_LIMITS:
+        f = ds[flag][...].astype(bool) if flag in ds.root else None
+        if f is not None and f.shape == (P,):
+            kept |= f
+    for name, q in (("start_q", data["problems/start_q"][~kept]), ("goal_q", data["problems/goal_q"][~kept]),
+                    ("trajectory", traj[~kept].reshape(-1, 7))):
         bad = ~lim.within(q, tol)
         if np.any(bad):
             errors.append(f"problems/{name}: {int(bad.sum())} configurations outside the joint limits")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import typer
 
+MAX_WARNINGS = 20  # flagged problems listed without --full
+
 
 def register(app: typer.Typer) -> None:
     @app.command()
@@ -14,7 +16,8 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="seed of the sample"),
     ):
         """Check schema, shapes, dtypes, NaN, limits; re-check trajectories with ground truth and goal
-        visibility by re-rendering (a sample, or all with --full).
+        visibility by re-rendering (a sample, or all with --full). A problem an import kept and flagged
+        (an end colliding, or slightly outside the joint limits) is a warning naming it, not invalid.
 
         \b
         Example: seeder-data validate data/dataset.zarr --full
@@ -27,8 +30,14 @@ def register(app: typer.Typer) -> None:
 
         with cli_errors():
             ds = open_dataset(path, check=False)  # the checks below list every defect
-            errors = check_all(ds, np.random.default_rng(seed), sample=None if full else sample,
-                               tol=ds.attrs.get("config", {}).get("render", {}).get("tol", 0.01))
+            errors, warnings = check_all(ds, np.random.default_rng(seed), sample=None if full else sample,
+                                         tol=ds.attrs.get("config", {}).get("render", {}).get("tol", 0.01))
+        shown = warnings if full else warnings[:MAX_WARNINGS]
+        for w in shown:
+            typer.echo(f"warning: {w}", err=True)
+        if len(shown) < len(warnings):
+            typer.echo(f"warning: ... and {len(warnings) - len(shown)} more problems kept and flagged by the import "
+                       "(--full lists them all; seeder-data info counts them per set)", err=True)
         for e in errors:
             typer.echo(e, err=True)
         if errors:
@@ -37,5 +46,6 @@ def register(app: typer.Typer) -> None:
         what = "all" if full else f"a sample of {min(sample, ds.n_problems)}"
         how = "re-rendering; imported placeholder trajectories not checked" if "trajectory_source" in ds.attrs \
             else "ground truth and re-rendering"
+        flagged = f"; {len(warnings)} problem(s) kept and flagged by the import (warnings above)" if warnings else ""
         typer.echo(f"valid: {ds.n_scenes} scenes, {ds.n_problems} problems, {ds.n_views} views "
-                   f"({what} re-checked by {how})")
+                   f"({what} re-checked by {how}){flagged}")
