@@ -132,10 +132,23 @@ def decode_trajectory(blob: bytes, n_waypoints: int) -> np.ndarray:
 
 
 def experiment_name(setup: dict) -> str:
-    """An experiment's name from its setup: dataset file name, split and observation."""
+    """An experiment's name from its setup: dataset file name, split, which problems where not all of the
+    split (``--sets``, ``--sample``: its ``selection``) and observation."""
     path = setup.get("dataset") or ""
     dataset = os.path.basename(os.path.normpath(path)) if path else "(no dataset)"
-    return f"{dataset} {setup.get('split', '')} [{setup.get('observation', '')}]"
+    taken = selection_words(setup.get("selection") or {}, counts=False)
+    return f"{dataset} {setup.get('split', '')}{' ' + taken if taken else ''} [{setup.get('observation', '')}]"
+
+
+def selection_words(selection: dict, counts: bool = True) -> str:
+    """Which problems an experiment took, in words: ``sets a, b · sample 6`` and, with ``counts``, how
+    many of each set (``: a 2, b 4``); '' for the whole split."""
+    words = " · ".join(([f"sets {', '.join(selection['sets'])}"] if selection.get("sets") else []) +
+                       ([f"sample {selection['sample']}"] if selection.get("sample") is not None else []))
+    taken = selection.get("taken") or {}
+    if counts and taken:
+        words += ": " + ", ".join(f"{k} {v}" for k, v in taken.items())
+    return words
 
 
 def experiment_setup(setup: dict) -> dict:

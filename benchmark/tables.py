@@ -8,7 +8,6 @@ A cell is "–" where there is nothing to average; a cell over fewer problems th
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from dataclasses import dataclass
@@ -17,6 +16,7 @@ import numpy as np
 
 from benchmark.columns import Column, group_title, groups, subset, summary
 from benchmark.difficulty import CLASSES, LINE_COLLIDES, LINE_FREE, Difficulty, difficulty, labels_are_experts
+from benchmark.results import selection_words
 
 
 @dataclass(frozen=True)
@@ -250,9 +250,7 @@ def _distinct(values) -> str:
     return ", ".join(found) or "–"
 
 
-# experiment setup keys shown in their own provenance columns; any other is how the problems were taken
-SHOWN = ("dataset", "split", "observation", "seed", "views", "timeout", "thresholds", "loose", "planner",
-         "planner_args", "source", "workers", "limit", "label")
+
 
 
 def provenance(cols: list[Column]) -> list[Table]:
@@ -263,11 +261,9 @@ def provenance(cols: list[Column]) -> list[Table]:
     for c in cols:
         s = c.setup
         thresholds = s.get("thresholds") or {}
-        taken = {k: v for k, v in s.items() if k not in SHOWN}
         experiments.setdefault((c.folder, c.experiment), [
             c.experiment, s.get("dataset") or "–", _distinct(x.get("dataset_hash") for x in c.sessions),
-            s.get("split", "–"), ", ".join(f"{k}={json.dumps(v) if not isinstance(v, str) else v}"
-                                           for k, v in taken.items()) or "all of the split",
+            s.get("split", "–"), selection_words(s.get("selection") or {}) or "all of the split",
             s.get("observation", "–"), str(s.get("seed", "–")), str(s.get("views", "–")),
             str(s.get("timeout", "–")), f"{thresholds.get('translation_mm', '–')} mm, "
                                         f"{thresholds.get('orientation_deg', '–')}°"])

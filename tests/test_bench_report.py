@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from benchmark.cases import Case
+from benchmark.columns import load_columns, summary
 from benchmark.offline import load_trajectories, score_file
 from benchmark.recording import RunSpec
-from benchmark.columns import load_columns, summary
 from benchmark.report import write_report
-from benchmark.tables import sections
 from benchmark.results import DB_NAME
+from benchmark.tables import sections
 from datagen.robot.model import NEUTRAL_Q, default_robot
 from datagen.world.scene import Cuboid, Scene
 from datagen.world.types import Problem
@@ -406,3 +406,13 @@ def test_merged_database_opens_in_planner_arena(tmp_path):
     # a planner's mean time over its runs is over the runs that planned: none here is untimed
     assert data["runs"]["time"].null_count() == 0
     assert data["parameters"] == ["observation"]
+
+
+def test_provenance_says_which_problems_an_experiment_took(tmp_path):
+    f = write_npz(tmp_path / "two.npz", problem=np.array([0, 2]), waypoints=lines()[[0, 2]], dt=np.full(2, 0.1))
+    taken = {"sets": ["cubby", "tabletop"], "sample": 2, "taken": {"cubby": 1, "tabletop": 1}}
+    score_file(f, cases(), str(tmp_path / "res"), RunSpec("good", {}, split="all", selection=taken))
+    write_report([str(tmp_path / "res")], str(tmp_path / "out"))
+    md = open(tmp_path / "out" / "report.md").read()
+    name = "(no dataset) all sets cubby, tabletop · sample 2 [depth]"
+    assert f"| {name} | – | – | all | sets cubby, tabletop · sample 2: cubby 1, tabletop 1 | depth |" in md
