@@ -193,11 +193,14 @@ def test_help_shows_flags_as_flags_and_the_configs_defaults():
 
 
 # -------------------------------------------------------------------------------- 6. show
-def _green(path) -> int:
+def _trajectory_arms(path) -> int:
+    """Coloured pixels (not grey, white or black: the obstacles, the panes, the text) of the picture's
+    trajectory panel (lower left): the arms drawn along the trajectory."""
     from PIL import Image
 
     img = np.asarray(Image.open(path).convert("RGB")).astype(int)
-    return int(np.sum(np.all(np.abs(img - [44, 160, 44]) < 50, axis=-1)))  # datagen.store.picture.EXTRA_COLOUR
+    panel = img[img.shape[0] // 2:, : img.shape[1] // 2]
+    return int(np.sum(panel.max(axis=-1) - panel.min(axis=-1) > 40))
 
 
 def test_show_draws_the_trajectory_titles_views_and_never_overwrites(store, tmp_path):
@@ -208,14 +211,14 @@ def test_show_draws_the_trajectory_titles_views_and_never_overwrites(store, tmp_
     ds = open_dataset(store)
     n_views = len(ds.views_of(0))
     assert n_views > 0
-    assert stdout.split() == [str(out / "problem_0_scene.png")] + [str(out / f"problem_0_view_{k}.png")
-                                                                   for k in range(n_views)]
+    assert stdout.split() == [str(out / "dataset_problem_0_scene.png")] + [
+        str(out / f"dataset_problem_0_view_{k}.png") for k in range(n_views)]  # named after dataset.zarr
     bare = draw_problem(ds.scene(ds.problem(0).scene), ds.problem(0), tmp_path / "bare.png")
-    assert _green(out / "problem_0_scene.png") > _green(bare) + 500  # the trajectory and its ghosts
-    before = os.path.getmtime(out / "problem_0_scene.png")
+    assert _trajectory_arms(out / "dataset_problem_0_scene.png") > _trajectory_arms(bare) + 500  # its arms
+    before = os.path.getmtime(out / "dataset_problem_0_scene.png")
     res = runner.invoke(data, ["show", store, "--problem", "0", "--out", str(out)])
-    assert res.exit_code == 1 and "problem_0_scene.png exists; pass --overwrite" in res.output
-    assert os.path.getmtime(out / "problem_0_scene.png") == before
+    assert res.exit_code == 1 and "dataset_problem_0_scene.png exists; pass --overwrite" in res.output
+    assert os.path.getmtime(out / "dataset_problem_0_scene.png") == before
     ok(runner.invoke(data, ["show", store, "--problem", "0", "--out", str(out), "--overwrite"]))
 
     import shutil
@@ -226,7 +229,7 @@ def test_show_draws_the_trajectory_titles_views_and_never_overwrites(store, tmp_
     views[...] = -1
     stdout = ok(runner.invoke(data, ["show", blind, "--problem", "0", "--out", str(tmp_path / "blind")]))
     assert "no kept view shows problem 0's goal" in stdout and sorted(os.listdir(tmp_path / "blind")) == [
-        "problem_0_scene.png"]
+        "blind_problem_0_scene.png"]
 
 
 def test_view_titles_name_the_view_and_its_camera(store):

@@ -343,4 +343,6 @@ def test_info_stats_and_show(reference, tmp_path):
     res = runner.invoke(app, ["show", work, "--problem", "0", "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
     pngs = sorted(os.listdir(tmp_path))
-    assert pngs[0] == "problem_0_scene.png" and all(open(tmp_path / p, "rb").read(4) == b"\x89PNG" for p in pngs)
+    stem = os.path.basename(work).removesuffix(".work")  # named after the store: several can share a folder
+    assert pngs[0] == f"{stem}_problem_0_scene.png"
+    assert all(open(tmp_path / p, "rb").read(4) == b"\x89PNG" for p in pngs)
