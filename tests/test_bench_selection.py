@@ -6,17 +6,13 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from bench_stores import write_store
 from typer.testing import CliRunner
 
 from benchmark.cases import DatasetCases
 from benchmark.cli import app
 from benchmark.results import DB_NAME, read_entries
 from benchmark.selection import balanced_order, chosen_sets, stratified_sample
-from datagen.robot.model import NEUTRAL_Q, default_robot
-from datagen.store.dataset import ARRAYS, DatasetWriter, scenes_to_columns
-from datagen.store.splits import SPLITS
-from datagen.world.scene import Cuboid, Scene
-from pipelines.interop import extra_arrays
 
 CLI = CliRunner()
 
@@ -71,35 +67,9 @@ PER_SCENE = 3
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> str:
-    """An imported-style store: four test scenes (two tabletop, two cubby), three problems each near the
-    neutral pose (a box out of the arm's way), three set labels, no views (runs use the mesh observation)."""
-    path = str(tmp_path_factory.mktemp("sel") / "sets.zarr")
-    robot = default_robot()
-    box = [Cuboid(np.array([-0.6, 0.0, 0.2]), np.array([0.1, 0.1, 0.1]))]
-    scenes = [Scene.from_primitives(k, box) for k in ("tabletop", "tabletop", "cubby", "cubby")]
-    cols = {f"scenes/{k}": v for k, v in scenes_to_columns(scenes).items()}
-    cols["scenes/split"] = np.full(len(scenes), SPLITS.index("test"))
-    P = PER_SCENE * len(scenes)
-    q0 = np.tile(NEUTRAL_Q, (P, 1))
-    q1 = q0 + np.random.default_rng(0).uniform(-0.3, 0.3, (P, 7))
-    blocks = {**cols, "problems/scene": np.repeat(np.arange(len(scenes)), PER_SCENE),
-              "problems/origin": np.zeros(P), "problems/start_q": q0, "problems/goal_pose": robot.ee_pose(q1),
-              "problems/goal_q": q1, "problems/goal_ik": q1[:, None], "problems/n_goal_ik": np.ones(P),
-              "problems/trajectory": np.linspace(q0, q1, 32, axis=1), "problems/dt": np.full(P, 0.1),
-              "problems/graph_planner": np.zeros(P), "problems/solve_time": np.zeros(P),
-              "problems/iterations": np.zeros(P), "problems/views": np.full((P, 4), -1),
-              "views/scene": np.zeros(0), "views/depth": np.zeros((0, 16, 16)), "views/K": np.zeros((0, 3, 3)),
-              "views/T_base_cam": np.zeros((0, 4, 4))}
-    extra = extra_arrays(LABELS)
-    flags = {"problems/label": np.repeat(SCENE_LABEL, PER_SCENE), "problems/source_row": np.arange(P),
-             **{k: np.zeros(P) for k in extra if k.endswith(("collides", "limits"))}}
-    w = DatasetWriter(path, {"scenes": len(scenes), "problems": P, "views": 0},
-                      {"K": 1, "C": 0, "G": 1, "M": 4, "H": 16, "W": 16},
-                      {"schema": "seeder-dataset", "version": 1, "seed": 0,
-                       "config": {"import": {"format": "robometrics", "split": "test"}}}, extra=extra)
-    w.append({k: np.asarray(v, dtype={**ARRAYS, **extra}[k].dtype) for k, v in {**blocks, **flags}.items()})
-    w.close()
-    return path
+    """An imported-style store: four test scenes (two tabletop, two cubby), three problems each, three sets."""
+    return write_store(str(tmp_path_factory.mktemp("sel") / "sets.zarr"), ["tabletop", "tabletop", "cubby", "cubby"],
+                       PER_SCENE, LABELS, SCENE_LABEL)
 
 
 def test_cases_take_the_sets_named_and_a_balanced_sample(store):
