@@ -193,13 +193,16 @@ class BatchDecoder:
         return decoded(self.norm, self.cfg, collate(samples))
 
 
-def ignore_ctrl_c(_worker_id: int) -> None:
-    """``worker_init_fn``: the terminal's Ctrl-C reaches the whole process group; a loader worker leaves it
-    to the training process, which finishes its step and checkpoints (a worker that died of it would fail
-    the batch the trainer waits for). SIGTERM still ends a worker: that is how its DataLoader stops it."""
-    import signal
+def own_process_group(_worker_id: int) -> None:
+    """``worker_init_fn``: a loader worker leaves the training process's process group, so a stop signal to
+    the group (the terminal's Ctrl-C, ``timeout``, ``kill -- -PGID``, a batch scheduler) reaches the training
+    process alone, which finishes its step, checkpoints and shuts the workers down (a worker that died of it
+    would fail the trainer wherever it is, mid-step or mid-checkpoint). A SIGTERM to the worker itself still
+    ends it (that is how its DataLoader stops a stuck one), and so does the training process's death (torch's
+    worker watchdog)."""
+    import os
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.setpgrp()
 
 
 def data_loader(dataset: TrainingSamples, norm: Normalisation, cfg: ModelConfig) -> torch.utils.data.DataLoader:
@@ -207,7 +210,7 @@ def data_loader(dataset: TrainingSamples, norm: Normalisation, cfg: ModelConfig)
     p = dataset.position
     return torch.utils.data.DataLoader(dataset, batch_size=p.batch, num_workers=p.workers,
                                        collate_fn=BatchDecoder(norm, cfg),
-                                       worker_init_fn=ignore_ctrl_c if p.workers else None)
+                                       worker_init_fn=own_process_group if p.workers else None)
 
 
 @contextlib.contextmanager

@@ -1,5 +1,5 @@
-"""A killed short training keeps its work (issue #16): SIGTERM/SIGINT and wall time write a checkpoint
-that resumes, though ``checkpoint_every`` is never reached."""
+"""A killed short training keeps its work (issue #16): SIGTERM/SIGINT (to the process or its whole group)
+and wall time write a checkpoint that resumes, though ``checkpoint_every`` is never reached."""
 
 import dataclasses
 import json
@@ -67,6 +67,24 @@ def test_a_terminated_training_checkpoints_and_resumes(training_store, tmp_path)
     history = train(training_store, out, dataclasses.replace(LONG, steps=step + 2), device="cpu", progress=False,
                     log=logs.append)
     assert logs[0] == f"resuming {out} at step {step} of {step + 2}" and history["step"] == step + 2
+
+
+def test_a_sigterm_to_the_whole_process_group_checkpoints(training_store, tmp_path):
+    """``timeout``, ``kill -- -PGID`` and batch schedulers signal the whole group, the loader worker too: the
+    worker must not die of it (the trainer would fail waiting for its batch, or while writing the checkpoint)."""
+    out, marker = str(tmp_path / "m.pt"), tmp_path / "steps_begun"
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, training_store, out, str(marker), json.dumps(LONG.to_dict())],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)  # its own group, as a shell job's
+    deadline = time.monotonic() + 120
+    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert marker.exists(), proc.communicate()[0] if proc.poll() is not None else "no step in 120 s"
+    os.killpg(proc.pid, signal.SIGTERM)
+    output = proc.communicate(timeout=120)[0]
+    assert proc.returncode == -signal.SIGTERM and "SIGTERM at step" in output, output
+    assert load_checkpoint(out, default_robot().urdf_hash, map_location="cpu")["state"]["step"] >= 3
+    assert sorted(os.listdir(tmp_path)) == ["m.pt", "m_loss.png", "steps_begun"]  # no half-written temp file
 
 
 def test_wall_time_checkpoints_between_checkpoint_every(training_store, tmp_path, monkeypatch):
