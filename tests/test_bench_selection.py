@@ -121,3 +121,17 @@ def test_bad_selections_are_one_line_errors(store, tmp_path):
                                                   "import (test): pick --split test or all")):
         r = CLI.invoke(app, base + extra)
         assert r.exit_code == 1 and message in r.output and len(r.output.strip().splitlines()) == 1, (extra, r.output)
+
+
+def test_run_all_passes_the_selection_to_each_run(store, tmp_path):
+    runs = tmp_path / "runs.yaml"
+    runs.write_text("- {planner: linear, args: {ik_starts: 8}}\n")
+    out = tmp_path / "o"
+    r = CLI.invoke(app, ["run-all", "--runs", str(runs), "--dataset", store, "--observation", "mesh", "--out", str(out),
+                         "--sets", "tabletop", "--sample", "3", "--seed", "4"])
+    assert r.exit_code == 0, r.output
+    taken = DatasetCases(store, "test", sets=["tabletop"], sample=3, seed=4)
+    (entry,) = read_entries(str(out / DB_NAME))
+    assert entry["experiment"]["setup"]["selection"] == {"sets": ["tabletop"], "sample": 3, "taken": taken.per_set()}
+    assert entry["experiment"]["setup"]["seed"] == 4
+    assert sorted(r["problem"] for r in entry["rows"]) == taken.indices.tolist()
