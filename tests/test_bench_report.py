@@ -416,3 +416,14 @@ def test_provenance_says_which_problems_an_experiment_took(tmp_path):
     md = open(tmp_path / "out" / "report.md").read()
     name = "(no dataset) all sets cubby, tabletop · sample 2 [depth]"
     assert f"| {name} | – | – | all | sets cubby, tabletop · sample 2: cubby 1, tabletop 1 | depth |" in md
+
+
+def test_successes_without_plan_times_are_said_as_such(tmp_path):
+    f = write_npz(tmp_path / "untimed.npz", problem=np.arange(4), waypoints=lines(), dt=np.full(4, 0.1))
+    score_file(f, cases(), str(tmp_path / "res"), RunSpec("untimed", {}, split="all"))
+    (entry,) = load_columns([str(tmp_path / "res")])
+    s = summary(entry.runs)
+    assert (s["successes"], s["timed"]) == (2, 0) and np.isnan(s["time"])  # NULL times, not 0 s
+    write_report([str(tmp_path / "res")], str(tmp_path / "out"))
+    md = open(tmp_path / "out" / "report.md").read()
+    assert "no plan times recorded for untimed" in md and "| untimed | 4 | 50.0 | – | – | – |" in md
