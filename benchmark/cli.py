@@ -135,8 +135,9 @@ def run(
     views: int = typer.Option(1, help="views per problem in depth mode"),
     limit: int = typer.Option(None, help="only the first N problems of the split, in store order (a store is "
                                          "sorted by scene: the first N are one or two sets; --sample balances)"),
-    sample: int = typer.Option(None, help="N problems balanced over the sets (an import's set names, else the "
-                                          "scene families), drawn with --seed; a larger N holds a smaller one"),
+    sample: int = typer.Option(None, help="N problems balanced over the scene families and within each over its "
+                                          "sets (an import's set names), drawn with --seed; a larger N holds a "
+                                          "smaller one"),
     sets: str = typer.Option(None, help="only these sets or families, comma-separated (e.g. cubby,tabletop)"),
     timeout: float = typer.Option(30.0, help="seconds per problem before the worker is killed"),
     workers: int = typer.Option(1, help="planner worker processes"),
@@ -258,7 +259,8 @@ def run_all(
     checkpoint: str = typer.Option(None, help="model given as checkpoint= to the entries with checkpoint: true; "
                                               "those entries are skipped when the file does not exist"),
     limit: int = typer.Option(None, help="only the first N problems of the split, in store order (as `run`)"),
-    sample: int = typer.Option(None, help="N problems balanced over the sets, drawn with --seed (as `run`)"),
+    sample: int = typer.Option(None, help="N problems balanced over the families and sets, drawn with --seed "
+                                          "(as `run`)"),
     sets: str = typer.Option(None, help="only these sets or families, comma-separated (as `run`)"),
     seed: int = typer.Option(0, help="root seed (view choice, per-problem planner seeds, the --sample)"),
     workers: int = typer.Option(1, help="planner worker processes"),
