@@ -42,17 +42,35 @@ def register(app: typer.Typer) -> None:
     from diffusion.config import TrainConfig  # light: no torch
     from pipelines.train import LOADER_WORKERS
 
-    @app.command()
+    d = TrainConfig()
+    drops = {0: "never", 1: "once", 2: "twice"}.get(d.lr_drops, f"{d.lr_drops} times")
+    help_text = f"""Train the diffusion seeder until its val loss plateaus (or a step cap, or --epochs); writes the
+        checkpoint (the best EMA weights in it, for the planners) and a loss-curve PNG beside it.
+
+        By default the val loss (EMA model, first {d.val_samples} val samples) is evaluated every {d.val_every} steps;
+        after {d.patience} evaluations without a {d.plateau_tol:.0%} improvement the learning rate drops x{d.lr_drop},
+        {drops}, and the next such plateau ends the run; {d.steps:,} steps at most. Rerun the same command to
+        resume a stopped run.
+
+        \b
+        Example: seeder-data train --dataset data/dataset.zarr --out models/diffusion.pt
+        20 epochs, cosine learning rate: seeder-data train --dataset data/dataset.zarr --epochs 20
+        5,000 steps exactly: seeder-data train --dataset data/dataset.zarr --steps 5000 --patience 0
+        Two processes: seeder-data train --dataset data/dataset.zarr --nproc 2
+        (or: torchrun --nproc_per_node 2 --no-python seeder-data train --dataset data/dataset.zarr)
+        """
+
+    @app.command(help=help_text)
     def train(
         dataset: str = typer.Option(..., "--dataset", help="dataset store (zarr) made by `seeder-data run`"),
         out: str = typer.Option("models/diffusion.pt", "--out", help="checkpoint to write (resumed if it exists)"),
-        steps: int = typer.Option(None, "--steps", help=f"step cap (the config's, else {TrainConfig().steps:,}; "
+        steps: int = typer.Option(None, "--steps", help=f"step cap (the config's, else {d.steps:,}; "
                                   "with --patience 0, exactly this many steps)"),
         epochs: int = typer.Option(None, "--epochs", help="train this many passes over the train split (cosine "
                                    "learning rate over them); turns the plateau stop off unless --patience is "
                                    "given"),
         patience: int = typer.Option(None, "--patience", help="val evaluations without improvement that make a "
-                                     f"plateau (the config's, else {TrainConfig().patience}; 0: no plateau stop)"),
+                                     f"plateau (the config's, else {d.patience}; 0: no plateau stop)"),
         config: str = typer.Option(None, "--config", help="YAML of TrainConfig fields (model: {...} or paper)"),
         device: str = typer.Option(None, "--device", help="cpu or cuda (default: cuda when present)"),
         overwrite: bool = typer.Option(False, "--overwrite", help="start over instead of resuming"),
@@ -61,20 +79,6 @@ def register(app: typer.Typer) -> None:
         nproc: int = typer.Option(1, "--nproc", help="training processes (DistributedDataParallel: gloo on CPU, "
                                   "a GPU each with nccl on CUDA); each takes batch / N samples a step"),
     ):
-        """Train the diffusion seeder until its val loss plateaus (or a step cap, or --epochs); writes the
-        checkpoint (the best EMA weights in it, for the planners) and a loss-curve PNG beside it.
-
-        \b
-        By default the val loss (EMA model, first 1024 val samples) is evaluated every 250 steps; after 10
-        evaluations without a 1 % improvement the learning rate drops x0.3, twice, and the third such
-        plateau ends the run; 100,000 steps at most. Rerun the same command to resume a stopped run.
-        \b
-        Example: seeder-data train --dataset data/dataset.zarr --out models/diffusion.pt
-        20 epochs, cosine learning rate: seeder-data train --dataset data/dataset.zarr --epochs 20
-        5,000 steps exactly: seeder-data train --dataset data/dataset.zarr --steps 5000 --patience 0
-        Two processes: seeder-data train --dataset data/dataset.zarr --nproc 2
-        (or: torchrun --nproc_per_node 2 --no-python seeder-data train --dataset data/dataset.zarr)
-        """
         import dataclasses
 
         from datagen.store.dataset import check_writable
