@@ -84,9 +84,9 @@ class DatasetCases(Sequence):
         self._scene_cache: tuple[int, Scene] | None = None
 
     def per_set(self, ids: np.ndarray | None = None) -> dict[str, int]:
-        """Problems per set among ``ids`` (default: those taken), sets in the order they first appear."""
+        """Problems per set among ``ids`` (default: those taken), the sets in store order."""
         names = self.set_names[self.indices if ids is None else ids].tolist()
-        return {k: names.count(k) for k in dict.fromkeys(names)}
+        return {k: names.count(k) for k in dict.fromkeys(self.set_names.tolist()) if k in names}
 
     def selection(self) -> dict:
         """Which of the split's problems are taken, for the experiment's setup (:class:`RunSpec`): the

@@ -112,7 +112,8 @@ def _taken(cases, limit: int | None) -> str:
                 f"(--seed {cases.seed}): {counts}")
     if limit is not None and limit < len(cases):
         n_sets = len(cases.per_set(cases.indices))
-        missed = f" ({len(per)} of the {n_sets} sets: --sample {len(ids)} balances over them)" \
+        noun = "families" if cases.set_names is cases.families else "sets"
+        missed = f" ({len(per)} of the {n_sets} {noun}: --sample {len(ids)} balances over them)" \
             if len(per) < n_sets else ""
         return f"problems: the first {len(ids)} of the {len(cases)} in {where}, in store order: {counts}{missed}"
     return f"problems: all {len(ids)} of {where}: {counts}"
