@@ -189,6 +189,28 @@ def _primitive_meshes(scene) -> list[tuple[str, object]]:
          enumerate(scene.cylinders())]
 
 
+def _clipped(triangles: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
+    """``triangles (F, 3, 3)`` cut to the box ``lo (3,)`` .. ``hi (3,)`` [m] (Sutherland–Hodgman, a plane at
+    a time): polygons ``(k, 3)``, left open where cut. A 3-D panel draws what lies past its limits, so a
+    large table would cover the panel."""
+    out = []
+    for poly in triangles:
+        for axis in range(3):
+            for sign, bound in ((1.0, lo[axis]), (-1.0, hi[axis])):
+                inside = sign * (poly[:, axis] - bound)  # >= 0 within
+                kept = []
+                for k in range(len(poly)):
+                    a, b, da, db = poly[k], poly[(k + 1) % len(poly)], inside[k], inside[(k + 1) % len(poly)]
+                    if da >= 0:
+                        kept.append(a)
+                    if (da >= 0) != (db >= 0):
+                        kept.append(a + (b - a) * da / (da - db))
+                poly = np.array(kept).reshape(-1, 3)
+        if len(poly) >= 3:
+            out.append(poly)
+    return out
+
+
 def _contact_words(check) -> str:
     """A ground-truth check's first contact in words (for runs recorded before failure details said it)."""
     if not check.bodies:
@@ -239,25 +261,28 @@ def plot_failures(picks: list[tuple[Column, int]], path: str, set_of) -> None:
             hit = {b for pair in contact.bodies for b in pair}
             arm = robot_triangles(robot, at)
             ee = robot.fk(q)[:, robot.ee_index, :3, 3]
-            seen = [arm.reshape(-1, 3), ee, problem.goal_pose[None, :3]]  # what the panel is framed on
-            for name, m in _primitive_meshes(scene):
-                ax.add_collection3d(Poly3DCollection(m.vertices[m.faces], alpha=0.5 if name in hit else 0.08,
-                                                     facecolor=HIT if name in hit else OBSTACLE, edgecolor="0.5",
-                                                     linewidths=0.1), axlim_clip=True)
-                seen += [m.vertices] if name in hit else []
-            ax.add_collection3d(Poly3DCollection(arm, alpha=0.3, facecolor=ARM, edgecolor="none"), axlim_clip=True)
-            ax.plot(*ee.T, color=PATH, lw=2)
-            ax.scatter(*problem.goal_pose[:3], color=GOAL, s=80, marker="*", depthshade=False)
-            if contact.bodies:
-                p = contact_point(checker, at, *contact.bodies[0])
-                if p is not None:
-                    ax.scatter(*p, color="k", s=110, marker="X", depthshade=False)
-            seen = np.concatenate(seen)
+            meshes = _primitive_meshes(scene)
+            point = contact_point(checker, at, *contact.bodies[0]) if contact.bodies else None
+            # framed on the arm, its path and the goal (a large table hit stays cut to the frame)
+            seen = np.concatenate([arm.reshape(-1, 3), ee, problem.goal_pose[None, :3]])
             lo, hi = seen.min(0), seen.max(0)
             c, h = (lo + hi) / 2, max(0.2, float((hi - lo).max()) / 2 + 0.05)
-            ax.set(xlim=(c[0] - h, c[0] + h), ylim=(c[1] - h, c[1] + h), zlim=(max(-0.05, c[2] - h), c[2] + h),
+            box = (c - h, c + h)
+            box[0][2] = max(-0.05, c[2] - h)
+            for name, m in meshes:
+                tris = _clipped(m.vertices[m.faces], *box)
+                if tris:
+                    ax.add_collection3d(Poly3DCollection(tris, alpha=0.5 if name in hit else 0.1,
+                                                         facecolor=HIT if name in hit else OBSTACLE, edgecolor="0.5",
+                                                         linewidths=0.1))
+            ax.add_collection3d(Poly3DCollection(arm, alpha=0.3, facecolor=ARM, edgecolor="none"))
+            ax.plot(*ee.T, color=PATH, lw=2)
+            ax.scatter(*problem.goal_pose[:3], color=GOAL, s=80, marker="*", depthshade=False)
+            if point is not None:
+                ax.scatter(*point, color="k", s=110, marker="X", depthshade=False)
+            ax.set(xlim=(box[0][0], box[1][0]), ylim=(box[0][1], box[1][1]), zlim=(box[0][2], box[1][2]),
                    xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
-            ax.set_box_aspect((1, 1, (c[2] + h - max(-0.05, c[2] - h)) / (2 * h)))
+            ax.set_box_aspect(tuple(box[1] - box[0]))
             ax.tick_params(labelsize=8)
             ax.view_init(elev=25, azim=-140)  # from behind the robot, looking into the scene
             what = r["failure"] + ": " + (r["failure_detail"] or _contact_words(contact))
