@@ -476,7 +476,9 @@ class ResultsDB:
             clash = self.conn.execute("SELECT setup FROM experiments WHERE name = ?", (name,)).fetchone()
             if clash:
                 theirs = json.loads(clash[0] or "{}")
-                name += " (" + ", ".join(f"{k}={setup[k]}" for k in sorted(setup) if theirs.get(k) != setup[k]) + ")"
+                name += " (" + ", ".join(
+                    f"{k}={selection_words(setup[k]) or 'the whole split' if k == 'selection' else setup[k]}"
+                    for k in sorted(setup) if theirs.get(k) != setup[k]) + ")"
             return self.conn.execute(
                 f"INSERT INTO experiments ({', '.join(EXPERIMENT_COLUMNS)}, observation) "
                 f"VALUES (?, 0, ?, 0, 0, ?, ?, ?, ?, ?, ?, ?)",
