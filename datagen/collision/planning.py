@@ -26,6 +26,7 @@ The cost stays on the spheres.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -48,11 +49,13 @@ class PlanningChecker:
 
     ``world``: a :class:`Scene` (analytic, fused path) or any :class:`WorldSDF`; ``robot`` and
     ``spheres`` default to the shared Panda and its fitted model; ``precise=False`` leaves validity to
-    the spheres alone.
+    the spheres alone. ``cost_dtype``: the float type the costs and gradients are computed in — float32
+    (twice the SIMD width; measured against float64 in tests/test_collision_precision.py) or float64.
+    Validity and sphere centres are always float64.
     """
 
     def __init__(self, world: Scene | WorldSDF, robot: Robot | None = None, spheres: SphereModel | None = None,
-                 precise: bool = True):
+                 precise: bool = True, cost_dtype=np.float32):
         self.robot = robot or default_robot()
         self.spheres = spheres or load_spheres(self.robot)
         if isinstance(world, Scene):
@@ -64,15 +67,24 @@ class PlanningChecker:
         self._has_precise = bool(precise)
         surface = getattr(world, "surface", None)
         self._surface = surface if isinstance(surface, ObservedSurface) else None
-        self._chain = _chain_arrays(self.robot, self.spheres)
-        self._empty_ext = (np.zeros((0, 0)), np.zeros((0, 0, 3)))
-        # spheres on the fixed base touch the mount (MπNet's tabletop plate): world checks skip them
-        self._moving = self.robot.moved_by[self.spheres.link].any(axis=1)
+        cost_dtype = np.dtype(cost_dtype)
+        if cost_dtype not in (np.float32, np.float64):
+            raise ValueError(f"cost_dtype must be float32 or float64, got {cost_dtype}")
+        self._chain = _chain_arrays(self.robot, self.spheres, np.float64)
+        self._cost_chain = self._chain if cost_dtype == np.float64 else _chain_arrays(self.robot, self.spheres,
+                                                                                        cost_dtype)
+        prims = self.primitives or _NO_PRIMITIVES
+        self._prims, self._cost_prims = _packed(prims, np.float64), _packed(prims, cost_dtype)
+        moving = len(self.spheres.radius) - self._chain.world0
+        self._no_ext = (np.zeros((0, moving)), np.zeros((0, moving, 3)))
 
     # ------------------------------------------------------------------ configurations
     def sphere_centers(self, q: np.ndarray) -> np.ndarray:
-        """Sphere centres in the base frame: ``q (N, 7)`` -> ``(N, M, 3)`` (numba FK)."""
-        return _centers(check_q(q, batch=True), *self._chain[:4], *self._chain[6:8])
+        """Sphere centres in the base frame: ``q (N, 7)`` -> ``(N, M, 3)`` (numba FK, float64)."""
+        q = np.ascontiguousarray(check_q(q, batch=True))
+        out = np.empty((len(q), len(self.spheres.radius), 3))
+        out[:, self._chain.order] = _centers(q[:, None], False, self._chain, 0)
+        return out
 
     def config_distance(self, q: np.ndarray) -> np.ndarray:
         """Minimum signed clearance [m] over world and self pairs: ``q (N, 7)`` -> ``(N,)``.
@@ -236,17 +248,7 @@ class PlanningChecker:
         check_q(Q)
         if not (activation > 0 and self_activation > 0):
             raise ValueError(f"activation distances must be positive, got {activation}, {self_activation}")
-        B, T, _ = Q.shape
-        configs = Q
-        if swept and T > 1:
-            configs = np.concatenate([Q, 0.5 * (Q[:, 1:] + Q[:, :-1])], axis=1)
-        c, g = self._config_cost(configs.reshape(-1, DOF), activation, self_activation, self_weight)
-        c, g = c.reshape(B, -1), g.reshape(B, -1, DOF)
-        grad = g[:, :T].copy()
-        if configs.shape[1] > T:  # a midpoint's gradient goes half to each neighbour
-            grad[:, 1:] += 0.5 * g[:, T:]
-            grad[:, :-1] += 0.5 * g[:, T:]
-        return c.sum(1), grad
+        return self._cost(Q, bool(swept and Q.shape[1] > 1), activation, self_activation, self_weight)
 
     def config_cost(self, q: np.ndarray, activation: float = 0.02, self_activation: float = 0.005,
                     self_weight: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -254,33 +256,33 @@ class PlanningChecker:
         q = check_q(q, batch=True)
         if not (activation > 0 and self_activation > 0):
             raise ValueError(f"activation distances must be positive, got {activation}, {self_activation}")
-        return self._config_cost(q, activation, self_activation, self_weight)
+        cost, grad = self._cost(q[:, None], False, activation, self_activation, self_weight)
+        return cost, grad[:, 0]
 
     # ------------------------------------------------------------------ kernels
-    def _config_cost(self, q, activation, self_activation, self_weight):
-        q = np.ascontiguousarray(q)
+    def _cost(self, Q, swept, activation, self_activation, self_weight):
+        """Cost ``(B,)`` and gradient ``(B, T, 7)`` of trajectories ``Q (B, T, 7)`` (checked by the caller)."""
+        Q = np.ascontiguousarray(Q, dtype=np.float64)
+        ch = self._cost_chain
+        cost, grad = np.zeros(len(Q)), np.zeros(Q.shape)
         if self.primitives is not None:
-            p = self.primitives
-            return _cost_grad(q, True, activation, self_activation, self_weight, *self._chain,
-                              p.kind, p.center, p.rot, p.half, p.bound, *self._empty_ext)
-        d, n = self._world_sdf(self.sphere_centers(q))
-        cost, slope = _hinge_terms(activation - (d - self.spheres.radius), activation)
-        ext_g = -slope[..., None] * n  # dcost/dcentre
-        p = _NO_PRIMITIVES
-        return _cost_grad(q, False, activation, self_activation, self_weight, *self._chain,
-                          p.kind, p.center, p.rot, p.half, p.bound, cost, np.ascontiguousarray(ext_g))
+            ext_d, ext_g = self._no_ext
+        else:
+            ext_d, ext_g = self._world_sdf(_centers(Q, swept, ch, ch.world0))
+        _cost_grad(Q, swept, activation, self_activation, self_weight, ch, self._cost_prims, ext_d, ext_g,
+                   cost, grad)
+        return cost, grad
 
     def _clearance(self, q, limit):
         if len(q) == 0:
             return np.zeros(0)
         q = np.ascontiguousarray(q)
+        ch = self._chain
         if self.primitives is not None:
-            p = self.primitives
-            return _clearance(q, limit, *self._chain, p.kind, p.center, p.rot, p.half, p.bound)
-        p = _NO_PRIMITIVES
-        own = _clearance(q, limit, *self._chain, p.kind, p.center, p.rot, p.half, p.bound)
-        centers = self.sphere_centers(q)[:, self._moving]
-        radius = self.spheres.radius[self._moving]
+            return _clearance(q, limit, ch, self._prims)
+        own = _clearance(q, limit, ch, self._prims)
+        centers = _centers(q[:, None], False, ch, ch.world0)
+        radius = ch.radius[ch.world0:]
         if self._surface is not None:
             # the ESDF's zero level is only good to a voxel: validity asks the views' own patches
             cap = OBSERVED_REACH if not np.isfinite(limit) else min(OBSERVED_REACH, max(limit, 0.0) + 1e-3)
@@ -292,7 +294,7 @@ class PlanningChecker:
         """Call the world's ``.sdf`` on ``centers (N, M, 3)`` -> ``d (N, M)``, ``grad (N, M, 3)``."""
         N, M, _ = centers.shape
         d, g = self.world.sdf(check_points(centers.reshape(-1, 3)))
-        d, g = np.asarray(d, dtype=np.float64), np.asarray(g, dtype=np.float64)
+        d, g = np.ascontiguousarray(d, dtype=np.float64), np.ascontiguousarray(g, dtype=np.float64)
         if d.shape != (N * M,) or g.shape != (N * M, 3):
             raise ValueError(f"world.sdf must return d ({N * M},) and grad ({N * M}, 3); got {d.shape}, {g.shape}")
         if np.isnan(d).any() or not np.all(np.isfinite(g)):
@@ -304,290 +306,415 @@ _NO_PRIMITIVES = Primitives(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0
                             np.zeros(0))
 
 
-def _chain_arrays(robot: Robot, spheres: SphereModel) -> tuple:
-    """Robot and sphere model as the kernels' arrays: ``origin (F,4,4)``, ``parent (F,)``,
-    ``joint (F,)``, ``joint_frame (7,)``, ``moved (F,7)``, ``pairs (P,2)``, ``sphere_link (M,)``,
-    ``sphere_center (M,3)``, ``sphere_radius (M,)``, per-frame bounding balls of the frame's
-    spheres (``link_center (F,3)`` in the frame, ``link_radius (F,)``, -1 for frames without), and
-    the spheres grouped by frame: frame f owns ``sphere_order[frame_start[f]:frame_start[f+1]]``;
-    ``pairs`` are sorted by their frame pair, group g being ``pairs[pair_start[g]:pair_start[g+1]]``."""
-    F = len(robot.frames)
-    order = np.argsort(spheres.link, kind="stable")
-    pairs = spheres.self_pairs[np.lexsort((spheres.link[spheres.self_pairs[:, 1]],
-                                           spheres.link[spheres.self_pairs[:, 0]]))]
-    frame_pair = spheres.link[pairs] if len(pairs) else np.zeros((0, 2), np.int64)
+class _Chain(NamedTuple):
+    """The robot and its sphere model as the kernels' arrays, every float in one type ``F``.
+
+    Frames (``Fr``): ``origin (Fr, 3, 4)`` F, each frame's transform from its parent at q = 0 (rotation |
+    translation); ``parent (Fr,)`` (-1: the base) and ``joint (Fr,)`` (-1: none) int64; ``joint_frame (7,)``
+    the frame on each joint's axis; ``deepest (Fr,)`` the last joint that moves each frame (-1: none; the
+    chain is serial, so joints ``0..deepest[f]`` move frame f).
+    Spheres (``M``), sorted — those on fixed frames first, then by frame: sphere ``i`` is the model's
+    ``order[i]``; frame f holds spheres ``lo[f]:hi[f]``; spheres ``world0:`` move, and only they meet the
+    world (the fixed base rests on its mount); ``local (M, 3)`` F centres in their frame, ``radius (M,)`` F.
+    ``ball_center (Fr, 3)`` F (in the frame) and ``ball_radius (Fr,)`` F (-1 without spheres): a ball
+    round each frame's spheres, for the broad phase. Self pairs, in two levels for the broad phase: group
+    g, between frames ``pair_frames[g] = (fa, fb)`` (fa the one with more spheres), holds the runs
+    ``group_run[g]:group_run[g+1]``; run r pairs sphere ``run_sphere[r]`` of fa with the spheres
+    ``other[run_start[r]:run_start[r+1]]`` of fb."""
+
+    origin: np.ndarray
+    parent: np.ndarray
+    joint: np.ndarray
+    joint_frame: np.ndarray
+    deepest: np.ndarray
+    order: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    world0: int
+    local: np.ndarray
+    radius: np.ndarray
+    ball_center: np.ndarray
+    ball_radius: np.ndarray
+    pair_frames: np.ndarray
+    group_run: np.ndarray
+    run_sphere: np.ndarray
+    run_start: np.ndarray
+    other: np.ndarray
+
+
+def _chain_arrays(robot: Robot, spheres: SphereModel, dtype) -> _Chain:
+    """:class:`_Chain` of ``robot`` and ``spheres`` in float type ``dtype``."""
+    n_frames = len(robot.frames)
+    moving = robot.moved_by.any(axis=1)
+    deepest = np.where(moving, DOF - 1 - np.argmax(robot.moved_by[:, ::-1], axis=1), -1)
+    if not np.array_equal(robot.moved_by, np.arange(DOF) <= deepest[:, None]):
+        raise ValueError("the planning kernels take a serial chain: each joint moves every frame its successors move")
+    order = np.lexsort((spheres.link, moving[spheres.link]))
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    link = spheres.link[order]
+    lo, hi = np.zeros(n_frames, np.int64), np.zeros(n_frames, np.int64)
+    ball_center, ball_radius = np.zeros((n_frames, 3)), np.full(n_frames, -1.0)
+    for f in np.unique(link):
+        at = np.flatnonzero(link == f)
+        lo[f], hi[f] = at[0], at[-1] + 1
+        c, r = spheres.center[order[at]], spheres.radius[order[at]]
+        ball_center[f] = 0.5 * ((c - r[:, None]).min(0) + (c + r[:, None]).max(0))
+        ball_radius[f] = np.max(np.linalg.norm(c - ball_center[f], axis=1) + r)
+    pairs = rank[spheres.self_pairs].reshape(-1, 2)
+    count = hi - lo
+    swap = count[link[pairs[:, 1]]] > count[link[pairs[:, 0]]]  # the frame with more spheres first
+    pairs[swap] = pairs[swap][:, ::-1]
+    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0], link[pairs[:, 1]], link[pairs[:, 0]]))]
+    frames = link[pairs]
     new_group = np.ones(len(pairs), bool)
-    new_group[1:] = np.any(frame_pair[1:] != frame_pair[:-1], axis=1)
-    pair_start = np.append(np.flatnonzero(new_group), len(pairs))
-    link_center, link_radius = np.zeros((F, 3)), np.full(F, -1.0)
-    for f in np.unique(spheres.link):
-        m = spheres.link == f
-        lo = (spheres.center[m] - spheres.radius[m, None]).min(0)
-        hi = (spheres.center[m] + spheres.radius[m, None]).max(0)
-        link_center[f] = 0.5 * (lo + hi)
-        link_radius[f] = np.max(np.linalg.norm(spheres.center[m] - link_center[f], axis=1) + spheres.radius[m])
-    as_c = np.ascontiguousarray
-    return (as_c(np.stack([f.origin for f in robot.frames])), np.array([f.parent for f in robot.frames]),
-            np.array([f.joint for f in robot.frames]), as_c(robot.joint_frame, dtype=np.int64),
-            as_c(robot.moved_by), as_c(pairs, dtype=np.int64), as_c(spheres.link, dtype=np.int64),
-            as_c(spheres.center), as_c(spheres.radius), link_center, link_radius,
-            np.searchsorted(spheres.link[order], np.arange(F + 1)), order, pair_start)
+    new_group[1:] = np.any(frames[1:] != frames[:-1], axis=1)
+    new_run = new_group.copy()
+    new_run[1:] |= pairs[1:, 0] != pairs[:-1, 0]
+    runs = np.flatnonzero(new_run)
+    group_run = np.searchsorted(np.cumsum(new_group)[runs] - 1, np.arange(new_group.sum() + 1))
+    as_f = functools.partial(np.ascontiguousarray, dtype=dtype)
+    as_i = functools.partial(np.ascontiguousarray, dtype=np.int64)
+    return _Chain(as_f(np.stack([f.origin[:3] for f in robot.frames])), as_i([f.parent for f in robot.frames]),
+                  as_i([f.joint for f in robot.frames]), as_i(robot.joint_frame), as_i(deepest),
+                  as_i(order), lo, hi, int(np.sum(~moving[link])), as_f(spheres.center[order]),
+                  as_f(spheres.radius[order]), as_f(ball_center), as_f(ball_radius),
+                  as_i(frames[new_group].reshape(-1, 2)), as_i(group_run), as_i(pairs[runs, 0]),
+                  as_i(np.append(runs, len(pairs))), as_i(pairs[:, 1]))
+
+
+def _packed(primitives: Primitives, dtype) -> tuple:
+    """A scene's primitives as the kernels' tuple ``(kind, center, rot, half, bound, balls)`` in float type
+    ``dtype``; ``balls (4, K)`` = centre x, y, z and bound per primitive, laid out for vector loops."""
+    p = primitives
+    return (p.kind,) + tuple(np.ascontiguousarray(a, dtype=dtype) for a in
+                             (p.center, p.rot, p.half, p.bound, np.concatenate([p.center.T, p.bound[None]])))
 
 
 # ---------------------------------------------------------------------- numba kernels
-@numba.njit(cache=True)
-def _accumulate(Fl, Ml, f, x, y, z, gx, gy, gz):
-    """Add a gradient ``g`` at point ``(x, y, z)`` of frame ``f`` to its force and moment sums."""
-    Fl[f, 0] += gx
-    Fl[f, 1] += gy
-    Fl[f, 2] += gz
-    Ml[f, 0] += y * gz - z * gy
-    Ml[f, 1] += z * gx - x * gz
-    Ml[f, 2] += x * gy - y * gx
-
-
-@numba.njit(cache=True)
-def _fixed(moved, f):
-    """Frame ``f`` moves with no joint (the base, bolted to its mount): not tested against the world."""
-    for j in range(moved.shape[1]):
-        if moved[f, j]:
-            return False
-    return True
-
-
-@numba.njit(cache=True)
-def fk_frames(q, origin, parent, joint, T):
-    """Forward kinematics of one configuration ``q (7,)`` into ``T (F, 3, 4)`` (rotation | translation)."""
-    for i in range(origin.shape[0]):
-        A = origin[i]
+# Every kernel is generic in the float type of its chain (float32 for costs, float64 for validity and
+# centres): constants are made in that type (``F(0.5)``) so that float32 code stays float32, at twice
+# the SIMD width. Scratch arrays are allocated once per call and indexed, never sliced, in the loops
+# (a slice is a new array object, counted by reference); values reused in a loop are held in locals.
+# The per-configuration steps are inlined into the kernels (numba's inline="always"): a call passes the
+# chain's many arrays and costs as much as a small step itself.
+@numba.njit(cache=True, inline="always")
+def _fk(qv, origin, parent, joint, T):
+    """Frames of one configuration ``qv (7,)`` float64 into ``T (Fr, 3, 4)`` (rotation | translation),
+    in the chain's float type (chain arrays as in :class:`_Chain`)."""
+    F = T.dtype.type
+    A = origin
+    for i in range(A.shape[0]):
+        a00, a01, a02, a03 = A[i, 0, 0], A[i, 0, 1], A[i, 0, 2], A[i, 0, 3]
+        a10, a11, a12, a13 = A[i, 1, 0], A[i, 1, 1], A[i, 1, 2], A[i, 1, 3]
+        a20, a21, a22, a23 = A[i, 2, 0], A[i, 2, 1], A[i, 2, 2], A[i, 2, 3]
         j = joint[i]
         if j >= 0:  # origin @ Rz(q_j): mixes the first two columns
-            c, s = np.cos(q[j]), np.sin(q[j])
-            L = np.empty((3, 4))
-            for r in range(3):
-                L[r, 0] = A[r, 0] * c + A[r, 1] * s
-                L[r, 1] = -A[r, 0] * s + A[r, 1] * c
-                L[r, 2] = A[r, 2]
-                L[r, 3] = A[r, 3]
-        else:
-            L = A[:3, :]
+            c, s = F(np.cos(qv[j])), F(np.sin(qv[j]))
+            a00, a01 = a00 * c + a01 * s, a01 * c - a00 * s
+            a10, a11 = a10 * c + a11 * s, a11 * c - a10 * s
+            a20, a21 = a20 * c + a21 * s, a21 * c - a20 * s
         p = parent[i]
         if p < 0:
-            T[i] = L
+            T[i, 0, 0], T[i, 0, 1], T[i, 0, 2], T[i, 0, 3] = a00, a01, a02, a03
+            T[i, 1, 0], T[i, 1, 1], T[i, 1, 2], T[i, 1, 3] = a10, a11, a12, a13
+            T[i, 2, 0], T[i, 2, 1], T[i, 2, 2], T[i, 2, 3] = a20, a21, a22, a23
         else:
-            P = T[p]
             for r in range(3):
-                for k in range(4):
-                    v = P[r, 0] * L[0, k] + P[r, 1] * L[1, k] + P[r, 2] * L[2, k]
-                    T[i, r, k] = v + P[r, 3] if k == 3 else v
-    return T
+                p0, p1, p2, p3 = T[p, r, 0], T[p, r, 1], T[p, r, 2], T[p, r, 3]
+                T[i, r, 0] = p0 * a00 + p1 * a10 + p2 * a20
+                T[i, r, 1] = p0 * a01 + p1 * a11 + p2 * a21
+                T[i, r, 2] = p0 * a02 + p1 * a12 + p2 * a22
+                T[i, r, 3] = p0 * a03 + p1 * a13 + p2 * a23 + p3
 
 
 @numba.njit(cache=True, inline="always")
-def _apply(T, f, p, out, m):
-    for r in range(3):
-        out[m, r] = T[f, r, 0] * p[0] + T[f, r, 1] * p[1] + T[f, r, 2] * p[2] + T[f, r, 3]
+def _scratch(origin, radius):
+    """Per-configuration scratch in the chain's float type: frames ``(Fr, 3, 4)``, sphere centres
+    ``(3, M)``, frame-ball centres ``(Fr, 3)``."""
+    Fr, M, dtype = origin.shape[0], radius.shape[0], radius.dtype
+    return np.empty((Fr, 3, 4), dtype), np.empty((3, M), dtype), np.empty((Fr, 3), dtype)
+
+
+@numba.njit(cache=True, inline="always")
+def _place(T, lo, hi, local, ball_center, ball_radius, c, lc):
+    """Sphere centres ``c (3, M)`` (sorted) and frame-ball centres ``lc (Fr, 3)`` in the base frame."""
+    loc = local
+    for f in range(T.shape[0]):
+        r00, r01, r02, t0 = T[f, 0, 0], T[f, 0, 1], T[f, 0, 2], T[f, 0, 3]
+        r10, r11, r12, t1 = T[f, 1, 0], T[f, 1, 1], T[f, 1, 2], T[f, 1, 3]
+        r20, r21, r22, t2 = T[f, 2, 0], T[f, 2, 1], T[f, 2, 2], T[f, 2, 3]
+        for i in range(lo[f], hi[f]):
+            x, y, z = loc[i, 0], loc[i, 1], loc[i, 2]
+            c[0, i] = r00 * x + r01 * y + r02 * z + t0
+            c[1, i] = r10 * x + r11 * y + r12 * z + t1
+            c[2, i] = r20 * x + r21 * y + r22 * z + t2
+        if ball_radius[f] >= 0:
+            x, y, z = ball_center[f, 0], ball_center[f, 1], ball_center[f, 2]
+            lc[f, 0] = r00 * x + r01 * y + r02 * z + t0
+            lc[f, 1] = r10 * x + r11 * y + r12 * z + t1
+            lc[f, 2] = r20 * x + r21 * y + r22 * z + t2
+
+
+@numba.njit(cache=True, inline="always")
+def _hinge(p, eta, half):
+    """Cost and slope of the activated penalty at violation ``p > 0`` (``half`` = 0.5 in p's type)."""
+    if p < eta:
+        return p * p / (eta + eta), p / eta
+    return p - half * eta, eta / eta
+
+
+@numba.njit(cache=True, inline="always")
+def _apart(ax, ay, az, bx, by, bz, reach):
+    """``|a - b| >= |reach|`` (so ``>= reach``), without a square root."""
+    dx, dy, dz = ax - bx, ay - by, az - bz
+    return dx * dx + dy * dy + dz * dz >= reach * reach
+
+
+@numba.njit(cache=True, inline="always")
+def _nearest(lo, hi, world0, ball_radius, prims, c, lc, reach, d, nrm, near):
+    """Per moving sphere i the nearest primitive's distance ``d[i]`` from its centre and its unit gradient
+    ``nrm[:, i]``, where one comes within ``reach`` of the sphere's surface (else ``d[i] = inf``);
+    ``near (K,)`` int32 scratch.
+
+    Broad phase per frame: the primitives' bounding balls against the frame's ball (one vector loop
+    over the primitives), then the SDF at the frame ball's centre — the SDF is 1-Lipschitz, so
+    ``sdf(ball centre) - ball radius`` bounds every sphere's clearance from below, far tighter than
+    bounding balls for the long thin boards of cubbies."""
+    kind, center, rot, half, _, balls = prims
+    for i in range(world0, d.shape[0]):
+        d[i] = np.inf
+    for f in range(lc.shape[0]):
+        if hi[f] <= max(lo[f], world0):
+            continue  # no moving spheres
+        x, y, z, R = lc[f, 0], lc[f, 1], lc[f, 2], ball_radius[f]
+        hits = 0
+        for k in range(kind.shape[0]):
+            dx, dy, dz, lim = x - balls[0, k], y - balls[1, k], z - balls[2, k], R + reach + balls[3, k]
+            near[k] = dx * dx + dy * dy + dz * dz < lim * lim
+            hits += near[k]
+        if hits == 0:
+            continue
+        for k in range(kind.shape[0]):
+            if near[k] == 0:
+                continue
+            dl, _, _, _ = primitive_point_sdf(kind, center, rot, half, k, x, y, z)
+            if dl - R >= reach:
+                continue
+            for i in range(lo[f], hi[f]):  # branch-free body: vectorises over the frame's spheres
+                dk, gx, gy, gz = primitive_point_sdf(kind, center, rot, half, k, c[0, i], c[1, i], c[2, i])
+                closer = dk < d[i]
+                d[i] = dk if closer else d[i]
+                nrm[0, i] = gx if closer else nrm[0, i]
+                nrm[1, i] = gy if closer else nrm[1, i]
+                nrm[2, i] = gz if closer else nrm[2, i]
+
+
+@numba.njit(cache=True, inline="always")
+def _self_term(pair_frames, group_run, run_sphere, run_start, other, radius, ball_radius, c, lc, act, w, half, Fl,
+               Ml):
+    """Self-collision cost ``w * sum h(act - gap)`` over the sphere pairs, its force and moment sums
+    added to ``Fl, Ml (Fr, 3)``. Broad phase: the frames' balls, then each sphere against the other
+    frame's ball."""
+    zero = half - half
+    total = zero
+    for g in range(pair_frames.shape[0]):
+        fa, fb = pair_frames[g, 0], pair_frames[g, 1]
+        bx, by, bz, R = lc[fb, 0], lc[fb, 1], lc[fb, 2], ball_radius[fb]
+        if _apart(lc[fa, 0], lc[fa, 1], lc[fa, 2], bx, by, bz, ball_radius[fa] + R + act):
+            continue
+        sx = sy = sz = mx = my = mz = zero
+        for r in range(group_run[g], group_run[g + 1]):
+            a = run_sphere[r]
+            x, y, z, ra = c[0, a], c[1, a], c[2, a], radius[a]
+            if _apart(x, y, z, bx, by, bz, ra + R + act):
+                continue
+            for k in range(run_start[r], run_start[r + 1]):
+                e = other[k]
+                vx, vy, vz = x - c[0, e], y - c[1, e], z - c[2, e]
+                dist = np.sqrt(vx * vx + vy * vy + vz * vz)
+                p = act - (dist - ra - radius[e])
+                if p > zero and dist > zero:
+                    h, s = _hinge(p, act, half)
+                    total += w * h
+                    q = -w * s / dist  # dcost/dc_a = q v, dcost/dc_e = -q v
+                    gx, gy, gz = q * vx, q * vy, q * vz
+                    sx, sy, sz = sx + gx, sy + gy, sz + gz
+                    mx, my, mz = mx + y * gz - z * gy, my + z * gx - x * gz, mz + x * gy - y * gx
+        # frame fb gets the opposite force and the opposite moment: c_e x g = c_a x g - v x g, v ∥ g
+        Fl[fa, 0], Fl[fa, 1], Fl[fa, 2] = Fl[fa, 0] + sx, Fl[fa, 1] + sy, Fl[fa, 2] + sz
+        Ml[fa, 0], Ml[fa, 1], Ml[fa, 2] = Ml[fa, 0] + mx, Ml[fa, 1] + my, Ml[fa, 2] + mz
+        Fl[fb, 0], Fl[fb, 1], Fl[fb, 2] = Fl[fb, 0] - sx, Fl[fb, 1] - sy, Fl[fb, 2] - sz
+        Ml[fb, 0], Ml[fb, 1], Ml[fb, 2] = Ml[fb, 0] - mx, Ml[fb, 1] - my, Ml[fb, 2] - mz
+    return total
 
 
 @numba.njit(cache=True)
-def _centers(q, origin, parent, joint, joint_frame, sphere_link, sphere_center):
-    N, M = q.shape[0], sphere_link.shape[0]
-    out = np.empty((N, M, 3))
-    T = np.empty((origin.shape[0], 3, 4))
-    for n in range(N):
-        fk_frames(q[n], origin, parent, joint, T)
-        for m in range(M):
-            _apply(T, sphere_link[m], sphere_center[m], out[n], m)
+def _cost_grad(Q, swept, act, self_act, self_w, ch, prims, ext_d, ext_g, cost, grad):
+    """Collision cost of trajectories ``Q (B, T, 7)`` float64 into ``cost (B,)`` and its gradient
+    ``grad (B, T, 7)`` (both float64, zeroed by the caller), computed in the chain's float type.
+
+    Configurations per trajectory: the T waypoints, then (``swept``) the T-1 midpoints. World term:
+    analytic over ``prims`` (the packed primitives), or, when ``ext_d`` has rows, the world's distances
+    ``ext_d (B*C, M - world0)`` and gradients ``ext_g (B*C, M - world0, 3)`` at the moving spheres of
+    every configuration (C per trajectory, in that order)."""
+    # the chain's fields read once: reading one in a loop costs a reference count each time
+    origin, parent, joint, joint_frame, deepest = ch.origin, ch.parent, ch.joint, ch.joint_frame, ch.deepest
+    lo, hi, world0, local, radius, ball_center, ball_radius = (ch.lo, ch.hi, ch.world0, ch.local, ch.radius,
+                                                               ch.ball_center, ch.ball_radius)
+    pair_frames, group_run, run_sphere, run_start, other = (ch.pair_frames, ch.group_run, ch.run_sphere,
+                                                            ch.run_start, ch.other)
+    F = radius.dtype.type
+    zero, half = F(0.0), F(0.5)
+    act, self_act, self_w = F(act), F(self_act), F(self_w)
+    B, T = Q.shape[0], Q.shape[1]
+    C = T + (T - 1 if swept else 0)
+    Fr, M, w0 = origin.shape[0], radius.shape[0], world0
+    external = ext_d.shape[0] > 0
+    dtype = radius.dtype
+    qv, gq = np.empty(7), np.empty(7)
+    Tf, c, lc = _scratch(origin, radius)
+    d, nrm, near = np.empty(M, dtype), np.empty((3, M), dtype), np.empty(prims[0].shape[0], np.int32)
+    Fl, Ml = np.empty((Fr, 3), dtype), np.empty((Fr, 3), dtype)  # per frame: sum of dcost/dcentre, of centre x it
+    for b in range(B):
+        for t in range(C):
+            if t < T:
+                for j in range(7):
+                    qv[j] = Q[b, t, j]
+            else:
+                for j in range(7):
+                    qv[j] = 0.5 * (Q[b, t - T, j] + Q[b, t - T + 1, j])
+            _fk(qv, origin, parent, joint, Tf)
+            _place(Tf, lo, hi, local, ball_center, ball_radius, c, lc)
+            # world: the activated hinge of each moving sphere's clearance
+            if external:
+                n = b * C + t
+                for i in range(w0, M):
+                    d[i] = F(ext_d[n, i - w0])
+                    for r in range(3):
+                        nrm[r, i] = F(ext_g[n, i - w0, r])
+            else:
+                _nearest(lo, hi, world0, ball_radius, prims, c, lc, act, d, nrm, near)
+            total = zero
+            for f in range(Fr):
+                sx = sy = sz = mx = my = mz = zero
+                for i in range(max(lo[f], w0), hi[f]):
+                    p = act - (d[i] - radius[i])
+                    if p > zero:
+                        h, s = _hinge(p, act, half)
+                        total += h
+                        gx, gy, gz = -s * nrm[0, i], -s * nrm[1, i], -s * nrm[2, i]
+                        x, y, z = c[0, i], c[1, i], c[2, i]
+                        sx, sy, sz = sx + gx, sy + gy, sz + gz
+                        mx, my, mz = mx + y * gz - z * gy, my + z * gx - x * gz, mz + x * gy - y * gx
+                Fl[f, 0], Fl[f, 1], Fl[f, 2], Ml[f, 0], Ml[f, 1], Ml[f, 2] = sx, sy, sz, mx, my, mz
+            total += _self_term(pair_frames, group_run, run_sphere, run_start, other, radius, ball_radius, c, lc,
+                                self_act, self_w, half, Fl, Ml)
+            cost[b] += total
+            _joint_grad(Tf, deepest, joint_frame, Fl, Ml, gq)
+            if t < T:
+                for j in range(7):
+                    grad[b, t, j] += gq[j]
+            else:  # a midpoint's gradient goes half to each neighbour
+                for j in range(7):
+                    grad[b, t - T, j] += 0.5 * gq[j]
+                    grad[b, t - T + 1, j] += 0.5 * gq[j]
+
+
+@numba.njit(cache=True, inline="always")
+def _joint_grad(T, deepest, joint_frame, Fl, Ml, gq):
+    """``gq (7,)`` float64 = dcost/dq from the frames' force and moment sums ``Fl, Ml (Fr, 3)``:
+    dc/dq_j = z_j x (c - o_j), so dcost/dq_j = z_j . (sum c x g - o_j x sum g) over the frames j moves —
+    on a serial chain those of joints j..6, summed from the hand down."""
+    F = T.dtype.type
+    sF0 = sF1 = sF2 = sM0 = sM1 = sM2 = F(0.0)
+    for j in range(6, -1, -1):
+        for f in range(T.shape[0]):
+            if deepest[f] == j:
+                sF0, sF1, sF2 = sF0 + Fl[f, 0], sF1 + Fl[f, 1], sF2 + Fl[f, 2]
+                sM0, sM1, sM2 = sM0 + Ml[f, 0], sM1 + Ml[f, 1], sM2 + Ml[f, 2]
+        jf = joint_frame[j]
+        ox, oy, oz = T[jf, 0, 3], T[jf, 1, 3], T[jf, 2, 3]
+        tx = sM0 - (oy * sF2 - oz * sF1)
+        ty = sM1 - (oz * sF0 - ox * sF2)
+        tz = sM2 - (ox * sF1 - oy * sF0)
+        gq[j] = T[jf, 0, 2] * tx + T[jf, 1, 2] * ty + T[jf, 2, 2] * tz
+
+
+@numba.njit(cache=True)
+def _centers(Q, swept, ch, first):
+    """Centres ``(B*C, M - first, 3)`` float64 of the sorted spheres ``first:`` at the configurations of
+    ``Q (B, T, 7)`` (waypoints, then with ``swept`` the midpoints: C per trajectory)."""
+    origin, parent, joint, lo, hi, local, radius, ball_center, ball_radius = (
+        ch.origin, ch.parent, ch.joint, ch.lo, ch.hi, ch.local, ch.radius, ch.ball_center, ch.ball_radius)
+    B, T, M = Q.shape[0], Q.shape[1], radius.shape[0]
+    C = T + (T - 1 if swept else 0)
+    out = np.empty((B * C, M - first, 3))
+    qv = np.empty(7)
+    Tf, c, lc = _scratch(origin, radius)
+    for b in range(B):
+        for t in range(C):
+            for j in range(7):
+                qv[j] = Q[b, t, j] if t < T else 0.5 * (Q[b, t - T, j] + Q[b, t - T + 1, j])
+            _fk(qv, origin, parent, joint, Tf)
+            _place(Tf, lo, hi, local, ball_center, ball_radius, c, lc)
+            for i in range(first, M):
+                for r in range(3):
+                    out[b * C + t, i - first, r] = c[r, i]
     return out
 
 
-@numba.njit(cache=True, inline="always")
-def _hinge(p, eta):
-    """Cost and slope of the activated penalty at violation ``p > 0``."""
-    if p < eta:
-        return p * p / (2.0 * eta), p / eta
-    return p - 0.5 * eta, 1.0
-
-
 @numba.njit(cache=True)
-def _hinge_terms(p, eta):
-    """:func:`_hinge` over an array of violations ``p`` (any sign) -> cost, slope (same shape)."""
-    cost, slope = np.zeros(p.shape), np.zeros(p.shape)
-    flat_p, flat_c, flat_s = p.ravel(), cost.ravel(), slope.ravel()
-    for i in range(flat_p.shape[0]):
-        if flat_p[i] > 0.0:
-            flat_c[i], flat_s[i] = _hinge(flat_p[i], eta)
-    return cost, slope
-
-
-@numba.njit(cache=True)
-def _frame_balls(T, link_center, link_radius, lc):
-    """Base-frame centres ``lc (F, 3)`` of the frames' bounding balls (frames with spheres only)."""
-    for f in range(T.shape[0]):
-        if link_radius[f] >= 0:
-            _apply(T, f, link_center[f], lc, f)
-
-
-@numba.njit(cache=True, inline="always")
-def _ball_gap(lc, link_radius, fa, fb):
-    """Gap between the bounding balls of frames ``fa`` and ``fb`` (a lower bound of any sphere gap)."""
-    dx, dy, dz = lc[fa, 0] - lc[fb, 0], lc[fa, 1] - lc[fb, 1], lc[fa, 2] - lc[fb, 2]
-    return np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[fa] - link_radius[fb]
-
-
-@numba.njit(cache=True)
-def _near_primitives(lc, link_radius, kind, center, rot, half, bound, reach, near, n_near):
-    """Per frame, the primitives that come within ``reach`` of the frame's bounding ball. The SDF is
-    1-Lipschitz, so ``sdf(ball centre) - ball radius`` bounds every sphere's clearance from below —
-    far tighter than bounding balls for the long thin boards of cubbies and dressers."""
-    for f in range(lc.shape[0]):
-        n_near[f] = 0
-        if link_radius[f] < 0:
-            continue
-        for k in range(kind.shape[0]):
-            dx, dy, dz = lc[f, 0] - center[k, 0], lc[f, 1] - center[k, 1], lc[f, 2] - center[k, 2]
-            if np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[f] - bound[k] >= reach:
-                continue
-            d, _, _, _ = primitive_point_sdf(kind[k], center[k], rot[k], half[k], lc[f, 0], lc[f, 1], lc[f, 2])
-            if d - link_radius[f] < reach:
-                near[f, n_near[f]] = k
-                n_near[f] += 1
-
-
-@numba.njit(cache=True)
-def _cost_grad(q, analytic, act, self_act, self_w, origin, parent, joint, joint_frame, moved, pairs,
-               sphere_link, sphere_center, sphere_radius, link_center, link_radius, frame_start, sphere_order,
-               pair_start, kind, center, rot, half, bound, ext_cost, ext_g):
-    """Cost (N,) and gradient (N, 7) of configurations ``q (N, 7)``. World term analytic over the
-    primitives when ``analytic``, else taken from ``ext_cost (N, M)`` / ``ext_g (N, M, 3)``."""
-    N, F, M, K = q.shape[0], origin.shape[0], sphere_link.shape[0], kind.shape[0]
-    cost = np.zeros(N)
-    grad = np.zeros((N, 7))
-    T = np.empty((F, 3, 4))
-    c = np.empty((M, 3))
-    Fl = np.empty((F, 3))  # per-frame sum of dcost/dcentre
-    Ml = np.empty((F, 3))  # per-frame sum of centre x dcost/dcentre
-    near = np.empty((F, max(K, 1)), np.int64)
-    n_near = np.zeros(F, np.int64)
-    lc = np.empty((F, 3))
-    for n in range(N):
-        fk_frames(q[n], origin, parent, joint, T)
-        Fl[:] = 0.0
-        Ml[:] = 0.0
-        for m in range(M):
-            _apply(T, sphere_link[m], sphere_center[m], c, m)
-        total = 0.0
-        _frame_balls(T, link_center, link_radius, lc)
-        if analytic:
-            _near_primitives(lc, link_radius, kind, center, rot, half, bound, act, near, n_near)
-        for m in range(M):
-            f = sphere_link[m]
-            if _fixed(moved, f):
-                continue
-            x, y, z = c[m, 0], c[m, 1], c[m, 2]
-            if analytic:
-                cutoff = act + sphere_radius[m]
-                best, bx, by, bz = cutoff, 0.0, 0.0, 0.0
-                for i in range(n_near[f]):
-                    k = near[f, i]
-                    ex, ey, ez = x - center[k, 0], y - center[k, 1], z - center[k, 2]
-                    if np.sqrt(ex * ex + ey * ey + ez * ez) - bound[k] >= best:
-                        continue
-                    d, gx, gy, gz = primitive_point_sdf(kind[k], center[k], rot[k], half[k], x, y, z)
-                    if d < best:
-                        best, bx, by, bz = d, gx, gy, gz
-                if best >= cutoff:  # nothing within the activation distance
-                    continue
-                h, s = _hinge(act - (best - sphere_radius[m]), act)
-                total += h
-                gx, gy, gz = -s * bx, -s * by, -s * bz
-            else:
-                total += ext_cost[n, m]
-                gx, gy, gz = ext_g[n, m, 0], ext_g[n, m, 1], ext_g[n, m, 2]
-            _accumulate(Fl, Ml, f, x, y, z, gx, gy, gz)
-        for g in range(pair_start.shape[0] - 1):
-            if _ball_gap(lc, link_radius, sphere_link[pairs[pair_start[g], 0]],
-                         sphere_link[pairs[pair_start[g], 1]]) >= self_act:
-                continue  # the two frames' balls are apart: so are all their sphere pairs
-            for i in range(pair_start[g], pair_start[g + 1]):
-                a, b = pairs[i, 0], pairs[i, 1]
-                vx, vy, vz = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
-                L = np.sqrt(vx * vx + vy * vy + vz * vz)
-                p = self_act - (L - sphere_radius[a] - sphere_radius[b])
-                if p <= 0.0 or L < 1e-12:
-                    continue
-                h, s = _hinge(p, self_act)
-                total += self_w * h
-                k = -self_w * s / L  # dcost/dc_a = k v, dcost/dc_b = -k v
-                for side, sign in ((a, 1.0), (b, -1.0)):
-                    f = sphere_link[side]
-                    gx, gy, gz = sign * k * vx, sign * k * vy, sign * k * vz
-                    _accumulate(Fl, Ml, f, c[side, 0], c[side, 1], c[side, 2], gx, gy, gz)
-        cost[n] = total
-        # dc/dq_j = z_j x (c - o_j), so dcost/dq_j = z_j . (sum c x g - o_j x sum g) over moved frames
-        for j in range(7):
-            sF0 = sF1 = sF2 = sM0 = sM1 = sM2 = 0.0
-            for f in range(F):
-                if moved[f, j]:
-                    sF0 += Fl[f, 0]
-                    sF1 += Fl[f, 1]
-                    sF2 += Fl[f, 2]
-                    sM0 += Ml[f, 0]
-                    sM1 += Ml[f, 1]
-                    sM2 += Ml[f, 2]
-            jf = joint_frame[j]
-            ox, oy, oz = T[jf, 0, 3], T[jf, 1, 3], T[jf, 2, 3]
-            tx = sM0 - (oy * sF2 - oz * sF1)
-            ty = sM1 - (oz * sF0 - ox * sF2)
-            tz = sM2 - (ox * sF1 - oy * sF0)
-            grad[n, j] = T[jf, 0, 2] * tx + T[jf, 1, 2] * ty + T[jf, 2, 2] * tz
-    return cost, grad
-
-
-@numba.njit(cache=True)
-def _clearance(q, limit, origin, parent, joint, joint_frame, moved, pairs, sphere_link, sphere_center,
-               sphere_radius, link_center, link_radius, frame_start, sphere_order, pair_start,
-               kind, center, rot, half, bound):
-    """Minimum clearance (N,) over world (analytic primitives) and self pairs; a configuration stops
-    early once it is known to be below ``limit``."""
-    N, F, M, K = q.shape[0], origin.shape[0], sphere_link.shape[0], kind.shape[0]
+def _clearance(q, limit, ch, prims):
+    """Minimum clearance (N,) over world (analytic primitives) and self pairs of configurations ``q (N, 7)``
+    float64; a configuration stops early once it is known to be below ``limit``."""
+    origin, parent, joint, lo, hi, world0, local, radius, ball_center, ball_radius = (
+        ch.origin, ch.parent, ch.joint, ch.lo, ch.hi, ch.world0, ch.local, ch.radius, ch.ball_center, ch.ball_radius)
+    pair_frames, group_run, run_sphere, run_start, other = (ch.pair_frames, ch.group_run, ch.run_sphere,
+                                                            ch.run_start, ch.other)
+    kind, center, rot, half, bound, _ = prims
+    N, Fr, K = q.shape[0], origin.shape[0], kind.shape[0]
     out = np.empty(N)
-    T = np.empty((F, 3, 4))
-    c = np.empty((M, 3))
-    lc = np.empty((F, 3))
+    qv = np.empty(7)
+    Tf, c, lc = _scratch(origin, radius)
     for n in range(N):
-        fk_frames(q[n], origin, parent, joint, T)
-        for m in range(M):
-            _apply(T, sphere_link[m], sphere_center[m], c, m)
-        _frame_balls(T, link_center, link_radius, lc)
+        for j in range(7):
+            qv[j] = q[n, j]
+        _fk(qv, origin, parent, joint, Tf)
+        _place(Tf, lo, hi, local, ball_center, ball_radius, c, lc)
         best = np.inf
-        for g in range(pair_start.shape[0] - 1):
-            if _ball_gap(lc, link_radius, sphere_link[pairs[pair_start[g], 0]],
-                         sphere_link[pairs[pair_start[g], 1]]) >= best:
+        for g in range(pair_frames.shape[0]):
+            fa, fb = pair_frames[g, 0], pair_frames[g, 1]
+            bx, by, bz, R = lc[fb, 0], lc[fb, 1], lc[fb, 2], ball_radius[fb]
+            if best < np.inf and _apart(lc[fa, 0], lc[fa, 1], lc[fa, 2], bx, by, bz, ball_radius[fa] + R + best):
                 continue
-            for i in range(pair_start[g], pair_start[g + 1]):
-                a, b = pairs[i, 0], pairs[i, 1]
-                vx, vy, vz = c[a, 0] - c[b, 0], c[a, 1] - c[b, 1], c[a, 2] - c[b, 2]
-                best = min(best, np.sqrt(vx * vx + vy * vy + vz * vz) - sphere_radius[a] - sphere_radius[b])
-        if K > 0 and best >= limit:
-            for f in range(F):
-                if frame_start[f] == frame_start[f + 1] or _fixed(moved, f):
+            for r in range(group_run[g], group_run[g + 1]):
+                a = run_sphere[r]
+                x, y, z, ra = c[0, a], c[1, a], c[2, a], radius[a]
+                if best < np.inf and _apart(x, y, z, bx, by, bz, ra + R + best):
                     continue
+                for k in range(run_start[r], run_start[r + 1]):
+                    e = other[k]
+                    vx, vy, vz = x - c[0, e], y - c[1, e], z - c[2, e]
+                    best = min(best, np.sqrt(vx * vx + vy * vy + vz * vz) - ra - radius[e])
+        if K > 0 and best >= limit:
+            for f in range(Fr):
+                if hi[f] <= max(lo[f], world0):
+                    continue
+                x, y, z, R = lc[f, 0], lc[f, 1], lc[f, 2], ball_radius[f]
                 for k in range(K):
-                    dx, dy, dz = lc[f, 0] - center[k, 0], lc[f, 1] - center[k, 1], lc[f, 2] - center[k, 2]
-                    if np.sqrt(dx * dx + dy * dy + dz * dz) - link_radius[f] - bound[k] >= best:
+                    dx, dy, dz = x - center[k, 0], y - center[k, 1], z - center[k, 2]
+                    if np.sqrt(dx * dx + dy * dy + dz * dz) - R - bound[k] >= best:
                         continue
-                    dl, _, _, _ = primitive_point_sdf(kind[k], center[k], rot[k], half[k], lc[f, 0], lc[f, 1], lc[f, 2])
-                    if dl - link_radius[f] >= best:  # 1-Lipschitz: no sphere of the frame is closer
+                    dl, _, _, _ = primitive_point_sdf(kind, center, rot, half, k, x, y, z)
+                    if dl - R >= best:  # 1-Lipschitz: no sphere of the frame is closer
                         continue
-                    for i in range(frame_start[f], frame_start[f + 1]):
-                        m = sphere_order[i]
-                        ex, ey, ez = c[m, 0] - center[k, 0], c[m, 1] - center[k, 1], c[m, 2] - center[k, 2]
-                        if np.sqrt(ex * ex + ey * ey + ez * ez) - bound[k] - sphere_radius[m] >= best:
+                    for i in range(lo[f], hi[f]):
+                        ex, ey, ez = c[0, i] - center[k, 0], c[1, i] - center[k, 1], c[2, i] - center[k, 2]
+                        if np.sqrt(ex * ex + ey * ey + ez * ez) - bound[k] - radius[i] >= best:
                             continue
-                        d, _, _, _ = primitive_point_sdf(kind[k], center[k], rot[k], half[k],
-                                                         c[m, 0], c[m, 1], c[m, 2])
-                        best = min(best, d - sphere_radius[m])
+                        d, _, _, _ = primitive_point_sdf(kind, center, rot, half, k, c[0, i], c[1, i], c[2, i])
+                        best = min(best, d - radius[i])
                 if best < limit:
                     break
         out[n] = best

@@ -82,50 +82,53 @@ class Primitives:
 
 
 @numba.njit(cache=True, inline="always")
-def _sign(x):
-    return 1.0 if x >= 0.0 else -1.0
+def primitive_point_sdf(kind, center, rot, half, k, x, y, z):
+    """Signed distance of point (x, y, z) to primitive ``k`` of the packed arrays and its unit gradient
+    ``(d, gx, gy, gz)``, in the arrays' float type (float32 kernels stay float32).
 
-
-@numba.njit(cache=True)
-def primitive_point_sdf(kind, c, R, h, x, y, z):
-    """Signed distance of point (x, y, z) to one primitive and its unit gradient (d, gx, gy, gz)."""
-    dx, dy, dz = x - c[0], y - c[1], z - c[2]
+    Written without data-dependent branches (selects only) so that loops over points vectorise."""
+    F = center.dtype.type
+    zero, one = F(0.0), F(1.0)
+    dx, dy, dz = F(x) - center[k, 0], F(y) - center[k, 1], F(z) - center[k, 2]
+    R = rot
     # local coordinates: R^T (p - c)
-    px = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
-    py = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
-    pz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
-    if kind == BOX:
-        qx, qy, qz = abs(px) - h[0], abs(py) - h[1], abs(pz) - h[2]
-        if qx > 0.0 or qy > 0.0 or qz > 0.0:
-            ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
-            d = np.sqrt(ox * ox + oy * oy + oz * oz)
-            lx, ly, lz = _sign(px) * ox / d, _sign(py) * oy / d, _sign(pz) * oz / d
-        else:
-            lx = ly = lz = 0.0
-            if qx >= qy and qx >= qz:
-                d, lx = qx, _sign(px)
-            elif qy >= qz:
-                d, ly = qy, _sign(py)
-            else:
-                d, lz = qz, _sign(pz)
+    px = R[k, 0, 0] * dx + R[k, 1, 0] * dy + R[k, 2, 0] * dz
+    py = R[k, 0, 1] * dx + R[k, 1, 1] * dy + R[k, 2, 1] * dz
+    pz = R[k, 0, 2] * dx + R[k, 1, 2] * dy + R[k, 2, 2] * dz
+    sx, sy, sz = one if px >= zero else -one, one if py >= zero else -one, one if pz >= zero else -one
+    if kind[k] == BOX:
+        qx, qy, qz = abs(px) - half[k, 0], abs(py) - half[k, 1], abs(pz) - half[k, 2]
+        ox, oy, oz = max(qx, zero), max(qy, zero), max(qz, zero)
+        out = np.sqrt(ox * ox + oy * oy + oz * oz)
+        inner = max(qx, max(qy, qz))  # > 0 exactly when out > 0
+        outs = max(out, F(1e-30))  # the divisor where outside (any lane computes every branch)
+        # inside: the face of the largest q (ties to x, then y), as the steepest direction
+        ax = qx >= qy and qx >= qz
+        ay = not ax and qy >= qz
+        az = not ax and not ay
+        outside = inner > zero
+        d = out if outside else inner
+        lx = sx * ox / outs if outside else (sx if ax else zero)
+        ly = sy * oy / outs if outside else (sy if ay else zero)
+        lz = sz * oz / outs if outside else (sz if az else zero)
     else:
         rho = np.sqrt(px * px + py * py)
-        if rho > 1e-12:
-            ux, uy = px / rho, py / rho
-        else:  # on the axis every radial direction is steepest; pick one
-            ux, uy = 1.0, 0.0
-        a, b = rho - h[0], abs(pz) - h[1]
-        if a > 0.0 or b > 0.0:
-            oa, ob = max(a, 0.0), max(b, 0.0)
-            d = np.sqrt(oa * oa + ob * ob)
-            lx, ly, lz = ux * oa / d, uy * oa / d, _sign(pz) * ob / d
-        elif a >= b:
-            d, lx, ly, lz = a, ux, uy, 0.0
-        else:
-            d, lx, ly, lz = b, 0.0, 0.0, _sign(pz)
-    gx = R[0, 0] * lx + R[0, 1] * ly + R[0, 2] * lz
-    gy = R[1, 0] * lx + R[1, 1] * ly + R[1, 2] * lz
-    gz = R[2, 0] * lx + R[2, 1] * ly + R[2, 2] * lz
+        axis = rho > F(1e-12)  # on the axis every radial direction is steepest; pick x
+        rhos = max(rho, F(1e-30))
+        ux, uy = (px / rhos if axis else one), (py / rhos if axis else zero)
+        a, b = rho - half[k, 0], abs(pz) - half[k, 1]
+        oa, ob = max(a, zero), max(b, zero)
+        out = np.sqrt(oa * oa + ob * ob)
+        outs = max(out, F(1e-30))
+        outside = a > zero or b > zero
+        radial = a >= b
+        d = out if outside else max(a, b)
+        lx = ux * oa / outs if outside else (ux if radial else zero)
+        ly = uy * oa / outs if outside else (uy if radial else zero)
+        lz = sz * ob / outs if outside else (zero if radial else sz)
+    gx = R[k, 0, 0] * lx + R[k, 0, 1] * ly + R[k, 0, 2] * lz
+    gy = R[k, 1, 0] * lx + R[k, 1, 1] * ly + R[k, 1, 2] * lz
+    gz = R[k, 2, 0] * lx + R[k, 2, 1] * ly + R[k, 2, 2] * lz
     return d, gx, gy, gz
 
 
@@ -141,7 +144,7 @@ def scene_point_sdf(kind, center, rot, half, bound, x, y, z, cutoff):
         ex, ey, ez = x - center[k, 0], y - center[k, 1], z - center[k, 2]
         if np.sqrt(ex * ex + ey * ey + ez * ez) - bound[k] >= best:
             continue  # the primitive's distance is at least this
-        d, gx, gy, gz = primitive_point_sdf(kind[k], center[k], rot[k], half[k], x, y, z)
+        d, gx, gy, gz = primitive_point_sdf(kind, center, rot, half, k, x, y, z)
         if d < best:
             best, bx, by, bz = d, gx, gy, gz
     return best, bx, by, bz
