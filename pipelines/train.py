@@ -141,13 +141,12 @@ def summary(history: dict, cfg: TrainConfig, step: int, samples: int, stopped: s
     train split, ``end_step`` (the step and epoch cap), ``best_step`` and ``best_val_loss`` (None without
     validation), ``lr_drop_steps`` and ``stopped`` (a key of :data:`~diffusion.stopping.STOP_REASONS`, None
     while it runs)."""
-    best = plateau_of(history, cfg).best
+    p = plateau_of(history, cfg)
     return {"steps": step, "epochs": epochs_done(step, samples, cfg.batch), "train_samples": samples,
             "end_step": end_step(cfg.steps, cfg.epochs, samples, cfg.batch),
-            "best_step": None if best is None else int(history["val_step"][best]),
-            "best_val_loss": None if best is None else float(history["val_loss"][best]),
-            "lr_drop_steps": [int(history["val_step"][i]) for i in plateau_of(history, cfg).drops],
-            "stopped": stopped}
+            "best_step": None if p.best is None else int(history["val_step"][p.best]),
+            "best_val_loss": None if p.best is None else float(history["val_loss"][p.best]),
+            "lr_drop_steps": [int(history["val_step"][i]) for i in p.drops], "stopped": stopped}
 
 
 def describe(training: dict) -> str:
@@ -379,7 +378,8 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
         if world > 1:
             trainer.distribute()
         state = plateau_of(history, cfg)  # every rank reads it from the same checkpoint
-        trainer.lr_scale = cfg.lr_drop ** len(state.drops)  # the saved optimizer holds the rate already
+        applied = len(state.drops)  # learning-rate drops made so far
+        trainer.lr_scale = cfg.lr_drop ** applied  # the saved optimizer holds the rate already
         val = [decoded(trainer.norm, cfg.model, b) for b in val_batches(dataset, cfg.val_samples, cfg.batch)] \
             if lead else []
         if lead and not val:
@@ -436,7 +436,8 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
                             f"resume)")
                     else:
                         log(f"{why} while loading data, before the first step: nothing to keep")
-                    return {**history, "step": trainer.step}
+                    return {**history, "step": trainer.step,
+                            "training": summary(history, cfg, trainer.step, n_train, "signal")}
                 loss = trainer.train_step(batch, rng)
                 if lead and trainer.step % cfg.val_every == 0:  # before the all-reduce that shares its verdict
                     state = validate()
@@ -445,7 +446,8 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
                 history["loss"].append(loss)
                 if not lead:  # rank 0's verdict; its drop steps are read from the history it writes
                     state = dataclasses.replace(state, drops=(0,) * drops, converged=converged)
-                if cfg.lr_drop ** drops != trainer.lr_scale:
+                if drops != applied:
+                    applied = drops
                     trainer.set_lr_scale(cfg.lr_drop ** drops)
                     if lead:
                         log(f"val loss plateaued at step {trainer.step}: learning rate x {cfg.lr_drop} "
