@@ -380,6 +380,10 @@ def _run(rank: int, world: int, dataset: str, out: str, cfg: TrainConfig, overwr
         state = plateau_of(history, cfg)  # every rank reads it from the same checkpoint
         applied = len(state.drops)  # learning-rate drops made so far
         trainer.lr_scale = cfg.lr_drop ** applied  # the saved optimizer holds the rate already
+        if lead and ck_step is not None and cfg.patience and state.best is not None:
+            log(f"plateau bookkeeping: best val loss {history['val_loss'][state.best]:.3e} at step "
+                f"{history['val_step'][state.best]}, {state.waiting} of {cfg.patience} evaluations since without "
+                f"improvement, {applied} of {cfg.lr_drops} learning-rate drops")
         val = [decoded(trainer.norm, cfg.model, b) for b in val_batches(dataset, cfg.val_samples, cfg.batch)] \
             if lead else []
         if lead and not val:

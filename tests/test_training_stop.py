@@ -114,8 +114,10 @@ def test_an_interrupted_plateau_run_resumes_to_the_same_end(training_store, tmp_
     assert mid["state"]["opt"]["param_groups"][0]["lr"] == pytest.approx(FORCED.lr * 0.3)  # the drop is saved
     logs = []
     h2 = train(training_store, resumed, FORCED, device="cpu", progress=False, log=logs.append, workers=1)
-    assert logs[0] == f"resuming {resumed} at step 5 of 100"
     a, b = state(straight), state(resumed)
+    assert logs[:2] == [f"resuming {resumed} at step 5 of 100",
+                        f"plateau bookkeeping: best val loss {a['training']['best_val_loss']:.3e} at step 2, 0 of 1 "
+                        f"evaluations since without improvement, 1 of 1 learning-rate drops"]
     assert a["history"] == b["history"] and a["training"] == b["training"] == h2["training"]
     for part in ("net", "ema"):
         for k, v in a["state"][part].items():
