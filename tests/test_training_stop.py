@@ -155,10 +155,12 @@ def test_the_kept_weights_are_the_best_and_have_its_loss(training_store, tmp_pat
 
 def test_epochs_end_the_run_and_are_recorded(training_store, tmp_path):
     out, logs = str(tmp_path / "m.pt"), []
-    cfg = dataclasses.replace(CFG, steps=10**6, epochs=3, patience=0, val_every=10**6, batch=3)
+    cfg = dataclasses.replace(CFG, steps=10**6, epochs=3, patience=0, val_every=10**6, batch=3, warmup=1)
     h = train(training_store, out, cfg, device="cpu", progress=False, log=logs.append, workers=0)
     n = 4  # train samples of the test store
     assert h["step"] == -(-3 * n // 3) == 4 and h["training"]["stopped"] == "epochs"
+    # the cosine ends at the epochs' last step (10 % of lr), not at the step cap
+    assert state(out)["state"]["opt"]["param_groups"][0]["lr"] == pytest.approx(0.1 * cfg.lr, rel=1e-12)
     assert h["training"]["epochs"] == pytest.approx(3.0) and h["training"]["train_samples"] == n
     assert h["val_step"] == [4]  # the last model is validated
     assert "trained 4 steps (3.00 epochs), best val loss" in logs[-1] and "the epoch count was reached" in logs[-1]
