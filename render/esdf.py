@@ -5,10 +5,11 @@ aligned to multiples of the voxel size; the grid spans the points inside ``works
 A Euclidean distance transform gives, at each voxel centre, the distance to the nearest occupied
 voxel centre (free voxels, positive) and, inside occupied regions, minus the distance to the
 nearest free voxel less one voxel (so surface voxels read 0: the zero level runs through the
-centres of the voxels the surface was seen in). Only surfaces are observed, so solids are thin
-shells, and unobserved space counts as free (as nvblox does). Measured at 1.5 cm on the four scene
-families: within 4 mm (median) of the exact distance in observed free space, a few mm conservative
-on slanted surfaces (the voxel staircase sticks out), and blind, of course, to what no view saw.
+centres of the voxels the surface was seen in). From views, the space they occlude (behind a return,
+seen free by no view: :mod:`render.occlusion`) counts as occupied too; what lies outside every view
+counts as free, as nvblox treats unobserved space. Measured at 1.5 cm on the four scene families (surface
+points alone): within 4 mm (median) of the exact distance in observed free space, a few mm conservative
+on slanted surfaces (the voxel staircase sticks out).
 
 The ESDF is the optimizer's smooth cost; validity near contact is decided against the views' samples
 themselves, each with the patch of surface its pixel's error bound gives (``surface``,
@@ -21,7 +22,6 @@ distance to the grid's edge: continuous there, and since the grid covers every o
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -31,6 +31,7 @@ from numba import njit
 from datagen.world.observed import ObservedSurface
 from datagen.world.sdf import check_points
 from datagen.world.types import View
+from render.occlusion import occluded
 from render.surface_bound import sample_patches
 
 VOXEL = 0.015  # m
@@ -40,6 +41,7 @@ VOXEL = 0.015  # m
 WORKSPACE = (np.array([-1.15, -1.15, -0.82]), np.array([1.15, 1.15, 1.5]))
 MAX_VOXELS = 40_000_000  # ~1 GB of working arrays
 MARGIN = 0.1  # m of free space kept around the observed points (larger than any activation distance)
+DEPTH = 0.5  # m: the grid, and with it the occluded space it holds, reaches this far behind a seen surface
 
 
 @dataclass(frozen=True)
@@ -48,49 +50,54 @@ class ESDF:
 
     ``origin (3,)`` is the grid's lower corner. An empty grid (no surface observed) reads ``inf``
     everywhere with zero gradient, as :func:`datagen.world.sdf.primitive_sdf` does for an empty scene.
-    ``surface``: the samples with their error balls when the ESDF was made from views.
+    ``surface``: the samples with their error patches when the ESDF was made from views; ``occluded``: then
+    the distance to the space they occlude alone (None where they occlude none), which ``grid`` counts as
+    occupied too.
     """
 
     origin: np.ndarray
     voxel: float
     grid: np.ndarray
     surface: ObservedSurface | None = None
+    occluded: ESDF | None = None
 
     @staticmethod
-    def from_views(views: Sequence[View], voxel: float = VOXEL, workspace=WORKSPACE,
-                   margin: float = MARGIN) -> ESDF:
-        """The ESDF of every surface point seen by ``views`` (one or more, each with its own camera)."""
+    def from_views(views: Sequence[View], voxel: float = VOXEL, workspace=WORKSPACE, margin: float = MARGIN,
+                   free: tuple[np.ndarray, np.ndarray] | None = None, occlusion: bool = True) -> ESDF:
+        """The ESDF of every surface point seen by ``views`` (one or more, each with its own camera) and, with
+        ``occlusion``, of the space they occlude (:mod:`render.occlusion`; ``occluded`` holds its distance
+        alone) less the balls ``free = (centers (M, 3), radii (M,))`` [m] known to be free (the robot where it
+        stands); without, unobserved space is free (nvblox's convention)."""
         if len(views) == 0:
             raise ValueError("ESDF.from_views needs at least one view")
         for i, v in enumerate(views):
             if np.ndim(v.depth) != 2 or not np.all(np.isfinite(v.depth)):
                 raise ValueError(f"view {i}: expected a finite depth image (H, W), got shape {np.shape(v.depth)}")
-        points, *patch = (np.concatenate(a) for a in
-                          zip(*(sample_patches(v.depth, v.K, v.T_base_cam) for v in views)))
+        samples = [sample_patches(v.depth, v.K, v.T_base_cam) for v in views]
+        points, *patch = (np.concatenate(a) for a in zip(*samples))
+        eyes = np.concatenate([np.broadcast_to(v.T_base_cam[:3, 3], (len(s[0]), 3)) for v, s in zip(views, samples)])
         inside = np.all((points >= workspace[0]) & (points <= workspace[1]), axis=1)
-        esdf = ESDF.from_points(points[inside], voxel, workspace, margin)
-        surface = ObservedSurface.of(points[inside], *(a[inside] for a in patch))
-        return dataclasses.replace(esdf, surface=surface)
+        points, eyes = points[inside], eyes[inside]
+        surface = ObservedSurface.of(points, *(a[inside] for a in patch))
+        lattice = _lattice(points, voxel, workspace, margin, _behind(points, eyes) if occlusion else None)
+        if lattice is None:
+            return ESDF(np.asarray(workspace[0], float).copy(), float(voxel), np.zeros((0, 0, 0), np.float32),
+                        surface)
+        lo, occupied = lattice
+        hidden = occluded(views, lo, voxel, occupied.shape, free=free) if occlusion else np.zeros_like(occupied)
+        distance = _signed_distance(occupied | hidden, voxel)
+        behind = ESDF(lo, float(voxel), _unsigned_distance(hidden, voxel)) if hidden.any() else None
+        return ESDF(lo, float(voxel), distance, surface, behind)
 
     @staticmethod
     def from_points(points: np.ndarray, voxel: float = VOXEL, workspace=WORKSPACE,
                     margin: float = MARGIN) -> ESDF:
         """The ESDF of surface ``points (N, 3)`` in the base frame (those outside ``workspace`` are dropped)."""
         points = check_points(points)
-        if not voxel > 0 or not margin >= voxel:
-            raise ValueError(f"expected voxel > 0 and margin >= voxel, got voxel={voxel}, margin={margin}")
-        lo_ws, hi_ws = (np.asarray(b, float) for b in workspace)
-        points = points[np.all((points >= lo_ws) & (points <= hi_ws), axis=1)]
-        if len(points) == 0:
-            return ESDF(lo_ws.copy(), float(voxel), np.zeros((0, 0, 0), np.float32))
-        lo = np.floor((points.min(0) - margin) / voxel) * voxel
-        shape = np.maximum(np.ceil((points.max(0) + margin - lo) / voxel).astype(int), 2)
-        if np.prod(shape) > MAX_VOXELS:
-            raise ValueError(f"ESDF grid of {tuple(shape)} voxels is too large (max {MAX_VOXELS}): "
-                             f"use a larger voxel than {voxel} m or a smaller workspace")
-        idx = np.minimum(((points - lo) / voxel).astype(int), shape - 1)
-        occupied = np.zeros(shape, bool)
-        occupied[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        lattice = _lattice(points, voxel, workspace, margin)
+        if lattice is None:
+            return ESDF(np.asarray(workspace[0], float).copy(), float(voxel), np.zeros((0, 0, 0), np.float32))
+        lo, occupied = lattice
         return ESDF(lo, float(voxel), _signed_distance(occupied, voxel))
 
     def sdf(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -165,6 +172,46 @@ def _squared_edt(target):
             for i in range(nx):
                 g[i, j, k] = out[i]
     return g
+
+
+def _behind(points: np.ndarray, eyes: np.ndarray, stride: int = 16) -> np.ndarray:
+    """``(R, 3)`` [m]: every ``stride``-th of ``points (N, 3)``, pushed ``DEPTH`` farther along its ray from
+    the camera at ``eyes (N, 3)``: the grid reaches this far behind what the views saw."""
+    p, ray = points[::stride], points[::stride] - eyes[::stride]
+    return p + DEPTH * ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
+
+
+def _lattice(points: np.ndarray, voxel: float, workspace, margin: float,
+             reach: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(origin (3,), occupied (X, Y, Z) bool)``: the grid over ``points (N, 3)`` inside ``workspace`` plus
+    ``margin`` (and over ``reach (R, 3)``, within the workspace), its corner on a multiple of ``voxel``,
+    with the voxels holding a point; None without points."""
+    if not voxel > 0 or not margin >= voxel:
+        raise ValueError(f"expected voxel > 0 and margin >= voxel, got voxel={voxel}, margin={margin}")
+    lo_ws, hi_ws = (np.asarray(b, float) for b in workspace)
+    points = points[np.all((points >= lo_ws) & (points <= hi_ws), axis=1)]
+    if len(points) == 0:
+        return None
+    lo, hi = points.min(0) - margin, points.max(0) + margin
+    if reach is not None and len(reach):
+        lo = np.maximum(np.minimum(lo, reach.min(0)), np.minimum(lo, lo_ws))
+        hi = np.minimum(np.maximum(hi, reach.max(0)), np.maximum(hi, hi_ws))
+    lo = np.floor(lo / voxel) * voxel
+    shape = np.maximum(np.ceil((hi - lo) / voxel).astype(int), 2)
+    if np.prod(shape) > MAX_VOXELS:
+        raise ValueError(f"ESDF grid of {tuple(shape)} voxels is too large (max {MAX_VOXELS}): "
+                         f"use a larger voxel than {voxel} m or a smaller workspace")
+    idx = np.minimum(((points - lo) / voxel).astype(int), shape - 1)
+    occupied = np.zeros(shape, bool)
+    occupied[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    return lo, occupied
+
+
+@njit(cache=True)
+def _unsigned_distance(target, voxel):
+    """``(X, Y, Z)`` float32 [m]: distance to the nearest True voxel centre of ``target`` (0 on them)."""
+    out = np.sqrt(_squared_edt(target)).astype(np.float32)
+    return out * np.float32(voxel)
 
 
 @njit(cache=True)

@@ -60,9 +60,12 @@ def test_squared_edt_is_scipys_exact_transform(shape):
 
 def test_distances_match_the_exact_sdf_in_observed_free_space(shelf_views):
     views = shelf_views[::4]
-    esdf = ESDF.from_views(views, voxel=VOXEL)
+    esdf = ESDF.from_views(views, voxel=VOXEL, occlusion=False)  # the seen surfaces alone
     pts = _free_space_points(views, np.random.default_rng(0))
     d, _ = esdf.sdf(pts)
+    # occluded space counted as occupied only brings surfaces nearer
+    d_occluded, _ = ESDF.from_views(views, voxel=VOXEL).sdf(pts)
+    assert np.all(d_occluded <= d + 1e-6) and np.any(d_occluded < d - VOXEL)
     ref, _ = primitive_sdf(SHELF, pts)
     near = ref < 0.1  # within the band planning cares about
     assert near.sum() > 1000
@@ -89,7 +92,9 @@ def test_gradient_is_the_derivative_of_the_distance(shelf_views):
         d, grad = esdf.sdf(pts)
         fd = np.stack([(esdf.sdf(pts + h * e)[0] - esdf.sdf(pts - h * e)[0]) / (2 * h) for e in np.eye(3)], 1)
         np.testing.assert_allclose(grad, fd, atol=1e-4)
-        assert np.all(np.linalg.norm(grad, axis=1) < 1.5)
+        # the grid changes by at most a voxel per voxel along each axis, so each partial of the trilinear
+        # interpolant is at most 1 (occluded blocks meet free space at corners too: up to sqrt(3) in all)
+        assert np.all(np.abs(grad) <= 1.0 + 1e-6)
 
 
 def test_wall_distance_and_gradient(wall_view):
@@ -101,19 +106,22 @@ def test_wall_distance_and_gradient(wall_view):
     assert np.all(grad @ np.array([-1.0, 0.0, 0.0]) > 0.95)  # pointing away from the wall, to the camera
 
 
-def test_unobserved_space_counts_as_free(renderer, wall_view):
+def test_space_behind_a_wall_is_occupied_unless_occlusion_is_off(renderer, wall_view):
     hidden = Scene.from_primitives("hidden", WALL.cuboids() + [Cuboid(np.array([1.3, 0.0, 0.5]), np.full(3, 0.2))])
     K, T = WALL_CAMERA
     view = View(renderer.render(hidden, K, T), K, T)
     np.testing.assert_array_equal(view.depth, wall_view.depth)  # the box is entirely behind the wall
-    d, _ = ESDF.from_views([view], voxel=VOXEL).sdf(np.array([[1.3, 0.0, 0.5]]))
+    d, _ = ESDF.from_views([view], voxel=VOXEL, occlusion=False).sdf(np.array([[1.3, 0.0, 0.5]]))
     assert primitive_sdf(hidden, np.array([[1.3, 0.0, 0.5]]))[0][0] < 0
-    assert d[0] > 0.2  # free: only the wall's front face (x = 0.98) was seen
+    assert d[0] > 0.2  # free as nvblox has it: only the wall's front face (x = 0.98) was seen
+    behind = np.array([[1.1, 0.0, 0.5]])  # 12 cm behind the front face, inside the workspace
+    assert ESDF.from_views([view], voxel=VOXEL).sdf(behind)[0][0] < 0
+    assert ESDF.from_views([view], voxel=VOXEL, occlusion=False).sdf(behind)[0][0] > 0.1
 
 
 def test_views_merge_on_one_lattice(shelf_views):
     a, b = shelf_views[0], shelf_views[11]
-    ea, eb, eab = (ESDF.from_views(v, voxel=VOXEL) for v in ([a], [b], [a, b]))
+    ea, eb, eab = (ESDF.from_views(v, voxel=VOXEL, occlusion=False) for v in ([a], [b], [a, b]))
     # Voxel centres inside all three grids: the union's free-space distance is the smaller one.
     lo = np.maximum.reduce([e.origin for e in (ea, eb, eab)])
     hi = np.minimum.reduce([e.origin + np.array(e.grid.shape) * VOXEL for e in (ea, eb, eab)])

@@ -18,11 +18,11 @@ from datagen.world.types import T_WAYPOINTS, Problem
 class _Classical:
     """Shared shape: perception (timed as the ``perception`` phase), then :meth:`_solve` on the world."""
 
-    def __init__(self, voxel: float | None = None):
-        self.voxel = voxel
+    def __init__(self, voxel: float | None = None, occlusion: bool = True):
+        self.voxel, self.occlusion = voxel, bool(occlusion)  # occlusion=False: occluded space is free (nvblox)
 
     def plan(self, query: Query) -> Plan:
-        world, t_perception = planning_world(query, self.voxel)
+        world, t_perception = planning_world(query, self.voxel, self.occlusion)
         q, dt, phases = self._solve(query, world, np.random.default_rng(query.seed))
         return Plan(q, dt, {"perception": t_perception, **phases})
 
@@ -98,8 +98,9 @@ class _Expert(_Classical):
     ``ExpertConfig`` fields (``time_limit`` is its ``graph_time_limit``); the rest are the dataset's defaults."""
 
     @forwards("datagen.planning.expert:ExpertConfig")
-    def __init__(self, use_graph: bool, voxel: float | None = None, time_limit: float | None = None, **overrides):
-        super().__init__(voxel=voxel)
+    def __init__(self, use_graph: bool, voxel: float | None = None, time_limit: float | None = None,
+                 occlusion: bool = True, **overrides):
+        super().__init__(voxel=voxel, occlusion=occlusion)
         from datagen.planning.expert import ExpertConfig
 
         if time_limit is not None:

@@ -55,9 +55,9 @@ class _Diffusion:
 
 class _Seeded(_Diffusion):
     def __init__(self, iters: int = 50, voxel: float = 0.015, goal_ik: bool = False, early_stop: bool = False,
-                 **kw):
+                 occlusion: bool = True, **kw):
         super().__init__(**kw)
-        self.iters, self.voxel = int(iters), float(voxel)
+        self.iters, self.voxel, self.occlusion = int(iters), float(voxel), bool(occlusion)
         self.goal_ik, self.early_stop = bool(goal_ik), bool(early_stop)
 
     def plan(self, query: Query) -> Plan:
@@ -65,7 +65,7 @@ class _Seeded(_Diffusion):
         from datagen.planning.optimizer import OptimizerConfig
         from datagen.robot.ik import goal_solutions, no_goal_reason
 
-        checker, t_perception = planning_checker(query, self.voxel)
+        checker, t_perception = planning_checker(query, self.voxel, self.occlusion)
         phases = {"perception": t_perception}
         if why := start_invalid(checker, query.start_q):
             raise no_solution(why)

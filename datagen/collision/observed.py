@@ -26,6 +26,7 @@ from datagen.robot.model import Robot, check_q, default_robot
 from datagen.robot.spheres import load_spheres
 from datagen.world.observed import ObservedSurface
 from datagen.world.scene import Scene
+from datagen.world.sdf import WorldSDF
 
 GILBERT_STEPS = 32  # at most; it stops when its gap is within 1 µm of its point's norm
 
@@ -37,10 +38,11 @@ class ObservedChecker:
     robot: Robot
     name = "link hulls against the observed surface"
 
-    def __init__(self, surface: ObservedSurface, robot: Robot | None = None, margin: float = MARGIN):
+    def __init__(self, surface: ObservedSurface, robot: Robot | None = None, margin: float = MARGIN,
+                 occluded: WorldSDF | None = None):
         if not isinstance(surface, ObservedSurface):
             raise TypeError(f"expected a datagen.world.observed.ObservedSurface, got {type(surface).__name__}")
-        self.surface, self.robot = surface, robot or default_robot()
+        self.surface, self.robot, self.occluded = surface, robot or default_robot(), occluded
         self.margin = float(margin)
         self._self = HullChecker(Scene.from_primitives("empty"), self.robot, margin)
         spheres = load_spheres(self.robot)
@@ -55,9 +57,14 @@ class ObservedChecker:
         s = self.surface
         out = np.empty(len(q))
         if len(q):
-            _observed_distance(np.ascontiguousarray(self.robot.fk(q)), *self._spheres, *self._hull, s.points,
-                               s.corners, s.normal, s.across, s.ball, s.radius, s.origin, s.cell, s.dims,
-                               s.start, s.max_radius, float(limit), out)
+            frames = np.ascontiguousarray(self.robot.fk(q))
+            _observed_distance(frames, *self._spheres, *self._hull, s.points, s.corners, s.normal, s.across,
+                               s.ball, s.radius, s.origin, s.cell, s.dims, s.start, s.max_radius, float(limit), out)
+            if self.occluded is not None:
+                link, center, radius = self._spheres
+                at = frames[:, link]  # (N, M, 4, 4)
+                centers = np.einsum("nmij,mj->nmi", at[..., :3, :3], center) + at[..., :3, 3]
+                np.minimum(out, occluded_clearance(self.occluded, centers, radius), out=out)
         return out
 
     def distances(self, q: np.ndarray, limit: float = REACH) -> tuple[np.ndarray, np.ndarray]:
@@ -233,6 +240,17 @@ def _more_axes(local, lx, ly, lz, across, ball, vertices, v0, v1, best):
         step = min(1.0, max(0.0, -(xx * dx + xy * dy + xz * dz) / dd))
         xx, xy, xz = xx + step * dx, xy + step * dy, xz + step * dz
     return h
+
+
+def occluded_clearance(occluded: WorldSDF, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """``(N,)`` [m]: per configuration, the smallest gap between spheres ``centers (N, M, 3)`` (radii ``(M,)``)
+    and the occluded space whose distance ``occluded`` gives (:mod:`render.occlusion`: behind what a view
+    saw, known to a voxel, a prior and not a bound; spheres, not hulls, since it is no finer)."""
+    N, M, _ = centers.shape
+    if N * M == 0:
+        return np.full(N, np.inf)
+    d, _ = occluded.sdf(np.ascontiguousarray(centers.reshape(-1, 3), np.float64))
+    return (d.reshape(N, M) - radii).min(axis=1)
 
 
 def sphere_clearance(surface: ObservedSurface, centers: np.ndarray, radii: np.ndarray, cap: float,

@@ -32,7 +32,7 @@ import numba
 import numpy as np
 
 from datagen.collision.hullcheck import REACH, TOLERANCE, HullChecker, SurfaceChecker
-from datagen.collision.observed import ObservedChecker, sphere_clearance
+from datagen.collision.observed import ObservedChecker, occluded_clearance, sphere_clearance
 from datagen.robot.model import Robot, check_q, default_robot
 from datagen.robot.spheres import SphereModel, load_spheres
 from datagen.world.observed import ObservedSurface
@@ -67,6 +67,7 @@ class PlanningChecker:
         self._has_precise = bool(precise)
         surface = getattr(world, "surface", None)
         self._surface = surface if isinstance(surface, ObservedSurface) else None
+        self._occluded = getattr(world, "occluded", None) if self._surface is not None else None
         cost_dtype = np.dtype(cost_dtype)
         if cost_dtype not in (np.float32, np.float64):
             raise ValueError(f"cost_dtype must be float32 or float64, got {cost_dtype}")
@@ -207,7 +208,7 @@ class PlanningChecker:
         if self.primitives is not None:
             return HullChecker(self.world, self.robot)
         if self._surface is not None:
-            return ObservedChecker(self._surface, self.robot)
+            return ObservedChecker(self._surface, self.robot, occluded=self._occluded)
         return SurfaceChecker(self.world, self.robot)
 
     @functools.cached_property
@@ -286,7 +287,10 @@ class PlanningChecker:
         if self._surface is not None:
             # the ESDF's zero level is only good to a voxel: validity asks the views' own patches
             cap = OBSERVED_REACH if not np.isfinite(limit) else min(OBSERVED_REACH, max(limit, 0.0) + 1e-3)
-            return np.minimum(own, sphere_clearance(self._surface, centers, radius, cap, stop=limit))
+            world = sphere_clearance(self._surface, centers, radius, cap, stop=limit)
+            if self._occluded is not None:
+                np.minimum(world, occluded_clearance(self._occluded, centers, radius), out=world)
+            return np.minimum(own, world)
         d, _ = self._world_sdf(centers)
         return np.minimum(own, (d - radius).min(1, initial=np.inf))
 
