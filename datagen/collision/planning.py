@@ -1,11 +1,13 @@
 """The planning collision checker: robot spheres against a world SDF, fast and differentiable, with a
 precise tier for validity near contact.
 
-Against a :class:`~datagen.world.scene.Scene` everything runs in one fused numba kernel per batch
-(forward kinematics, a per-link broad phase that skips far primitives, the analytic SDF, the
-activated cost and its gradient through the sphere-centre Jacobians). Against any other
-:class:`~datagen.world.sdf.WorldSDF` (e.g. an ESDF from depth) the kernel computes sphere centres,
-the world's ``.sdf`` is called once on all of them, and the kernel back-propagates.
+Against a :class:`~datagen.world.scene.Scene` everything runs in one fused numba kernel per batch of
+trajectories (forward kinematics, the swept midpoints, a per-link broad phase that skips far
+primitives, the analytic SDF, the activated cost and its gradient through the sphere-centre
+Jacobians). Against any other :class:`~datagen.world.sdf.WorldSDF` (e.g. an ESDF from depth) a kernel
+computes sphere centres, the world's ``.sdf`` is called once on all of them, and the kernel
+back-propagates. Costs are computed in float32 by default (``cost_dtype``; within 1e-5 of float64,
+tests/test_collision_precision.py); validity and distances in float64.
 
 The cost of one configuration (cuRobo-style) is ``sum_m h(activation - d_m)`` over spheres with
 clearance ``d_m = sdf(c_m) - r_m``, plus ``self_weight * sum_p h(self_activation - d_p)`` over the
