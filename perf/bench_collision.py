@@ -83,7 +83,7 @@ def _hinge(torch, p, eta):
 @bench("sphere_cost_grad_12x32")
 def sphere_cost_grad_12x32():
     """The fused cost + gradient of 12 random 32-waypoint trajectories (756 configurations with the
-    midpoints) in float32, the planning default, beside the same kernel in float64 and a torch-autograd
+    midpoints) in float64, the planning default, beside the same kernel in float32 and a torch-autograd
     version of the cost (float64) in the same run; aim 1 ms."""
     import torch
 
@@ -91,25 +91,25 @@ def sphere_cost_grad_12x32():
     robot = default_robot()
     rng = np.random.default_rng(0)
     scene = bench_scene(rng)
-    checker, checker64 = PlanningChecker(scene), PlanningChecker(scene, cost_dtype=np.float64)
+    checker, checker32 = PlanningChecker(scene), PlanningChecker(scene, cost_dtype=np.float32)
     Q = rng.uniform(robot.limits.lower, robot.limits.upper, (12, 32, 7))
-    ref = TorchCost(checker64)
+    ref = TorchCost(checker)
     cost_t, grad_t = ref(Q)
-    cost, grad = checker64.trajectory_cost(Q)
+    cost, grad = checker.trajectory_cost(Q)
     if not (np.allclose(cost, cost_t, rtol=1e-6, atol=1e-9) and np.allclose(grad, grad_t, rtol=1e-5, atol=1e-6)):
         raise AssertionError("numba (float64) and torch costs disagree")
-    cost, grad = checker.trajectory_cost(Q)
+    cost, grad = checker32.trajectory_cost(Q)
     if not (np.allclose(cost, cost_t, rtol=1e-5) and np.allclose(grad, grad_t, rtol=1e-4, atol=1e-4)):
         raise AssertionError("numba (float32) and torch costs disagree")
     n = 50
     med, ts = median_time(lambda: checker.trajectory_cost(Q), n=n)
-    med64, ts64 = median_time(lambda: checker64.trajectory_cost(Q), n=n)
+    med32, ts32 = median_time(lambda: checker32.trajectory_cost(Q), n=n)
     base, _ = median_time(lambda: ref(Q), n=10)
     return {"median_s": med, "p98_s": float(np.percentile(ts, 98)), "n": n, "aim_s": 0.001,
-            "float64_s": med64, "float64_p98_s": float(np.percentile(ts64, 98)), "float64_ratio": med64 / med,
+            "float32_s": med32, "float32_p98_s": float(np.percentile(ts32, 98)), "float32_ratio": med32 / med,
             "baseline": "torch_autograd_cpu_f64", "baseline_s": base, "ratio": base / med,
             "cpu_s": cpu_time(lambda: checker.trajectory_cost(Q), n),
-            "float64_cpu_s": cpu_time(lambda: checker64.trajectory_cost(Q), n), "configs": 12 * 63,
+            "float32_cpu_s": cpu_time(lambda: checker32.trajectory_cost(Q), n), "configs": 12 * 63,
             "primitives": 15, "spheres": len(checker.spheres.radius)}
 
 

@@ -40,26 +40,26 @@ def ground_truth(scene):
 
 @bench("optimizer_iteration_12x32")
 def optimizer_iteration():
-    """One L-BFGS iteration of 12 seeds on perf's first problem (collision cost in float32, the default),
-    beside the same iterations with the cost in float64, in the same run; aim 3 ms."""
+    """One L-BFGS iteration of 12 seeds on perf's first problem (collision cost in float64, the default),
+    beside the same iterations with the cost in float32, in the same run; aim 3 ms."""
     from datagen.collision.planning import PlanningChecker
     from datagen.planning.optimizer import OptimizerConfig, jitter, linear_seeds, optimize
 
     scene, prob = problems()[0]
-    checker, checker64 = PlanningChecker(scene), PlanningChecker(scene, cost_dtype=np.float64)
+    checker, checker32 = PlanningChecker(scene), PlanningChecker(scene, cost_dtype=np.float32)
     lines = linear_seeds(prob.start_q, prob.goal_ik[:4])
     seeds = np.concatenate([lines, jitter(lines, 12 - len(lines), np.random.default_rng(0))])
     iters, n = 20, 10
     cfg = OptimizerConfig(iterations=iters, tol=-1.0)  # never stops early: a fixed iteration count
     med, ts = median_time(lambda: optimize(seeds, prob.start_q, prob.goal_pose, checker, cfg), n=n)
-    med64, ts64 = median_time(lambda: optimize(seeds, prob.start_q, prob.goal_pose, checker64, cfg), n=n)
+    med32, ts32 = median_time(lambda: optimize(seeds, prob.start_q, prob.goal_pose, checker32, cfg), n=n)
     Q = np.repeat(seeds, len(cfg.line_search), axis=0)
     coll, _ = median_time(lambda: checker.trajectory_cost(Q, activation=cfg.activation, swept=cfg.swept), n=n)
-    coll64, _ = median_time(lambda: checker64.trajectory_cost(Q, activation=cfg.activation, swept=cfg.swept), n=n)
+    coll32, _ = median_time(lambda: checker32.trajectory_cost(Q, activation=cfg.activation, swept=cfg.swept), n=n)
     return {"median_s": med / iters, "p98_s": float(np.percentile(ts, 98)) / iters, "n": n, "iterations": iters,
             "seeds": 12, "line_search_scales": len(cfg.line_search), "collision_cost_s": coll,
-            "float64_s": med64 / iters, "float64_p98_s": float(np.percentile(ts64, 98)) / iters,
-            "float64_ratio": med64 / med, "float64_collision_cost_s": coll64, "aim_s": 0.003}
+            "float32_s": med32 / iters, "float32_p98_s": float(np.percentile(ts32, 98)) / iters,
+            "float32_ratio": med32 / med, "float32_collision_cost_s": coll32, "aim_s": 0.003}
 
 
 def _solve_all(config, use_graph=True):

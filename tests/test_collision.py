@@ -135,15 +135,14 @@ def test_config_distance_matches_numpy_reference(scene, checker):
 
 
 def test_generic_world_sdf_path_equals_analytic(scene, checker):
-    generic = PlanningChecker(SceneSDF(scene), cost_dtype=np.float64)
+    generic = PlanningChecker(SceneSDF(scene))
     assert isinstance(SceneSDF(scene), WorldSDF) and generic.primitives is None
     rng = np.random.default_rng(5)
     robot = default_robot()
     q = rng.uniform(robot.limits.lower, robot.limits.upper, (100, 7))
     np.testing.assert_allclose(generic.config_distance(q), checker.config_distance(q), atol=1e-12)
     Q = rng.uniform(robot.limits.lower, robot.limits.upper, (3, 8, 7))
-    analytic = PlanningChecker(scene, precise=False, cost_dtype=np.float64)
-    for a, b in zip(generic.trajectory_cost(Q), analytic.trajectory_cost(Q)):
+    for a, b in zip(generic.trajectory_cost(Q), checker.trajectory_cost(Q)):
         np.testing.assert_allclose(a, b, atol=1e-10)
 
 
@@ -174,9 +173,7 @@ def test_motion_and_swept_cost_see_a_wall_between_waypoints():
         pc.motion_valid(q0[None], q1)
 
 
-def test_trajectory_cost_gradient_matches_finite_differences(scene):
-    """In float64 (central differences at 1e-6 need it); float32 against these: test_collision_precision.py."""
-    checker = PlanningChecker(scene, precise=False, cost_dtype=np.float64)
+def test_trajectory_cost_gradient_matches_finite_differences(checker):
     rng = np.random.default_rng(6)
     robot = default_robot()
     Q = rng.uniform(robot.limits.lower, robot.limits.upper, (4, 6, 7))

@@ -1,5 +1,5 @@
-"""The planning cost in float32 (the default) against float64 and against independent references: a numpy
-evaluation of the cost's definition, and central differences of the float64 cost."""
+"""The planning cost in float32 (``cost_dtype``) against float64 (the default) and against independent
+references: a numpy evaluation of the cost's definition, and central differences of the float64 cost."""
 
 import numpy as np
 import pytest
@@ -48,8 +48,8 @@ def trajectories():
 @pytest.mark.parametrize("generic", [False, True])
 def test_float32_cost_matches_float64_and_the_numpy_definition(scene, trajectories, generic):
     world = SceneSDF(scene) if generic else scene
-    f32 = PlanningChecker(world, precise=False)
-    f64 = PlanningChecker(world, precise=False, cost_dtype=np.float64)
+    f32 = PlanningChecker(world, precise=False, cost_dtype=np.float32)
+    f64 = PlanningChecker(world, precise=False)
     q = trajectories.reshape(-1, 7)
     ref = _reference_cost(scene, q)
     assert (ref > 0).mean() > 0.5  # most configurations touch something: the test sees the hinge at work
@@ -67,8 +67,8 @@ def test_float32_cost_matches_float64_and_the_numpy_definition(scene, trajectori
 
 
 def test_float32_gradient_matches_finite_differences_of_the_float64_cost(scene, trajectories):
-    f32 = PlanningChecker(scene, precise=False)
-    f64 = PlanningChecker(scene, precise=False, cost_dtype=np.float64)
+    f32 = PlanningChecker(scene, precise=False, cost_dtype=np.float32)
+    f64 = PlanningChecker(scene, precise=False)
     Q = trajectories
     _, grad = f32.trajectory_cost(Q, ACT, True, SELF_ACT, SELF_W)
     rng = np.random.default_rng(23)

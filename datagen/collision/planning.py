@@ -6,8 +6,10 @@ trajectories (forward kinematics, the swept midpoints, a per-link broad phase th
 primitives, the analytic SDF, the activated cost and its gradient through the sphere-centre
 Jacobians). Against any other :class:`~datagen.world.sdf.WorldSDF` (e.g. an ESDF from depth) a kernel
 computes sphere centres, the world's ``.sdf`` is called once on all of them, and the kernel
-back-propagates. Costs are computed in float32 by default (``cost_dtype``; within 1e-5 of float64,
-tests/test_collision_precision.py); validity and distances in float64.
+back-propagates. Costs are computed in float64 by default; ``cost_dtype=np.float32`` gives them within
+1e-5 (relative) of it (tests/test_collision_precision.py) but not faster here — the loops run over a
+frame's few spheres, too short for wider vectors — and the optimizer's stall test (relative decrease
+1e-7) sits below float32's resolution, so labels change. Validity and distances are always float64.
 
 The cost of one configuration (cuRobo-style) is ``sum_m h(activation - d_m)`` over spheres with
 clearance ``d_m = sdf(c_m) - r_m``, plus ``self_weight * sum_p h(self_activation - d_p)`` over the
@@ -51,13 +53,12 @@ class PlanningChecker:
 
     ``world``: a :class:`Scene` (analytic, fused path) or any :class:`WorldSDF`; ``robot`` and
     ``spheres`` default to the shared Panda and its fitted model; ``precise=False`` leaves validity to
-    the spheres alone. ``cost_dtype``: the float type the costs and gradients are computed in — float32
-    (twice the SIMD width; measured against float64 in tests/test_collision_precision.py) or float64.
-    Validity and sphere centres are always float64.
+    the spheres alone. ``cost_dtype``: the float type the costs and gradients are computed in, float64
+    or float32 (see the module doc). Validity and sphere centres are always float64.
     """
 
     def __init__(self, world: Scene | WorldSDF, robot: Robot | None = None, spheres: SphereModel | None = None,
-                 precise: bool = True, cost_dtype=np.float32):
+                 precise: bool = True, cost_dtype=np.float64):
         self.robot = robot or default_robot()
         self.spheres = spheres or load_spheres(self.robot)
         if isinstance(world, Scene):
@@ -398,11 +399,11 @@ def _packed(primitives: Primitives, dtype) -> tuple:
 
 
 # ---------------------------------------------------------------------- numba kernels
-# Every kernel is generic in the float type of its chain (float32 for costs, float64 for validity and
-# centres): constants are made in that type (``F(0.5)``) so that float32 code stays float32, at twice
-# the SIMD width. Scratch arrays are allocated once per call and indexed, never sliced, in the loops
-# (a slice is a new array object, counted by reference); values reused in a loop are held in locals.
-# The per-configuration steps are inlined into the kernels (numba's inline="always"): a call passes the
+# Every kernel is generic in the float type of its chain (the cost's ``cost_dtype``; float64 for validity
+# and centres): constants are made in that type (``F(0.5)``) so that float32 code stays float32.
+# Scratch arrays are allocated once per call and indexed, never sliced, in the loops (a slice is a new
+# array object, counted by reference); values reused in a loop are held in locals. The
+# per-configuration steps are inlined into the kernels (numba's inline="always"): a call passes the
 # chain's many arrays and costs as much as a small step itself.
 @numba.njit(cache=True, inline="always")
 def _fk(qv, origin, parent, joint, T):
