@@ -520,11 +520,11 @@ def _nearest(lo, hi, world0, ball_radius, prims, c, lc, reach, d, nrm, near):
 @numba.njit(cache=True, inline="always")
 def _self_term(pair_frames, group_run, run_sphere, run_start, other, radius, ball_radius, c, lc, act, w, half, Fl,
                Ml):
-    """Self-collision cost ``w * sum h(act - gap)`` over the sphere pairs, its force and moment sums
-    added to ``Fl, Ml (Fr, 3)``. Broad phase: the frames' balls, then each sphere against the other
-    frame's ball."""
+    """Self-collision cost ``w * sum h(act - gap)`` over the sphere pairs and the number of pairs within
+    ``act``, their force and moment sums added to ``Fl, Ml (Fr, 3)``. Broad phase: the frames' balls,
+    then each sphere against the other frame's ball."""
     zero = half - half
-    total = zero
+    total, hits = zero, 0
     for g in range(pair_frames.shape[0]):
         fa, fb = pair_frames[g, 0], pair_frames[g, 1]
         bx, by, bz, R = lc[fb, 0], lc[fb, 1], lc[fb, 2], ball_radius[fb]
@@ -542,6 +542,7 @@ def _self_term(pair_frames, group_run, run_sphere, run_start, other, radius, bal
                 dist = np.sqrt(vx * vx + vy * vy + vz * vz)
                 p = act - (dist - ra - radius[e])
                 if p > zero and dist > zero:
+                    hits += 1
                     h, s = _hinge(p, act, half)
                     total += w * h
                     q = -w * s / dist  # dcost/dc_a = q v, dcost/dc_e = -q v
@@ -553,7 +554,7 @@ def _self_term(pair_frames, group_run, run_sphere, run_start, other, radius, bal
         Ml[fa, 0], Ml[fa, 1], Ml[fa, 2] = Ml[fa, 0] + mx, Ml[fa, 1] + my, Ml[fa, 2] + mz
         Fl[fb, 0], Fl[fb, 1], Fl[fb, 2] = Fl[fb, 0] - sx, Fl[fb, 1] - sy, Fl[fb, 2] - sz
         Ml[fb, 0], Ml[fb, 1], Ml[fb, 2] = Ml[fb, 0] - mx, Ml[fb, 1] - my, Ml[fb, 2] - mz
-    return total
+    return total, hits
 
 
 @numba.njit(cache=True)
@@ -602,12 +603,13 @@ def _cost_grad(Q, swept, act, self_act, self_w, ch, prims, ext_d, ext_g, cost, g
                         nrm[r, i] = F(ext_g[n, i - w0, r])
             else:
                 _nearest(lo, hi, world0, ball_radius, prims, c, lc, act, d, nrm, near)
-            total = zero
+            total, hits = zero, 0
             for f in range(Fr):
                 sx = sy = sz = mx = my = mz = zero
                 for i in range(max(lo[f], w0), hi[f]):
                     p = act - (d[i] - radius[i])
                     if p > zero:
+                        hits += 1
                         h, s = _hinge(p, act, half)
                         total += h
                         gx, gy, gz = -s * nrm[0, i], -s * nrm[1, i], -s * nrm[2, i]
@@ -615,9 +617,11 @@ def _cost_grad(Q, swept, act, self_act, self_w, ch, prims, ext_d, ext_g, cost, g
                         sx, sy, sz = sx + gx, sy + gy, sz + gz
                         mx, my, mz = mx + y * gz - z * gy, my + z * gx - x * gz, mz + x * gy - y * gx
                 Fl[f, 0], Fl[f, 1], Fl[f, 2], Ml[f, 0], Ml[f, 1], Ml[f, 2] = sx, sy, sz, mx, my, mz
-            total += _self_term(pair_frames, group_run, run_sphere, run_start, other, radius, ball_radius, c, lc,
-                                self_act, self_w, half, Fl, Ml)
-            cost[b] += total
+            own, own_hits = _self_term(pair_frames, group_run, run_sphere, run_start, other, radius, ball_radius, c,
+                                       lc, self_act, self_w, half, Fl, Ml)
+            cost[b] += total + own
+            if hits + own_hits == 0:
+                continue  # nothing within reach: a zero gradient
             _joint_grad(Tf, deepest, joint_frame, Fl, Ml, gq)
             if t < T:
                 for j in range(7):
