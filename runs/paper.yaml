@@ -10,12 +10,12 @@
 - {planner: bitstar}
 - {planner: expert}
 # the paper's IK-free seeder at three iteration budgets and with early stop
-- {planner: diffusion, checkpoint: true, args: {iters: 25}}
-- {planner: diffusion, checkpoint: true, args: {iters: 50}}
-- {planner: diffusion, checkpoint: true, args: {iters: 200}}
-- {planner: diffusion, checkpoint: true, args: {iters: 50, early_stop: true}}
-# the goal-IK inpainting variant
-- {planner: diffusion, checkpoint: true, args: {iters: 50, goal_ik: true}}
-- {planner: diffusion, checkpoint: true, args: {iters: 50, goal_ik: true, early_stop: true}}
+- {planner: diffusion-paper, checkpoint: true, args: {iters: 25}}
+- {planner: diffusion-paper, checkpoint: true, args: {iters: 50}}
+- {planner: diffusion-paper, checkpoint: true, args: {iters: 200}}
+- {planner: diffusion-paper, checkpoint: true, args: {iters: 50, early_stop: true}}
+# the default: goal-IK inpainting with early stop; and goal IK with every iteration run
+- {planner: diffusion, checkpoint: true}
+- {planner: diffusion, checkpoint: true, args: {early_stop: false}}
 # the samples alone
 - {planner: diffusion-only, checkpoint: true}

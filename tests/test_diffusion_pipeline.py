@@ -123,18 +123,18 @@ def test_cli_errors_are_one_line(trained, tmp_path):
 
 @pytest.mark.parametrize("mode", ["depth", "mesh"])
 def test_planners_return_valid_trajectories(trained, mode):
-    from benchmark.planners.diffusion import diffusion, diffusion_only
+    from benchmark.planners.diffusion import diffusion_only, diffusion_paper
 
     store, out, _, _ = trained
     ds = open_dataset(store)
     robot = default_robot()
-    # a training problem: the tiny model has seen it, so its samples are near a solution; 200 iterations
-    # (one of the paper's settings) because the tiny model's samples need more refinement than 50 give
+    # a training problem: the tiny model has seen it, so its samples are near a solution; the paper's
+    # IK-free planner at 200 iterations (one of its settings): the tiny model's samples need more than 50
     j = 1
     p = ds.problem(j)
     q = Query(problem=j, start_q=p.start_q, goal_pose=p.goal_pose, robot=robot, views=tuple(ds.views_of(j)),
               scene=ds.scene(p.scene) if mode == "mesh" else None, seed=3)
-    seeded = diffusion(checkpoint=out, iters=200, device="cpu")
+    seeded = diffusion_paper(checkpoint=out, iters=200, device="cpu")
     for planner in (seeded, diffusion_only(checkpoint=out, device="cpu")):
         plan = as_plan(planner.plan(q))
         assert plan is not None, f"{type(planner).__name__} found no trajectory for an easy problem"
@@ -170,7 +170,7 @@ def test_goal_inpainting_pins_both_ends_and_plans(trained):
 
 
 def test_planner_errors(tmp_path, trained):
-    from benchmark.planners.diffusion import diffusion
+    from benchmark.planners.diffusion import diffusion, diffusion_paper
 
     with pytest.raises(CheckpointError, match="checkpoint not found"):
         diffusion(checkpoint=str(tmp_path / "none.pt"))
@@ -183,6 +183,8 @@ def test_planner_errors(tmp_path, trained):
     assert err.value.reason == "no_view"
     with pytest.raises(ValueError, match=r"denoising steps must be in \[1, 100\]"):
         diffusion(checkpoint=out, denoise_steps=0)
+    with pytest.raises(ValueError, match="diffusion-paper solves no IK"):
+        diffusion_paper(checkpoint=out, goal_ik=True)
 
 
 def test_the_seeded_planner_says_why_a_start_is_invalid(trained):

@@ -1,13 +1,14 @@
-"""The DiffusionSeeder planners: ``diffusion`` (samples as seeds for the trajectory optimizer) and
-``diffusion-only`` (the samples alone, as the paper's "without the optimizer" table).
+"""The DiffusionSeeder planners: ``diffusion`` (samples as seeds for the trajectory optimizer, configured as
+measured best), ``diffusion-paper`` (the same as the paper configures it) and ``diffusion-only`` (the samples
+alone, as the paper's "without the optimizer" table).
 
 ``checkpoint=`` is a training checkpoint (``seeder-data train``) or its model export (``seeder-data
 export-model``: EMA weights, model config and normalisation only); both are read weights-only.
 
 The seeder is conditioned on the query's first view (it was trained on one view per sample). The
-optimizer plans on the observation's ESDF (depth mode) or the true primitives (mesh mode). By default
-the planner solves no IK, as the paper's: the seeds' last waypoints and the optimizer's goal cost find
-the goal. ``goal_ik=True`` is a variant: the planner solves the goal's IK itself (as ``optimizer``
+optimizer plans on the observation's ESDF (depth mode) or the true primitives (mesh mode). The paper's
+planner solves no IK: the seeds' last waypoints and the optimizer's goal cost find the goal. With
+``goal_ik=True`` (``diffusion``'s default) the planner solves the goal's IK itself (as ``optimizer``
 does) and the samples are inpainted between the start and those solutions.
 """
 
@@ -99,13 +100,26 @@ class _SamplesOnly(_Diffusion):
 
 
 @forwards(_Seeded)
-def diffusion(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, iters: int = 50,
-              goal_ik: bool = False, early_stop: bool = False, **args):
-    """DiffusionSeeder: ``n_trajs`` DDIM samples (``denoise_steps``) refined by ``iters`` optimizer iterations
-    (``goal_ik=True``: samples inpainted between the start and the planner's own goal IK; ``early_stop=True``:
-    stop at the first acceptable seed, as the expert does, so ``iters`` is a budget)."""
+def diffusion(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 4, denoise_steps: int = 5, iters: int = 50,
+              goal_ik: bool = True, early_stop: bool = True, **args):
+    """DiffusionSeeder as we measure it best (docs/diffusion.md, "The default planner"): ``n_trajs`` DDIM
+    samples (``denoise_steps``) inpainted between the start and the planner's own goal IK (``goal_ik``),
+    refined by at most ``iters`` optimizer iterations, stopping at the first acceptable seed as the expert
+    does (``early_stop``). ``diffusion-paper`` is the paper's IK-free variant (12 samples, every iteration)."""
     return _Seeded(checkpoint=checkpoint, n_trajs=n_trajs, denoise_steps=denoise_steps, iters=iters,
                    goal_ik=goal_ik, early_stop=early_stop, **args)
+
+
+@forwards(_Seeded)
+def diffusion_paper(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 12, denoise_steps: int = 5, iters: int = 50,
+                    early_stop: bool = False, **args):
+    """DiffusionSeeder as the paper runs it: no IK (the seeds' last waypoints and the optimizer's goal cost find
+    the goal), all ``iters`` optimizer iterations and the best seed kept (``early_stop=True``: the first
+    acceptable one)."""
+    if "goal_ik" in args:
+        raise ValueError("diffusion-paper solves no IK; the goal-IK variant is --planner diffusion")
+    return _Seeded(checkpoint=checkpoint, n_trajs=n_trajs, denoise_steps=denoise_steps, iters=iters,
+                   goal_ik=False, early_stop=early_stop, **args)
 
 
 @forwards(_SamplesOnly)
