@@ -17,9 +17,9 @@ def test_planners_lists_each_with_a_line():
     assert "cuRobo-N" in lines["optimizer"]
     # under each, its arguments with their defaults, followed through to the class (and ExpertConfig)
     args = {name: out[out.index(lines[name]) + 1].strip() for name in ("linear", "optimizer", "bitstar")}
-    assert args["linear"] == "n_waypoints=32, ik_starts=32, ik_solutions=8, voxel=None"
-    assert args["bitstar"] == "time_limit=5.0, ik_starts=32, ik_solutions=8, voxel=None"
-    assert args["optimizer"].startswith("attempts=1, voxel=None, time_limit=None, n_seeds=12,")
+    assert args["linear"] == "n_waypoints=32, ik_starts=32, ik_solutions=8, voxel=None, occlusion=True"
+    assert args["bitstar"] == "time_limit=5.0, ik_starts=32, ik_solutions=8, voxel=None, occlusion=True"
+    assert args["optimizer"].startswith("attempts=1, voxel=None, time_limit=None, occlusion=True, n_seeds=12,")
 
 
 def test_bad_input_is_one_line_and_nonzero(tmp_path):
