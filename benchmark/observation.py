@@ -1,8 +1,8 @@
 """From a query's observation to the world a planner plans in.
 
 Depth mode: an ESDF fused from the query's views, the space they occlude counted as occupied
-(:mod:`render.occlusion`) except where the robot stands at its start; what no view covers is free, as
-nvblox treats unobserved space.
+(:mod:`render.occlusion`) except where the robot stands at its start and where the query sends its hand
+(:func:`robot_balls`); what no view covers is free, as nvblox treats unobserved space.
 Mesh mode: the true primitives (the planning checker takes their analytic SDF). The build is
 *perception*, timed apart from planning so the report can show plan time and total time as the
 paper does.

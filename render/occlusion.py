@@ -7,8 +7,8 @@ so a voxel centre is *occluded* when, in some view, it projects onto a pixel wit
 than ``gap`` behind it, and in no view it lies in front of a return by more than ``gap`` or on the ray of
 a pixel without one. The gap leaves the seen surface itself to its error patches
 (:mod:`render.surface_bound`); space outside every view's frustum stays free (there is nothing to say
-about it). Space the robot occupies at its start configuration is free whatever the views say: it is
-there.
+about it). Balls the caller knows to be free are cleared whatever the views say (the benchmark's: the
+robot where it stands, the hand where the query sends it: :func:`benchmark.observation.robot_balls`).
 """
 
 from __future__ import annotations
