@@ -33,7 +33,8 @@ GILBERT_STEPS = 32  # at most; it stops when its gap is within 1 µm of its poin
 
 class ObservedChecker:
     """``config_free(q (N, 7)) -> (N,)`` bool and ``distances(q) -> (world (N,), self (N,))`` [m]: the
-    world distance is a lower bound of the links' distance to the seen surface (see the module doc)."""
+    world distance is a lower bound of the links' distance to the seen surface (see the module doc), and
+    with ``occluded`` (a WorldSDF of the space the views occlude) no more than the spheres' clearance to it."""
 
     robot: Robot
     name = "link hulls against the observed surface"
