@@ -39,17 +39,15 @@ def robot_balls(query: Query) -> tuple:
     voxel of the ESDF: the robot's collision spheres at the query's start (it stands there), and its hand's
     at the goal pose and ``APPROACH`` back along the hand's z axis (where the query asks the hand to go)."""
     from datagen.robot.model import default_robot
-    from datagen.robot.spheres import load_spheres
+    from datagen.robot.spheres import load_spheres, sphere_centers
     from datagen.robot.transforms import pose_to_matrix
     from render.esdf import VOXEL
 
     robot = query.robot or default_robot()
     spheres = load_spheres(robot)
-    frames = robot.fk(query.start_q[None])[0]
-    at = frames[spheres.link]  # (M, 4, 4)
-    start = np.einsum("mij,mj->mi", at[:, :3, :3], spheres.center) + at[:, :3, 3]
+    start = sphere_centers(robot, spheres, query.start_q)
     hand = spheres.link >= robot.ee_index  # the hand and its fingers (frames are in topological order)
-    T_hand = frames[robot.ee_index]
+    T_hand = robot.ee_matrix(query.start_q)
     local = (start[hand] - T_hand[:3, 3]) @ T_hand[:3, :3]  # the hand's spheres in its own frame
     G = pose_to_matrix(np.asarray(query.goal_pose, float))
     goal = np.concatenate([local @ G[:3, :3].T + G[:3, 3] - d * G[:3, 2] for d in APPROACH])

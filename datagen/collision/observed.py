@@ -23,7 +23,7 @@ import numpy as np
 
 from datagen.collision.hullcheck import MARGIN, REACH, HullChecker
 from datagen.robot.model import Robot, check_q, default_robot
-from datagen.robot.spheres import load_spheres
+from datagen.robot.spheres import load_spheres, placed_centers
 from datagen.world.observed import ObservedSurface
 from datagen.world.scene import Scene
 from datagen.world.sdf import WorldSDF
@@ -63,8 +63,7 @@ class ObservedChecker:
                                s.ball, s.radius, s.origin, s.cell, s.dims, s.start, s.max_radius, float(limit), out)
             if self.occluded is not None:
                 link, center, radius = self._spheres
-                at = frames[:, link]  # (N, M, 4, 4)
-                centers = np.einsum("nmij,mj->nmi", at[..., :3, :3], center) + at[..., :3, 3]
+                centers = placed_centers(frames, link, center)
                 np.minimum(out, occluded_clearance(self.occluded, centers, radius), out=out)
         return out
 

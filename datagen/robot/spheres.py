@@ -69,6 +69,11 @@ def _load(robot: Robot, path: str) -> SphereModel:
 
 def sphere_centers(robot: Robot, spheres: SphereModel, q: np.ndarray) -> np.ndarray:
     """Sphere centres in the base frame: ``q (..., 7)`` -> ``(..., M, 3)`` (numpy FK)."""
-    q = check_q(q)
-    T = robot.fk(q)[..., spheres.link, :, :]  # (..., M, 4, 4)
-    return np.einsum("...mij,mj->...mi", T[..., :3, :3], spheres.center) + T[..., :3, 3]
+    return placed_centers(robot.fk(check_q(q)), spheres.link, spheres.center)
+
+
+def placed_centers(frames: np.ndarray, link: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """Centres ``center (M, 3)`` [m], each in its frame ``link (M,)``, placed by link frames ``frames (..., F, 4,
+    4)`` -> ``(..., M, 3)`` in the base frame."""
+    T = frames[..., link, :, :]  # (..., M, 4, 4)
+    return np.einsum("...mij,mj->...mi", T[..., :3, :3], center) + T[..., :3, 3]
