@@ -11,6 +11,7 @@ import time
 
 import pytest
 import torch
+from interrupts import ctrl_c_during_step
 from test_diffusion_pipeline import CFG
 
 import pipelines.train
@@ -99,25 +100,10 @@ def test_wall_time_checkpoints_between_checkpoint_every(training_store, tmp_path
 
 
 def test_ctrl_c_checkpoints_then_interrupts(training_store, tmp_path, monkeypatch):
-    import diffusion.trainer
-
-    step = diffusion.trainer.Trainer.train_step
-
-    def interrupted(self, batch, rng):  # Ctrl-C arriving during the third step
-        loss = step(self, batch, rng)
-        if self.step == 3:
-            signal.raise_signal(signal.SIGINT)
-        return loss
-
-    monkeypatch.setattr(diffusion.trainer.Trainer, "train_step", interrupted)
-    # Python's own Ctrl-C handler, whatever this process inherited (a shell's background job ignores SIGINT)
-    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
+    with ctrl_c_during_step(monkeypatch, 3):
         out, logs = str(tmp_path / "m.pt"), []
         with pytest.raises(KeyboardInterrupt):
             train(training_store, out, LONG, device="cpu", progress=False, log=logs.append)
         assert logs[-1] == f"SIGINT at step 3: checkpoint {out} (run again to resume)"
         assert load_checkpoint(out, default_robot().urdf_hash, map_location="cpu")["state"]["step"] == 3
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the caller's handler is back
-    finally:
-        signal.signal(signal.SIGINT, inherited)

@@ -5,15 +5,14 @@ the CLI's --epochs / --patience."""
 
 import dataclasses
 import json
-import signal
 
 import numpy as np
 import pytest
 import torch
+from interrupts import ctrl_c_during_step
 from test_diffusion_pipeline import CFG
 from typer.testing import CliRunner
 
-import diffusion.trainer
 from datagen.robot.model import default_robot
 from diffusion.checkpoint import load_checkpoint, load_model
 from diffusion.model import decoded
@@ -93,22 +92,8 @@ def test_an_interrupted_plateau_run_resumes_to_the_same_end(training_store, tmp_
     assert "val loss plateaued at step 4: learning rate x 0.3 (1 of 1 drops)" in logs
     assert "the val loss plateaued" in logs[-1] and "the planners load the best EMA weights" in logs[-1]
 
-    step = diffusion.trainer.Trainer.train_step
-
-    def interrupted(self, batch, rng):  # Ctrl-C during step 5: after the drop, before the stop
-        loss = step(self, batch, rng)
-        if self.step == 5:
-            signal.raise_signal(signal.SIGINT)
-        return loss
-
-    monkeypatch.setattr(diffusion.trainer.Trainer, "train_step", interrupted)
-    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            train(training_store, resumed, FORCED, device="cpu", progress=False, log=quiet, workers=1)
-    finally:
-        signal.signal(signal.SIGINT, inherited)
-    monkeypatch.setattr(diffusion.trainer.Trainer, "train_step", step)
+    with ctrl_c_during_step(monkeypatch, 5), pytest.raises(KeyboardInterrupt):  # after the drop, before the stop
+        train(training_store, resumed, FORCED, device="cpu", progress=False, log=quiet, workers=1)
     mid = state(resumed)
     assert mid["state"]["step"] == 5 and mid["training"]["stopped"] == "signal"
     assert mid["state"]["opt"]["param_groups"][0]["lr"] == pytest.approx(FORCED.lr * 0.3)  # the drop is saved
