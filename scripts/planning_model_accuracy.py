@@ -8,9 +8,11 @@ self-collision. Truth is the ground-truth checker (FCL, link hulls against the e
 Each model is the planning checker's ``config_free``: the spheres alone, and the two tiers.
 
 With ``--observation depth`` the planning checker sees what a depth-mode planner sees: the ESDF and the
-error patches of the problem's view(s), chosen as ``seeder-bench run --views K`` chooses them; beside it,
-the same views' ESDF alone (its spheres, then points on the link hulls against it: the depth tier
-before the patches). A miss is
+error patches of the problem's view(s), chosen as ``seeder-bench run --views K`` chooses them, with the
+space they occlude kept out of (``patches + occluded``, carved at the problem's start and goal as
+:func:`benchmark.observation.planning_world` carves it) and without (``patches``); beside them, the same
+views' ESDF alone (its spheres, then points on the link hulls against it: the depth tier before the
+patches). A miss is
 then *seen* when FCL's contact points lie on a surface one of those views saw (the observed depth at a
 contact's pixel within ``SEEN_TOL`` of the contact's own), else *unseen*: nothing the camera saw.
 
@@ -28,6 +30,8 @@ import json
 
 import numpy as np
 
+from benchmark.observation import planning_world
+from benchmark.protocol import Query
 from benchmark.runner import choose_views
 from datagen.collision.groundtruth import GroundTruthChecker, place
 from datagen.collision.planning import PlanningChecker
@@ -42,9 +46,9 @@ JITTER = 0.08  # rad, per joint
 NEAR = 0.02  # m: "near contact"
 MISS = 1e-3  # m: a miss is a configuration penetrating at least this deep that the model calls free
 MODELS = {"spheres": False, "two-tier": True}
-# depth mode: the views' ESDF alone (spheres; spheres then hull points, the tier before the patches) and the
-# two tiers against the views' patches
-DEPTH_MODELS = ("ESDF spheres", "ESDF hull points", "patches")
+# depth mode: the views' ESDF alone (spheres; spheres then hull points, the tier before the patches), the
+# two tiers against the views' patches, and those keeping out of occluded space too (the planners' default)
+DEPTH_MODELS = ("ESDF spheres", "ESDF hull points", "patches", "patches + occluded")
 SEEN_TOL = 0.01  # m
 
 
@@ -95,8 +99,8 @@ def tally(rows: list, store: str, name: str, world, q: np.ndarray, d: np.ndarray
     models = {m: PlanningChecker(world, precise=p) for m, p in MODELS.items()}
     if views is not None:
         voxels = ESDF.from_points(np.concatenate([backproject(v.depth, v.K, v.T_base_cam) for v in views]))
-        models = {"ESDF spheres": PlanningChecker(voxels, precise=False), "ESDF hull points": PlanningChecker(voxels),
-                  "patches": PlanningChecker(world)}
+        checkers = (PlanningChecker(voxels, precise=False), PlanningChecker(voxels), *map(PlanningChecker, world))
+        models = dict(zip(DEPTH_MODELS, checkers))
     for model, checker in models.items():
         valid = checker.config_free(q)
         row = {"store": store, "set": name, "model": model, "n": int(len(q)), "free": int(free.sum()),
@@ -138,7 +142,9 @@ def main() -> None:
                 if not views:
                     continue
                 views = [views[i] for i in choose_views(len(views), args.views, args.seed, js[0])]
-                world = ESDF.from_views(views)
+                p = ds.problem(js[0])  # the planner's world: occluded space carved at its start and goal
+                query = Query(problem=js[0], start_q=p.start_q, goal_pose=p.goal_pose, robot=robot, views=tuple(views))
+                world = (ESDF.from_views(views, occlusion=False), planning_world(query)[0])
             ends = np.concatenate([[ds.problem(j).start_q, ds.problem(j).goal_q] for j in js])
             jit = np.repeat(ends, 4, 0) + rng.uniform(-JITTER, JITTER, (4 * len(ends), 7))
             jit = jit[robot.limits.within(jit)]

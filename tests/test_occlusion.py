@@ -108,3 +108,33 @@ def test_the_planning_checker_keeps_the_hand_out_of_occluded_space(renderer):
     assert not checker.config_free(q)[0]
     open_world = PlanningChecker(dataclasses.replace(esdf, occluded=None), robot)  # nvblox's convention
     assert open_world.config_free(q)[0]
+
+
+def test_a_goal_only_reachable_through_occluded_space_is_planned_with_the_arm_there_taken_as_free(renderer):
+    from benchmark.observation import planning_world, robot_balls
+    from benchmark.planners.classical import _Linear
+    from benchmark.protocol import Query
+    from datagen.robot.ik import goal_solutions
+    from datagen.robot.spheres import load_spheres, sphere_centers
+
+    # a plate seen from above hides the space under it, where the hand is asked to go from the side
+    plate = Scene.from_primitives("plate", [Cuboid(np.array([0.65, 0.0, 0.4]), np.array([0.3, 0.6, 0.02]))])
+    K, T = intrinsics(256, 60), look_at(np.array([0.2, 0.0, 1.3]), np.array([0.65, 0.0, 0.4]))
+    robot = default_robot()
+    start = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    query = Query(problem=0, start_q=start, goal_pose=np.array([0.6, 0.1, 0.2, 0.5, 0.5, 0.5, 0.5]), robot=robot,
+                  views=(View(renderer.render(plate, K, T), K, T),))
+    truth = GroundTruthChecker(plate)
+    assert len(solve_ik(robot, query.goal_pose, np.random.default_rng(0), valid=truth.config_free)) > 0
+    world, _ = planning_world(query)
+    assert len(goal_solutions(robot, query.goal_pose, PlanningChecker(world, robot), np.random.default_rng(0))) == 0
+
+    plan = _Linear().plan(query)  # refused under the prior, planned once the arm at the goal is taken as free
+    assert truth.config_free(plan.waypoints[-1:])[0]
+    assert np.abs(robot.ee_pose(plan.waypoints[-1])[:3] - query.goal_pose[:3]).max() < 1e-3
+    # the rebuilt world frees exactly the arm's spheres at the goal configurations besides the default balls
+    centers, radii = robot_balls(query, plan.waypoints[-1:])
+    default = robot_balls(query)
+    spheres = load_spheres(robot)
+    np.testing.assert_allclose(centers[len(default[0]):], sphere_centers(robot, spheres, plan.waypoints[-1]))
+    np.testing.assert_allclose(radii[len(default[1]):], spheres.radius + VOXEL)

@@ -9,21 +9,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmark.observation import planning_world
+from benchmark.observation import plan_in_world
 from benchmark.protocol import Plan, Query, no_solution
 from benchmark.registry import forwards
 from datagen.world.types import T_WAYPOINTS, Problem
 
 
 class _Classical:
-    """Shared shape: perception (timed as the ``perception`` phase), then :meth:`_solve` on the world."""
+    """Shared shape: perception (timed as the ``perception`` phase), then :meth:`_solve` on the world
+    (:func:`~benchmark.observation.plan_in_world`: once more where occluded space refuses the goal)."""
 
     def __init__(self, voxel: float | None = None, occlusion: bool = True):
         self.voxel, self.occlusion = voxel, bool(occlusion)  # occlusion=False: occluded space is free (nvblox)
 
     def plan(self, query: Query) -> Plan:
-        world, t_perception = planning_world(query, self.voxel, self.occlusion)
-        q, dt, phases = self._solve(query, world, np.random.default_rng(query.seed))
+        (q, dt, phases), t_perception = plan_in_world(
+            query, lambda world: self._solve(query, world, np.random.default_rng(query.seed)), self.voxel,
+            self.occlusion)
         return Plan(q, dt, {"perception": t_perception, **phases})
 
     def _solve(self, query: Query, world, rng: np.random.Generator) -> tuple[np.ndarray, float, dict[str, float]]:

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from benchmark.observation import planning_checker
+from benchmark.observation import plan_in_world
 from benchmark.protocol import Plan, PlanError, Query, no_solution
 from benchmark.registry import forwards
 
@@ -62,12 +62,18 @@ class _Seeded(_Diffusion):
         self.goal_ik, self.early_stop = bool(goal_ik), bool(early_stop)
 
     def plan(self, query: Query) -> Plan:
+        (q, dt, phases), t_perception = plan_in_world(query, lambda world: self._solve(query, world), self.voxel,
+                                                      self.occlusion)
+        return Plan(q, dt, {"perception": t_perception, **phases})
+
+    def _solve(self, query: Query, world) -> tuple[np.ndarray, float, dict[str, float]]:
+        from datagen.collision.planning import PlanningChecker
         from datagen.planning.expert import ExpertConfig, refine, start_invalid
         from datagen.planning.optimizer import OptimizerConfig
         from datagen.robot.ik import goal_solutions, no_goal_reason
 
-        checker, t_perception = planning_checker(query, self.voxel, self.occlusion)
-        phases = {"perception": t_perception}
+        checker = PlanningChecker(world, query.robot)
+        phases = {}
         if why := start_invalid(checker, query.start_q):
             raise no_solution(why)
         goal_q = None
@@ -86,7 +92,7 @@ class _Seeded(_Diffusion):
         phases.update(encode_sample=t_sample, optimize=time.perf_counter() - t0)
         if traj is None:
             raise no_solution(f"from {len(seeds)} seeds: {why}")
-        return Plan(traj.q, traj.dt, phases)
+        return traj.q, traj.dt, phases
 
 
 class _SamplesOnly(_Diffusion):

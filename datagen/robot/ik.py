@@ -30,6 +30,7 @@ ROT_TOL = np.radians(0.05)  # rad
 MAX_STEP = 0.5  # rad: the largest joint change of one iteration, against overshoot far from the goal
 RESTART_AFTER = 20  # iterations
 GOAL_IK_ROUNDS = 4  # rounds of fresh starts before a goal is declared without a valid IK solution
+GOAL_REFUSED = "no valid goal IK"  # how no_goal_reason begins where the pose has IK solutions, none valid
 
 
 def solve_ik(robot: Robot, pose: np.ndarray, rng: np.random.Generator, n_starts: int = 32,
@@ -77,7 +78,7 @@ def no_goal_reason(robot: Robot, goal_pose: np.ndarray, checker: PlanningChecker
     found = solve_ik(robot, goal_pose, rng, n_starts=n_starts)
     if len(found) == 0:
         return f"no IK solution for the goal pose ({n_starts} starts)"
-    return f"no valid goal IK ({len(found)} solutions, 0 valid; the first is {checker.explain(found[0])})"
+    return f"{GOAL_REFUSED} ({len(found)} solutions, 0 valid; the first is {checker.explain(found[0])})"
 
 
 def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_starts: int = 32,
