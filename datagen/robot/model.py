@@ -12,6 +12,7 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from datagen.robot.transforms import (
@@ -91,7 +92,9 @@ class Robot:
         self.ee_index = self.index[EE_LINK]
         with open(self.urdf, "rb") as fh:
             self.urdf_hash = hashlib.sha256(fh.read()).hexdigest()
-        self._origins = np.stack([f.origin for f in self.frames])
+        self._origins = np.ascontiguousarray(np.stack([f.origin for f in self.frames]), np.float64)
+        self._parents = np.array([f.parent for f in self.frames], np.int64)
+        self._joints = np.array([f.joint for f in self.frames], np.int64)
         # joint_of_frame[j] = frame index whose origin is the revolute joint j's axis point
         self.joint_frame = np.array([next(i for i, f in enumerate(self.frames) if f.joint == j)
                                      for j in range(DOF)])
@@ -108,21 +111,10 @@ class Robot:
     def fk(self, q: np.ndarray) -> np.ndarray:
         """All link frames. ``q (..., 7)`` -> ``(..., F, 4, 4)`` in the base frame, F = len(frames)."""
         q = check_q(q)
-        lead = q.shape[:-1]
-        c, s = np.cos(q), np.sin(q)
-        out = np.empty(lead + (len(self.frames), 4, 4))
-        for i, f in enumerate(self.frames):
-            local = np.broadcast_to(f.origin, lead + (4, 4))
-            if f.joint >= 0:
-                # origin @ Rz(q): mixes the first two columns of the origin
-                cj, sj = c[..., f.joint, None], s[..., f.joint, None]
-                local = local.copy()
-                col0 = f.origin[:, 0] * cj + f.origin[:, 1] * sj
-                col1 = -f.origin[:, 0] * sj + f.origin[:, 1] * cj
-                local[..., :, 0] = col0
-                local[..., :, 1] = col1
-            out[..., i, :, :] = local if f.parent < 0 else out[..., f.parent, :, :] @ local
-        return out
+        flat = np.ascontiguousarray(q.reshape(-1, 7), np.float64)
+        out = np.empty((len(flat), len(self.frames), 4, 4))
+        _frames(flat, self._origins, self._parents, self._joints, out)
+        return out.reshape(q.shape[:-1] + out.shape[1:])
 
     def ee_matrix(self, q: np.ndarray) -> np.ndarray:
         """End-effector (``panda_hand``) frame: ``(..., 7)`` -> ``(..., 4, 4)``."""
@@ -271,3 +263,27 @@ def _parse_urdf(path: str, finger_width: float) -> tuple[list[Frame], Limits]:
 def default_robot() -> Robot:
     """The shared default Panda (cached: parsing and mesh loading happen once per process)."""
     return Robot()
+
+
+@numba.njit(cache=True)
+def _frames(q, origin, parent, joint, out):
+    """Fill ``out (N, F, 4, 4)`` with the frames of configurations ``q (N, 7)``: frame i is its parent's
+    times ``origin[i] @ Rz(q[joint[i]])`` (the rotation mixes the origin's first two columns). Compiled: for
+    the few configurations of an IK or goal step numpy's per-frame overhead was most of the time."""
+    for n in range(q.shape[0]):
+        for i in range(origin.shape[0]):
+            local = origin[i].copy()
+            j = joint[i]
+            if j >= 0:
+                c, s = np.cos(q[n, j]), np.sin(q[n, j])
+                for r in range(4):
+                    a0, a1 = local[r, 0], local[r, 1]
+                    local[r, 0], local[r, 1] = a0 * c + a1 * s, a1 * c - a0 * s
+            p = parent[i]
+            if p < 0:
+                out[n, i] = local
+            else:
+                for r in range(4):
+                    for k in range(4):
+                        out[n, i, r, k] = (out[n, p, r, 0] * local[0, k] + out[n, p, r, 1] * local[1, k]
+                                           + out[n, p, r, 2] * local[2, k] + out[n, p, r, 3] * local[3, k])
