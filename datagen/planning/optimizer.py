@@ -26,6 +26,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from datagen.planning.timing import DT_BOUNDS, choose_dt
@@ -165,6 +166,61 @@ def _preconditioner(T: int, w_acc: float, w_jerk: float, ridge: float, goal_curv
     return np.linalg.inv(K)
 
 
+def _sparse(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(rows, columns, values)`` of the nonzeros of ``A (R, C)``."""
+    r, col = np.nonzero(A)
+    return r.astype(np.int64), col.astype(np.int64), np.ascontiguousarray(A[r, col], np.float64)
+
+
+@numba.njit(cache=True)
+def _smooth_cost(Q, seed, lo, hi, w_bounds, d_row, d_col, d_val, op_start, op_rows, smooth_w, caps, weights, cost,
+                 G):
+    """Fill ``cost (N,)`` and ``G (N, T, 7)`` with the smoothness cost, the joint position hinge and the
+    derivative hinges of ``Q (N, T, 7)``, and their gradient. Difference operator k (entries
+    ``op_start[k]:op_start[k + 1]`` of the (row, column, value) lists, at most ``op_rows`` rows) adds
+    ``smooth_w[k] Σ(Dq)²`` and the hinge ``weights[k, b] · max(|Dq| − caps[k, b], 0)²`` per seed ``b = seed[n]``
+    (``caps``, ``weights (K, B, 7)``). Numpy took ~15 calls on arrays of a few hundred numbers each."""
+    N, T, J = Q.shape
+    dq = np.empty((op_rows, J))
+    for n in range(N):
+        b = seed[n]
+        c = 0.0
+        for t in range(T):
+            for j in range(J):
+                q = Q[n, t, j]
+                g = 0.0
+                if q > hi[j]:
+                    c += w_bounds * (q - hi[j]) ** 2
+                    g = 2.0 * w_bounds * (q - hi[j])
+                elif q < lo[j]:
+                    c += w_bounds * (lo[j] - q) ** 2
+                    g = -2.0 * w_bounds * (lo[j] - q)
+                G[n, t, j] = g
+        for o in range(op_start.shape[0] - 1):
+            dq[:] = 0.0
+            for e in range(op_start[o], op_start[o + 1]):
+                r, k, v = d_row[e], d_col[e], d_val[e]
+                for j in range(J):
+                    dq[r, j] += v * Q[n, k, j]
+            w = smooth_w[o]
+            for r in range(op_rows):  # dq becomes the cost's gradient in the differences
+                for j in range(J):
+                    d = dq[r, j]
+                    c += w * d * d
+                    grad = 2.0 * w * d
+                    a = abs(d) - caps[o, b, j]
+                    if a > 0.0:
+                        h = a if d > 0 else -a
+                        c += weights[o, b, j] * h * h
+                        grad += 2.0 * weights[o, b, j] * h
+                    dq[r, j] = grad
+            for e in range(op_start[o], op_start[o + 1]):
+                r, k, v = d_row[e], d_col[e], d_val[e]
+                for j in range(J):
+                    G[n, k, j] += v * dq[r, j]
+        cost[n] = c
+
+
 class Objective:
     """The optimizer's cost over free variables ``x (N, T-2pin+1, 7)`` of seeds with problem data per seed.
 
@@ -187,16 +243,26 @@ class Objective:
         m = config.bound_margin * (lim.upper - lim.lower)
         self.lo, self.hi = lim.lower + m, lim.upper - m
         dt = np.full(len(problem), DT_BOUNDS[1]) if dt is None else np.asarray(dt, dtype=np.float64)
-        f, dt = config.velocity_fraction, dt[:, None, None]
-        # (difference operator, cap (B, 1, 7), weight); the jerk hinge's weight makes a violation by a
-        # fraction of its cap cost what the same fraction of the velocity cap costs (its cap is ~dt² smaller)
+        f, dt = config.velocity_fraction, dt[:, None]
+        # per unit-step difference operator (velocity, acceleration, jerk): its smoothness weight (cost
+        # w Σ(Dq)², so ½ QᵀHQ with H = _smoothness_hessian), its hinge's cap (B, 7) and weight (B, 7). The
+        # jerk hinge's weight makes a violation by a fraction of its cap cost what the same fraction of the
+        # velocity cap costs (its cap is ~dt² smaller); without a jerk cap its hinge never engages.
+        B = len(problem)
         v_cap = f * lim.velocity * dt
-        self.derivative_caps = [(_differences(T, 1), v_cap, 1.0),
-                                (_differences(T, 2), f * lim.acceleration * dt**2, 1.0)]
-        if config.jerk_cap is not None:
+        a_cap = f * lim.acceleration * dt**2
+        if config.jerk_cap is None:
+            j_cap, j_weight = np.full((B, 7), np.inf), np.zeros((B, 7))
+        else:
             j_cap = np.full(7, config.jerk_cap) * dt**3
-            self.derivative_caps.append((_differences(T, 3), j_cap, (v_cap / j_cap) ** 2))
-        self.H = _smoothness_hessian(T, config.w_acceleration, config.w_jerk)
+            j_weight = (v_cap / j_cap) ** 2
+        ops = [_sparse(_differences(T, n)) for n in (1, 2, 3)]
+        self._ops = tuple(np.concatenate([o[k] for o in ops]) for k in range(3))
+        self._op_start = np.cumsum([0] + [len(o[0]) for o in ops]).astype(np.int64)
+        self._op_rows = T + 2 * REST_PAD - 1
+        self._smooth_w = np.array([0.0, config.w_acceleration, config.w_jerk])
+        self._caps = np.ascontiguousarray(np.stack([v_cap, a_cap, j_cap]))
+        self._weights = config.w_velocity * np.ascontiguousarray(np.stack([np.ones((B, 7)), np.ones((B, 7)), j_weight]))
         # the pose cost's curvature ≈ w / error |J|², with |J| ~ 0.5 m/rad for the position
         e_p, e_r = config.precond_pose_error
         self.precond = _preconditioner(T, config.w_acceleration, config.w_jerk, config.precond_ridge,
@@ -214,21 +280,12 @@ class Objective:
     def cost(self, x: np.ndarray, seed: np.ndarray):
         """Total cost ``(N,)``, its gradient ``(N, T-2pin+1, 7)`` and the collision part ``(N,)``."""
         c = self.config
-        Q = self.expand(x, seed)
-        HQ = self.H @ Q
-        cost = 0.5 * np.sum(Q * HQ, axis=(1, 2))
-        G = HQ
-        # joint position hinge (the pinned start is constant, its gradient is dropped by reduce)
-        over, under = np.maximum(Q - self.hi, 0.0), np.maximum(self.lo - Q, 0.0)
-        cost = cost + c.w_bounds * np.sum(over**2 + under**2, axis=(1, 2))
-        G = G + 2.0 * c.w_bounds * (over - under)
-        # velocity, acceleration (and jerk) hinges on unit-step differences, at each seed's dt
-        for D, cap, weight in self.derivative_caps:
-            dq = D @ Q
-            r = np.maximum(np.abs(dq) - cap[seed], 0.0) * np.sign(dq)
-            w = c.w_velocity * (weight if np.isscalar(weight) else weight[seed])
-            cost = cost + np.sum(w * r**2, axis=(1, 2))
-            G = G + 2.0 * (D.T @ (w * r))
+        Q = np.ascontiguousarray(self.expand(x, seed))
+        # smoothness, the joint position hinge (the pinned start is constant, its gradient is dropped by
+        # reduce) and the velocity, acceleration (and jerk) hinges at each seed's dt, compiled
+        cost, G = np.empty(len(Q)), np.empty_like(Q)
+        _smooth_cost(Q, np.asarray(seed, np.int64), self.lo, self.hi, float(c.w_bounds), *self._ops, self._op_start,
+                     self._op_rows, self._smooth_w, self._caps, self._weights, cost, G)
         # collision (world + self), per checker group
         coll = np.zeros(len(x))
         if c.w_collision > 0:
@@ -382,31 +439,42 @@ def _two_loop(g: np.ndarray, S: np.ndarray, Y: np.ndarray, rho: np.ndarray, head
               H0: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Batched L-BFGS two-loop recursion: ``H g`` for ``g (B, n)`` with histories ``S, Y (B, m, n)``,
     ``rho (B, m)`` (0 = empty slot), ``head (B,)`` the next slot (newest = head - 1) and the initial
-    metric ``H0 (K, K)`` acting on the time axis of ``shape = (K, 7)``, scaled by sᵀy / yᵀH0y."""
-    B, m, _ = S.shape
-    order = (head[:, None] - 1 - np.arange(m)[None]) % m  # newest first
-    rows = np.arange(B)[:, None]
-    S, Y, rho = S[rows, order], Y[rows, order], rho[rows, order]
-    q = g.copy()
-    alpha = np.zeros((B, m))
-    for i in range(m):
-        alpha[:, i] = rho[:, i] * _dot(S[:, i], q)
-        q -= alpha[:, i, None] * Y[:, i]
-    def h0(v):
-        return (H0 @ v.reshape(B, *shape)).reshape(B, -1)
-
-    yHy = _dot(Y[:, 0], h0(Y[:, 0]))
-    r = h0(q)
-    # no history: the preconditioned gradient, its largest component scaled by max_step in the caller
-    gamma = np.where(rho[:, 0] > 0, 1.0 / np.maximum(rho[:, 0] * yHy, 1e-300),
-                     1.0 / np.maximum(np.abs(r).max(1), 1e-300))
-    r *= gamma[:, None]
-    for i in range(m - 1, -1, -1):
-        beta = rho[:, i] * _dot(Y[:, i], r)
-        r += (alpha[:, i] - beta)[:, None] * S[:, i]
-    return r
+    metric ``H0 (K, K)`` acting on the time axis of ``shape = (K, 7)``, scaled by sᵀy / yᵀH0y; with no
+    history the preconditioned gradient, its largest component 1 (the caller scales it by max_step)."""
+    out = np.empty_like(g)
+    _two_loop_kernel(np.ascontiguousarray(g), np.ascontiguousarray(S), np.ascontiguousarray(Y),
+                     np.ascontiguousarray(rho), np.asarray(head, np.int64), np.ascontiguousarray(H0), shape[1], out)
+    return out
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot products of ``(B, n)`` arrays -> ``(B,)``."""
-    return (a[:, None, :] @ b[:, :, None])[:, 0, 0]
+@numba.njit(cache=True)
+def _two_loop_kernel(g, S, Y, rho, head, H0, width, out):
+    """:func:`_two_loop` seed by seed into ``out (B, n)``; compiled, as numpy spent its time in per-call
+    overhead on these few hundred numbers per seed."""
+    B, m, n = S.shape
+    K = H0.shape[0]
+    q, r, tmp, alpha = np.empty(n), np.empty(n), np.empty(n), np.empty(m)
+
+    def h0(v, res):  # H0 on the time axis of v (K, width), flattened
+        res[:] = (H0 @ np.ascontiguousarray(v).reshape(K, width)).ravel()
+
+    for b in range(B):
+        q[:] = g[b]
+        for i in range(m):  # newest first
+            s = (head[b] - 1 - i) % m
+            a = rho[b, s] * np.dot(S[b, s], q)
+            alpha[i] = a
+            q -= a * Y[b, s]
+        h0(q, r)
+        newest = (head[b] - 1) % m
+        if rho[b, newest] > 0:
+            h0(Y[b, newest], tmp)
+            gamma = 1.0 / max(rho[b, newest] * np.dot(Y[b, newest], tmp), 1e-300)
+        else:
+            gamma = 1.0 / max(np.abs(r).max(), 1e-300)
+        r *= gamma
+        for i in range(m - 1, -1, -1):
+            s = (head[b] - 1 - i) % m
+            beta = rho[b, s] * np.dot(Y[b, s], r)
+            r += (alpha[i] - beta) * S[b, s]
+        out[b] = r

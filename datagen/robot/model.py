@@ -134,9 +134,11 @@ class Robot:
         z = jf[..., :3, 2]  # joint axes in the base frame
         o = jf[..., :3, 3]  # joint origins
         r = points[..., :, None, :] - o[..., None, :, :]  # (..., M, 7, 3)
-        J = np.cross(np.broadcast_to(z[..., None, :, :], r.shape), r)  # (..., M, 7, 3)
-        J = J * self.moved_by[link][:, :, None]
-        return np.swapaxes(J, -1, -2)
+        z = z[..., None, :, :]
+        # z × r written out: np.cross broadcasts and moves axes, most of this call's time on few points
+        J = np.stack([z[..., 1] * r[..., 2] - z[..., 2] * r[..., 1], z[..., 2] * r[..., 0] - z[..., 0] * r[..., 2],
+                      z[..., 0] * r[..., 1] - z[..., 1] * r[..., 0]], axis=-2)  # (..., M, 3, 7)
+        return J * self.moved_by[link][:, None, :]
 
     def ee_jacobian(self, q: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
         """Geometric Jacobian of ``panda_hand``: ``(..., 7)`` -> ``(..., 6, 7)`` = [linear; angular].
