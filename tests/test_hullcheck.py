@@ -187,3 +187,23 @@ def test_depth_worlds_get_the_surface_tier():
     assert not PlanningChecker(SceneSDF(scene), precise=False).config_valid(NEUTRAL_Q[None])[0]
     assert pc.config_valid(NEUTRAL_Q[None])[0]
     assert not PlanningChecker(SceneSDF(_board_before_hand(-0.005))).config_valid(NEUTRAL_Q[None])[0]
+
+
+def test_checkers_of_the_same_geometry_are_shared_and_answer_as_a_fresh_one(clutter):
+    from datagen.collision.hullcheck import SHARED_SCENES, shared_checker
+
+    robot = default_robot()
+    again = Scene(**{**clutter.__dict__, "kind": "renamed"})  # same primitives, another scene object
+    first = shared_checker(clutter, robot)
+    assert shared_checker(again, robot) is first
+    assert PlanningChecker(again, robot).precise is first
+    moved = Scene.from_primitives("moved", [Cuboid(clutter.cuboid_centers[0] + 0.01, clutter.cuboid_dims[0],
+                                                   clutter.cuboid_quats[0])])
+    assert shared_checker(moved, robot) is not first
+    q = np.random.default_rng(0).uniform(robot.limits.lower, robot.limits.upper, (200, 7))
+    for shared, scene in ((first, clutter), (shared_checker(moved, robot), moved)):
+        np.testing.assert_array_equal(shared.distances(q)[0], HullChecker(scene, robot).distances(q)[0])
+    for k in range(SHARED_SCENES):  # the oldest is let go once as many other scenes were used since
+        shared_checker(Scene.from_primitives(f"other {k}", [Cuboid(np.array([0.5, 0.0, 0.1 * k]), np.full(3, 0.1))]),
+                       robot)
+    assert shared_checker(clutter, robot) is not first

@@ -35,7 +35,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from datagen.collision.hullcheck import REACH, TOLERANCE, HullChecker, SurfaceChecker
+from datagen.collision.hullcheck import REACH, TOLERANCE, HullChecker, SurfaceChecker, shared_checker
 from datagen.collision.observed import ObservedChecker, occluded_clearance, sphere_clearance
 from datagen.robot.model import Robot, check_q, default_robot
 from datagen.robot.spheres import SphereModel, load_spheres
@@ -209,7 +209,7 @@ class PlanningChecker:
         if not self._has_precise:
             return None
         if self.primitives is not None:
-            return HullChecker(self.world, self.robot)
+            return shared_checker(self.world, self.robot)
         if self._surface is not None:
             return ObservedChecker(self._surface, self.robot, occluded=self._occluded)
         return SurfaceChecker(self.world, self.robot)
