@@ -80,7 +80,8 @@ class _Seeded(_Diffusion):
         if self.goal_ik:
             t0 = time.perf_counter()
             rng = np.random.default_rng(query.seed)
-            goal_q = goal_solutions(query.robot, query.goal_pose, checker, rng)
+            # sample i ends at solution i mod G: solutions past n_trajs would go unused
+            goal_q = goal_solutions(query.robot, query.goal_pose, checker, rng, max_solutions=self.n_trajs)
             phases["ik"] = time.perf_counter() - t0
             if len(goal_q) == 0:
                 raise no_solution(no_goal_reason(query.robot, query.goal_pose, checker, rng))
