@@ -17,6 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from datagen.robot.model import Robot, check_q
@@ -113,6 +114,7 @@ def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_
     owner = np.repeat(np.arange(P), n_starts)  # pose index of every start
     age = np.zeros(len(q), int)  # iterations of every start
     kept: list[list[np.ndarray]] = [[] for _ in range(P)]
+    chain = (robot.ee_index, robot.joint_frame.astype(np.int64), robot.moved_by[robot.ee_index].astype(np.float64))
     for _ in range(max_iters):
         if len(q) == 0:
             break
@@ -126,12 +128,7 @@ def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_
         q, owner, e, frames, age = q[active], owner[active], e[active], frames[active], age[active]
         if len(q) == 0:
             break
-        J = robot.ee_jacobian(q, frames)
-        lam = 0.5 * np.sum(e * e, axis=1) + 1e-6
-        JJt = J @ np.swapaxes(J, 1, 2) + lam[:, None, None] * np.eye(6)
-        dq = (np.swapaxes(J, 1, 2) @ np.linalg.solve(JJt, e[..., None]))[..., 0]
-        scale = np.minimum(1.0, MAX_STEP / np.maximum(np.abs(dq).max(axis=1), 1e-12))
-        q = np.clip(q + scale[:, None] * dq, lim.lower, lim.upper)
+        q = _lm_steps(q, frames, e, chain, lim)
         age += 1
         stale = age >= RESTART_AFTER
         if stale.any():
@@ -140,18 +137,87 @@ def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_
     return [np.array(k).reshape(-1, 7) for k in kept]
 
 
+def _lm_steps(q: np.ndarray, frames: np.ndarray, e: np.ndarray, chain: tuple, lim) -> np.ndarray:
+    """One damped step of every start ``q (N, 7)`` (frames ``fk(q)``, error twists ``e (N, 6)``; ``chain`` the
+    hand's frame index, the joints' frame indices and which joints move the hand), clamped to the joint
+    limits: ``dq = Jᵀ (J Jᵀ + λ I)⁻¹ e``, its largest component at most ``MAX_STEP``."""
+    out = np.empty_like(q)
+    _lm_kernel(q, frames, e, *chain, lim.lower, lim.upper, MAX_STEP, out)
+    return out
+
+
+@numba.njit(cache=True)
+def _lm_kernel(q, frames, e, ee, joint_frame, moves, lower, upper, max_step, out):
+    """:func:`_lm_steps` start by start: the hand's geometric Jacobian from the frames (linear rows
+    ``z_k × (p − o_k)``, angular ``z_k``), a Cholesky solve of the damped normal matrix, the step.
+    Compiled: numpy spent its time in per-call overhead on 6 × 7 matrices."""
+    J, L, y = np.empty((6, 7)), np.empty((6, 6)), np.empty(6)
+    for n in range(q.shape[0]):
+        p = frames[n, ee, :3, 3]
+        for k in range(7):
+            f = frames[n, joint_frame[k]]
+            zx, zy, zz = f[0, 2] * moves[k], f[1, 2] * moves[k], f[2, 2] * moves[k]
+            rx, ry, rz = p[0] - f[0, 3], p[1] - f[1, 3], p[2] - f[2, 3]
+            J[0, k], J[1, k], J[2, k] = zy * rz - zz * ry, zz * rx - zx * rz, zx * ry - zy * rx
+            J[3, k], J[4, k], J[5, k] = zx, zy, zz
+        lam = 1e-6
+        for i in range(6):
+            lam += 0.5 * e[n, i] * e[n, i]
+        for i in range(6):  # L Lᵀ = J Jᵀ + λ I, then L Lᵀ y = e
+            for j in range(i + 1):
+                a = lam if i == j else 0.0
+                for k in range(7):
+                    a += J[i, k] * J[j, k]
+                for k in range(j):
+                    a -= L[i, k] * L[j, k]
+                L[i, j] = np.sqrt(a) if i == j else a / L[j, j]
+        for i in range(6):
+            a = e[n, i]
+            for k in range(i):
+                a -= L[i, k] * y[k]
+            y[i] = a / L[i, i]
+        for i in range(5, -1, -1):
+            a = y[i]
+            for k in range(i + 1, 6):
+                a -= L[k, i] * y[k]
+            y[i] = a / L[i, i]
+        biggest = 1e-12
+        for k in range(7):
+            d = 0.0
+            for i in range(6):
+                d += J[i, k] * y[i]
+            out[n, k] = d
+            biggest = max(biggest, abs(d))
+        scale = min(1.0, max_step / biggest)
+        for k in range(7):
+            out[n, k] = min(max(q[n, k] + scale * out[n, k], lower[k]), upper[k])
+
+
 def error_twist(T: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Error twist from ``T (N, 4, 4)`` to ``target (N, 4, 4)``: ``(N, 6)`` = position difference [m]
     and rotation vector of ``R_target R^T`` [rad], both in the base frame. The residual each
     Levenberg–Marquardt step solves ``J dq = e`` for; its two norms equal
     :func:`datagen.robot.transforms.pose_error` up to rounding."""
-    dp = target[:, :3, 3] - T[:, :3, 3]
-    R = target[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2)
-    w = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    s = np.linalg.norm(w, axis=1)  # sin(angle)
-    angle = np.arctan2(s, 0.5 * (np.trace(R, axis1=1, axis2=2) - 1))
-    factor = np.where(s > 1e-9, angle / np.maximum(s, 1e-9), 1.0)
-    return np.concatenate([dp, w * factor[:, None]], axis=1)
+    T, target = np.asarray(T, np.float64), np.asarray(target, np.float64)
+    out = np.empty((len(T), 6))
+    _twists(np.ascontiguousarray(T), np.ascontiguousarray(target), out)
+    return out
+
+
+@numba.njit(cache=True)
+def _twists(T, target, out):
+    """:func:`error_twist` pose by pose (compiled: it runs on every IK iteration's few starts)."""
+    for n in range(T.shape[0]):
+        R = np.empty((3, 3))
+        for i in range(3):
+            out[n, i] = target[n, i, 3] - T[n, i, 3]
+            for j in range(3):
+                R[i, j] = target[n, i, 0] * T[n, j, 0] + target[n, i, 1] * T[n, j, 1] + target[n, i, 2] * T[n, j, 2]
+        wx, wy, wz = 0.5 * (R[2, 1] - R[1, 2]), 0.5 * (R[0, 2] - R[2, 0]), 0.5 * (R[1, 0] - R[0, 1])
+        s = np.sqrt(wx * wx + wy * wy + wz * wz)  # sin(angle)
+        angle = np.arctan2(s, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0))
+        factor = angle / s if s > 1e-9 else 1.0
+        out[n, 3], out[n, 4], out[n, 5] = wx * factor, wy * factor, wz * factor
 
 
 def _keep(kept: list[list[np.ndarray]], q: np.ndarray, owner: np.ndarray, valid, max_solutions: int,
