@@ -221,6 +221,34 @@ def _smooth_cost(Q, seed, lo, hi, w_bounds, d_row, d_col, d_val, op_start, op_ro
         cost[n] = c
 
 
+@numba.njit(cache=True)
+def _goal_term(frames, ee, joint_frame, moves, goal_p, goal_R, seed, w_p, w_r, eps_p, eps_r, cost, gx):
+    """Add the goal pose cost of the last waypoints (frames ``(N, F, 4, 4)``) to ``cost (N,)`` and its gradient
+    to ``gx[:, -1] (N, 7)``: ``w_p (√(|e_p|² + ε_p²) − ε_p) + w_r (√(3 − tr(R R_gᵀ) + ε_r²) − ε_r)`` towards
+    ``goal_p (B, 3)``, ``goal_R (B, 3, 3)`` of each seed ``b = seed[n]``; the hand's geometric Jacobian from the
+    frames (``z_k × (p − o_k)``, ``z_k`` for the joints that move it)."""
+    last = gx.shape[1] - 1
+    for n in range(frames.shape[0]):
+        b = seed[n]
+        T = frames[n, ee]
+        ex, ey, ez = T[0, 3] - goal_p[b, 0], T[1, 3] - goal_p[b, 1], T[2, 3] - goal_p[b, 2]
+        M = np.empty((3, 3))  # R R_gᵀ
+        for i in range(3):
+            for k in range(3):
+                M[i, k] = T[i, 0] * goal_R[b, k, 0] + T[i, 1] * goal_R[b, k, 1] + T[i, 2] * goal_R[b, k, 2]
+        wx, wy, wz = M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]
+        sp = np.sqrt(ex * ex + ey * ey + ez * ez + eps_p * eps_p)
+        sr = np.sqrt(max(3.0 - (M[0, 0] + M[1, 1] + M[2, 2]), 0.0) + eps_r * eps_r)
+        cost[n] += w_p * (sp - eps_p) + w_r * (sr - eps_r)
+        a, r = w_p / sp, 0.5 * w_r / sr
+        for k in range(7):
+            f = frames[n, joint_frame[k]]
+            zx, zy, zz = f[0, 2] * moves[k], f[1, 2] * moves[k], f[2, 2] * moves[k]
+            rx, ry, rz = T[0, 3] - f[0, 3], T[1, 3] - f[1, 3], T[2, 3] - f[2, 3]
+            jx, jy, jz = zy * rz - zz * ry, zz * rx - zx * rz, zx * ry - zy * rx
+            gx[n, last, k] += a * (jx * ex + jy * ey + jz * ez) + r * (zx * wx + zy * wy + zz * wz)
+
+
 class Objective:
     """The optimizer's cost over free variables ``x (N, T-2pin+1, 7)`` of seeds with problem data per seed.
 
@@ -261,6 +289,8 @@ class Objective:
         self._op_start = np.cumsum([0] + [len(o[0]) for o in ops]).astype(np.int64)
         self._op_rows = T + 2 * REST_PAD - 1
         self._smooth_w = np.array([0.0, config.w_acceleration, config.w_jerk])
+        self._joint_frame = robot.joint_frame.astype(np.int64)
+        self._moves = robot.moved_by[robot.ee_index].astype(np.float64)
         self._caps = np.ascontiguousarray(np.stack([v_cap, a_cap, j_cap]))
         self._weights = config.w_velocity * np.ascontiguousarray(np.stack([np.ones((B, 7)), np.ones((B, 7)), j_weight]))
         # the pose cost's curvature ≈ w / error |J|², with |J| ~ 0.5 m/rad for the position
@@ -297,21 +327,12 @@ class Objective:
                 G[sel] += c.w_collision * cg
         cost = cost + coll
         gx = self.reduce(G)
-        # goal pose of the last waypoint
+        # goal pose of the last waypoint, compiled (pseudo-Huber shaping: the pull towards the goal stays ~w
+        # even at small errors, so collision costs near a goal set close to obstacles cannot hold the pose
+        # millimetres away)
         frames = self.robot.fk(x[:, -1])
-        ee = self.robot.ee_index
-        ep, R = frames[:, ee, :3, 3] - self.goal_p[seed], frames[:, ee, :3, :3]  # position error, hand rotation
-        M = np.einsum("nij,nkj->nik", R, self.goal_R[seed])  # R R_gᵀ
-        w = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1)
-        # pseudo-Huber shaping: the pull towards the goal stays ~w even at small errors, so collision
-        # costs near a goal set close to obstacles cannot hold the pose millimetres away
-        sp = np.sqrt(np.sum(ep**2, -1) + c.position_eps**2)
-        sr = np.sqrt(np.maximum(3.0 - np.einsum("nii->n", M), 0.0) + c.rotation_eps**2)
-        cost = cost + c.w_position * (sp - c.position_eps) + c.w_rotation * (sr - c.rotation_eps)
-        Jv = self.robot.point_jacobian(frames, np.array([ee]), frames[:, ee, None, :3, 3])[:, 0]
-        Jw = frames[:, self.robot.joint_frame][..., :3, 2] * self.robot.moved_by[ee][None, :, None]  # (N, 7, 3)
-        gx[:, -1] += (c.w_position / sp)[:, None] * np.einsum("nij,ni->nj", Jv, ep) + (
-            0.5 * c.w_rotation / sr)[:, None] * np.einsum("nji,ni->nj", Jw, w)
+        _goal_term(frames, self.robot.ee_index, self._joint_frame, self._moves, self.goal_p, self.goal_R,
+                   np.asarray(seed, np.int64), c.w_position, c.w_rotation, c.position_eps, c.rotation_eps, cost, gx)
         return cost, gx, coll
 
 
