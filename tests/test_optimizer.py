@@ -211,3 +211,29 @@ def test_toppra_duration_and_retime_respect_limits():
     gt = GroundTruthChecker(Scene.from_primitives("empty"))
     assert gt.check_trajectory(q, dt=dt).ok
     assert toppra_duration(np.repeat(START[None], 4, 0), lim) == 0.0
+
+
+def test_stopping_at_vertices_stays_on_the_path_and_within_the_limits():
+    from datagen.planning.timing import stop_at_vertices
+
+    lim = ROBOT.limits
+    rng = np.random.default_rng(0)
+    path = START + np.cumsum(np.concatenate([np.zeros((1, 7)), rng.uniform(-0.4, 0.4, (5, 7))]), axis=0)
+    q, dt = stop_at_vertices(path, lim, n=128)
+    # every vertex is a waypoint, in order, and every waypoint lies on its segment of the polyline
+    at = [int(np.argmin(np.abs(q - v).max(axis=1))) for v in path]
+    assert np.abs(q[at] - path).max() < 1e-12 and np.all(np.diff(at) > 0) and at[0] == 0 and at[-1] == len(q) - 1
+    for k in range(len(path) - 1):
+        seg = q[at[k]:at[k + 1] + 1]
+        d = path[k + 1] - path[k]
+        t = (seg - path[k]) @ d / (d @ d)
+        np.testing.assert_allclose(seg, path[k] + t[:, None] * d, atol=1e-12)
+        assert np.all(np.diff(t) >= -1e-12)  # forward along the segment
+    # at rest at each inner vertex: the steps on either side are the smallest of their segments
+    steps = np.abs(np.diff(q, axis=0)).max(axis=1)
+    for k in at[1:-1]:
+        assert steps[k - 1] < 0.05 * steps.max() and steps[k] < 0.05 * steps.max()
+    assert 120 <= len(q) <= 140 and required_dt(q, lim) <= dt
+    assert GroundTruthChecker(Scene.from_primitives("empty")).check_trajectory(q, dt=dt).ok
+    with pytest.raises(ValueError, match="path"):
+        stop_at_vertices(path[:1], lim)

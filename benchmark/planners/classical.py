@@ -79,19 +79,24 @@ class _BITstar(_IKFirst):
     def _from_goals(self, query, goals, checker, rng):
         from datagen.planning.bitstar import plan_bitstar
         from datagen.planning.expert import ExpertConfig, densify, start_invalid
-        from datagen.planning.timing import retime
+        from datagen.planning.timing import retime, stop_at_vertices
 
         if why := start_invalid(checker, query.start_q):
             raise no_solution(why)
         path = plan_bitstar(query.start_q, goals, checker, self.time_limit, rng=rng, robot=query.robot)
         if path is None:
             raise no_solution(f"BIT* found no path in {self.time_limit:g} s ({len(goals)} goal IK states)")
-        # waypoints resampled along the path cut its corners: take more until the polyline is valid too
+        # waypoints resampled along the path cut its corners: take more until the polyline is valid too,
+        # and where none is (a path hugging an obstacle), stop at every vertex to stay on the path itself
         for n in RETIME_WAYPOINTS:
             q, dt = retime(path, query.robot.limits, n=n)
             if checker.path_valid(densify(q, ExpertConfig.check_step)):  # the expert's dense check
                 return q, dt
-        raise no_solution(f"BIT* path invalid once retimed (at {', '.join(map(str, RETIME_WAYPOINTS))} waypoints)")
+        q, dt = stop_at_vertices(path, query.robot.limits, RETIME_WAYPOINTS[-1])
+        if checker.path_valid(densify(q, ExpertConfig.check_step)):
+            return q, dt
+        raise no_solution(f"BIT* path invalid once retimed (at {', '.join(map(str, RETIME_WAYPOINTS))} waypoints, "
+                          "and stopping at its vertices)")
 
 
 class _Expert(_Classical):

@@ -1,5 +1,6 @@
-"""Time steps for waypoint trajectories: the uniform dt that just meets the robot's limits, and a
-toppra time-optimal retiming (velocity + acceleration) for paths that come without timing."""
+"""Time steps for waypoint trajectories: the uniform dt that just meets the robot's limits, a toppra
+time-optimal retiming (velocity + acceleration) for paths that come without timing, and, where that
+retiming's curve leaves a path that hugs an obstacle, one that stops at every vertex and so stays on it."""
 
 from __future__ import annotations
 
@@ -118,3 +119,22 @@ def retime(path: np.ndarray, limits: Limits, n: int = 32) -> tuple[np.ndarray, f
     q[0], q[-1] = path[0], path[-1]
     dt = max(traj.duration / (n - 1), float(required_dt(q, limits)) * (1.0 + DT_SLACK))
     return q, dt
+
+
+def stop_at_vertices(path: np.ndarray, limits: Limits, n: int = 128) -> tuple[np.ndarray, float]:
+    """``path (K, 7)`` traversed segment by segment from rest to rest (a quintic smoothstep along each
+    straight joint-space segment) at about ``n`` uniform times -> ``(q (≥ K, 7), dt)``. Every waypoint lies on
+    the path's polyline and every vertex is one, so a check of the straight segments between the waypoints
+    checks the path itself (a smooth retiming cuts the corners); the price is a stop at each vertex.
+    Samples per segment in proportion to its duration at full speed, at least 4."""
+    path = np.asarray(path, dtype=np.float64)
+    if path.ndim != 2 or path.shape[1] != 7 or len(path) < 2 or not np.all(np.isfinite(path)):
+        raise ValueError(f"expected a finite path of shape (K>=2, 7), got {path.shape}")
+    step = np.max(np.abs(np.diff(path, axis=0)) / limits.velocity, axis=1)
+    share = step / max(step.sum(), 1e-12)
+    parts = [path[:1]]
+    for a, b, w in zip(path[:-1], path[1:], share):
+        tau = np.linspace(0.0, 1.0, max(4, int(round(w * n))) + 1)[1:]
+        parts.append(a + (tau**3 * (10 - 15 * tau + 6 * tau**2))[:, None] * (b - a))
+    q = np.concatenate(parts)
+    return q, float(choose_dt(q, limits))
