@@ -96,8 +96,9 @@ def tally(rows: list, store: str, name: str, world, q: np.ndarray, d: np.ndarray
     within = default_robot().limits.within(q)
     q, d = q[within], d[within]
     free, deep = d > 0, d <= -MISS
-    models = {m: PlanningChecker(world, precise=p) for m, p in MODELS.items()}
-    if views is not None:
+    if views is None:
+        models = {m: PlanningChecker(world, precise=p) for m, p in MODELS.items()}
+    else:
         voxels = ESDF.from_points(np.concatenate([backproject(v.depth, v.K, v.T_base_cam) for v in views]))
         checkers = (PlanningChecker(voxels, precise=False), PlanningChecker(voxels), *map(PlanningChecker, world))
         models = dict(zip(DEPTH_MODELS, checkers))
