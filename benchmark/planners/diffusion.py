@@ -107,7 +107,7 @@ class _SamplesOnly(_Diffusion):
 
 
 @forwards(_Seeded)
-def diffusion(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 4, denoise_steps: int = 5, iters: int = 50,
+def diffusion(checkpoint: str = DEFAULT_CHECKPOINT, n_trajs: int = 4, denoise_steps: int = 2, iters: int = 50,
               goal_ik: bool = True, early_stop: bool = True, **args):
     """DiffusionSeeder as we measure it best (docs/diffusion.md, "The default planner"): ``n_trajs`` DDIM
     samples (``denoise_steps``) inpainted between the start and the planner's own goal IK (``goal_ik``),
