@@ -182,24 +182,38 @@ class PlanningChecker:
         if self.precise is None or len(q) < 2:
             return True
         seg = np.flatnonzero(flagged[:-1] | flagged[1:])
+        if len(seg) == 0:
+            return True
         a, b = q[seg], q[seg + 1]
+        # each configuration's distances are computed once: the ends shared by neighbouring segments, and a
+        # halved segment's ends, are reused. A distance capped at an earlier level's larger limit still
+        # bounds it from below, and (both ends being valid) certifies whatever a smaller cap would.
+        ends = np.unique(np.concatenate([seg, seg + 1]))
+        step = (np.abs(b - a) @ self._lever).max(axis=1)
+        world, own = self._distances(q[ends], step)
+        ia, ib = np.searchsorted(ends, seg), np.searchsorted(ends, seg + 1)
+        wa, wb, oa, ob = world[ia], world[ib], own[ia], own[ib]
         for depth in range(max_depth + 1):  # every open segment of one level in one call
-            if len(a) == 0:
-                return True
-            n = len(a)
-            step = (np.abs(b - a) @ self._lever).max(axis=1)
-            # distances beyond 2δ decide nothing more: cap them there (fewer pairs to look at)
-            limit = min(REACH, 2.0 * float(step.max()) + 2 * TOLERANCE)
-            world, own = (d - TOLERANCE for d in self.precise.distances(np.concatenate([a, b]), limit))
-            still = (world[:n] + world[n:] <= step) | (own[:n] + own[n:] <= 2 * step)
-            a, b = a[still], b[still]
+            still = (wa + wb <= step) | (oa + ob <= 2 * step)
+            a, b, wa, wb, oa, ob, step = a[still], b[still], wa[still], wb[still], oa[still], ob[still], step[still]
             if len(a) == 0:
                 return True
             mid = 0.5 * (a + b)
             if depth == max_depth or not self.config_valid(mid).all():
                 return False
+            wm, om = self._distances(mid, 0.5 * step)
             a, b = np.concatenate([a, mid]), np.concatenate([mid, b])
+            wa, wb, oa, ob = np.concatenate([wa, wm]), np.concatenate([wm, wb]), np.concatenate([oa, om]), \
+                np.concatenate([om, ob])
+            step = (np.abs(b - a) @ self._lever).max(axis=1)
         return False
+
+    def _distances(self, q: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The precise tier's world and self distances of ``q (N, 7)`` less ``TOLERANCE``, capped where they
+        decide nothing more: beyond twice the largest motion bound ``step`` [m] of the segments they end."""
+        limit = min(REACH, 2.0 * float(step.max()) + 2 * TOLERANCE)
+        world, own = self.precise.distances(q, limit)
+        return world - TOLERANCE, own - TOLERANCE
 
     @functools.cached_property
     def precise(self) -> HullChecker | ObservedChecker | SurfaceChecker | None:
