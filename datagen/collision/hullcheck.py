@@ -148,7 +148,7 @@ SHARED_SCENES = 2  # per thread: the checkers of the scenes used last
 def shared_checker(scene: Scene, robot: Robot) -> HullChecker:
     """A :class:`HullChecker` of ``scene`` for ``robot`` at the default margin, shared with the other users
     of the same geometry in this thread (the last ``SHARED_SCENES`` scenes): it holds no state between
-    calls, and building one makes a pybullet body per primitive (~4 ms for an MπNet scene, measured), which
+    calls, and building one makes a pybullet body per primitive (3.1 ms for an MπNet fixture scene, measured), which
     the problems of one scene need not pay each."""
     key = (robot.urdf_hash, robot.finger_width, *(np.ascontiguousarray(a, np.float64).tobytes() for a in (
         scene.cuboid_centers, scene.cuboid_dims, scene.cuboid_quats, scene.cylinder_centers, scene.cylinder_radii,
