@@ -1,6 +1,13 @@
 """Fixtures shared by several test modules."""
 
+import os
+
 import pytest
+
+# Code under test sets NUMBA_NUM_THREADS to 1 in this process (datagen.runtime.threads), and test runners
+# restore the environment afterwards; numba refuses to compile a kernel once the variable differs from the
+# pool it launched (a clean clone compiles every kernel on first use). One value for the whole session.
+os.environ["NUMBA_NUM_THREADS"] = "1"
 
 
 @pytest.fixture(scope="session")
