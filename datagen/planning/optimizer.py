@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 import numba
 import numpy as np
 
-from datagen.planning.timing import DT_BOUNDS, choose_dt
+from datagen.planning.timing import DT_BOUNDS, choose_dt, smoothstep
 from datagen.robot.derivatives import REST_PAD
 from datagen.robot.model import Robot, check_q, default_robot
 from datagen.robot.transforms import pose_error, quat_to_matrix
@@ -103,7 +103,7 @@ def seed_profile(T: int = T_WAYPOINTS) -> np.ndarray:
     """``(T,)`` progress 0 → 1 along a seed: 0 on the start block, 1 on the goal block, a quintic
     (minimum-jerk) ramp between, so seeds start and end at rest."""
     tau = _tau(T)
-    return tau**3 * (10 - 15 * tau + 6 * tau**2)
+    return smoothstep(tau)
 
 
 def linear_seeds(start_q: np.ndarray, goal_qs: np.ndarray, T: int = T_WAYPOINTS) -> np.ndarray:

@@ -43,6 +43,12 @@ def choose_dt(q: np.ndarray, limits: Limits, bounds: tuple[float, float] = DT_BO
     return np.clip(required_dt(q, limits) * (1.0 + DT_SLACK), bounds[0], bounds[1])
 
 
+def smoothstep(x: np.ndarray) -> np.ndarray:
+    """The quintic (minimum-jerk) smoothstep ``(...)`` -> ``(...)``: 0 → 1 on [0, 1] with zero first and
+    second derivatives at both ends."""
+    return x**3 * (10 - 15 * x + 6 * x**2)
+
+
 def plateau_profile(n: int, ramp: float) -> np.ndarray:
     """``(n,)`` progress 0 → 1 at ``n`` uniform times whose speed rises over the first ``ramp`` of the
     time along a quintic smoothstep, holds, and falls over the last ``ramp`` (0 < ramp ≤ 0.5): rest to
@@ -52,7 +58,7 @@ def plateau_profile(n: int, ramp: float) -> np.ndarray:
         raise ValueError(f"ramp must lie in (0, 0.5], got {ramp}")
     tau = np.linspace(0.0, 1.0, 64 * n)
     x = np.clip(np.minimum(tau, 1.0 - tau) / ramp, 0.0, 1.0)
-    speed = x**3 * (10 - 15 * x + 6 * x**2)
+    speed = smoothstep(x)
     s = np.concatenate([[0.0], np.cumsum(speed[1:] + speed[:-1])])
     return np.interp(np.linspace(0.0, 1.0, n), tau, s / s[-1])
 
@@ -135,6 +141,6 @@ def stop_at_vertices(path: np.ndarray, limits: Limits, n: int = 128) -> tuple[np
     parts = [path[:1]]
     for a, b, w in zip(path[:-1], path[1:], share):
         tau = np.linspace(0.0, 1.0, max(4, int(round(w * n))) + 1)[1:]
-        parts.append(a + (tau**3 * (10 - 15 * tau + 6 * tau**2))[:, None] * (b - a))
+        parts.append(a + smoothstep(tau)[:, None] * (b - a))
     q = np.concatenate(parts)
     return q, float(choose_dt(q, limits))
