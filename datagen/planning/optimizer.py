@@ -289,8 +289,6 @@ class Objective:
         self._op_start = np.cumsum([0] + [len(o[0]) for o in ops]).astype(np.int64)
         self._op_rows = T + 2 * REST_PAD - 1
         self._smooth_w = np.array([0.0, config.w_acceleration, config.w_jerk])
-        self._joint_frame = robot.joint_frame.astype(np.int64)
-        self._moves = robot.moved_by[robot.ee_index].astype(np.float64)
         self._caps = np.ascontiguousarray(np.stack([v_cap, a_cap, j_cap]))
         self._weights = config.w_velocity * np.ascontiguousarray(np.stack([np.ones((B, 7)), np.ones((B, 7)), j_weight]))
         # the pose cost's curvature ≈ w / error |J|², with |J| ~ 0.5 m/rad for the position
@@ -331,7 +329,7 @@ class Objective:
         # even at small errors, so collision costs near a goal set close to obstacles cannot hold the pose
         # millimetres away)
         frames = self.robot.fk(x[:, -1])
-        _goal_term(frames, self.robot.ee_index, self._joint_frame, self._moves, self.goal_p, self.goal_R,
+        _goal_term(frames, *self.robot.hand_chain, self.goal_p, self.goal_R,
                    np.asarray(seed, np.int64), c.w_position, c.w_rotation, c.position_eps, c.rotation_eps, cost, gx)
         return cost, gx, coll
 

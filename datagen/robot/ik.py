@@ -114,7 +114,6 @@ def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_
     owner = np.repeat(np.arange(P), n_starts)  # pose index of every start
     age = np.zeros(len(q), int)  # iterations of every start
     kept: list[list[np.ndarray]] = [[] for _ in range(P)]
-    chain = (robot.ee_index, robot.joint_frame.astype(np.int64), robot.moved_by[robot.ee_index].astype(np.float64))
     for _ in range(max_iters):
         if len(q) == 0:
             break
@@ -128,7 +127,7 @@ def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_
         q, owner, e, frames, age = q[active], owner[active], e[active], frames[active], age[active]
         if len(q) == 0:
             break
-        q = _lm_steps(q, frames, e, chain, lim)
+        q = _lm_steps(q, frames, e, robot.hand_chain, lim)
         age += 1
         stale = age >= RESTART_AFTER
         if stale.any():
@@ -138,9 +137,9 @@ def solve_ik_batch(robot: Robot, poses: np.ndarray, rng: np.random.Generator, n_
 
 
 def _lm_steps(q: np.ndarray, frames: np.ndarray, e: np.ndarray, chain: tuple, lim) -> np.ndarray:
-    """One damped step of every start ``q (N, 7)`` (frames ``fk(q)``, error twists ``e (N, 6)``; ``chain`` the
-    hand's frame index, the joints' frame indices and which joints move the hand), clamped to the joint
-    limits: ``dq = Jᵀ (J Jᵀ + λ I)⁻¹ e``, its largest component at most ``MAX_STEP``."""
+    """One damped step of every start ``q (N, 7)`` (frames ``fk(q)``, error twists ``e (N, 6)``; ``chain`` is
+    :attr:`Robot.hand_chain`), clamped to the joint limits: ``dq = Jᵀ (J Jᵀ + λ I)⁻¹ e``, its largest
+    component at most ``MAX_STEP``."""
     out = np.empty_like(q)
     _lm_kernel(q, frames, e, *chain, lim.lower, lim.upper, MAX_STEP, out)
     return out

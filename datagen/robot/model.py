@@ -106,6 +106,9 @@ class Robot:
             if f.joint >= 0:
                 mask[i, f.joint] = True
         self.moved_by = mask
+        # what the compiled kernels need of the hand's geometric Jacobian: its frame, the joints' frames,
+        # which joints move it
+        self.hand_chain = (self.ee_index, self.joint_frame.astype(np.int64), mask[self.ee_index].astype(np.float64))
 
     # ------------------------------------------------------------------ kinematics
     def fk(self, q: np.ndarray) -> np.ndarray:
