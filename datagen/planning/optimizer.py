@@ -166,10 +166,17 @@ def _preconditioner(T: int, w_acc: float, w_jerk: float, ridge: float, goal_curv
     return np.linalg.inv(K)
 
 
-def _sparse(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(rows, columns, values)`` of the nonzeros of ``A (R, C)``."""
-    r, col = np.nonzero(A)
-    return r.astype(np.int64), col.astype(np.int64), np.ascontiguousarray(A[r, col], np.float64)
+@functools.lru_cache(maxsize=16)
+def _difference_lists(T: int) -> tuple:
+    """The unit-step velocity, acceleration and jerk operators of :func:`_differences` as the compiled
+    cost takes them: ``(rows, columns, values, op_start, op_rows)``, operator k being entries
+    ``op_start[k]:op_start[k + 1]`` of the nonzeros (they are banded), each at most ``op_rows`` rows."""
+    nonzero = [np.nonzero(_differences(T, n)) for n in (1, 2, 3)]
+    rows = np.concatenate([r for r, _ in nonzero]).astype(np.int64)
+    cols = np.concatenate([c for _, c in nonzero]).astype(np.int64)
+    vals = np.concatenate([_differences(T, n)[r, c] for n, (r, c) in zip((1, 2, 3), nonzero)]).astype(np.float64)
+    op_start = np.cumsum([0] + [len(r) for r, _ in nonzero]).astype(np.int64)
+    return rows, cols, vals, op_start, T + 2 * REST_PAD - 1
 
 
 @numba.njit(cache=True)
@@ -284,10 +291,6 @@ class Objective:
         else:
             j_cap = np.full(7, config.jerk_cap) * dt**3
             j_weight = (v_cap / j_cap) ** 2
-        ops = [_sparse(_differences(T, n)) for n in (1, 2, 3)]
-        self._ops = tuple(np.concatenate([o[k] for o in ops]) for k in range(3))
-        self._op_start = np.cumsum([0] + [len(o[0]) for o in ops]).astype(np.int64)
-        self._op_rows = T + 2 * REST_PAD - 1
         self._smooth_w = np.array([0.0, config.w_acceleration, config.w_jerk])
         self._caps = np.ascontiguousarray(np.stack([v_cap, a_cap, j_cap]))
         self._weights = config.w_velocity * np.ascontiguousarray(np.stack([np.ones((B, 7)), np.ones((B, 7)), j_weight]))
@@ -312,8 +315,8 @@ class Objective:
         # smoothness, the joint position hinge (the pinned start is constant, its gradient is dropped by
         # reduce) and the velocity, acceleration (and jerk) hinges at each seed's dt, compiled
         cost, G = np.empty(len(Q)), np.empty_like(Q)
-        _smooth_cost(Q, np.asarray(seed, np.int64), self.lo, self.hi, float(c.w_bounds), *self._ops, self._op_start,
-                     self._op_rows, self._smooth_w, self._caps, self._weights, cost, G)
+        _smooth_cost(Q, np.asarray(seed, np.int64), self.lo, self.hi, float(c.w_bounds), *_difference_lists(self.T),
+                     self._smooth_w, self._caps, self._weights, cost, G)
         # collision (world + self), per checker group
         coll = np.zeros(len(x))
         if c.w_collision > 0:
