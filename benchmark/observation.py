@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from benchmark.protocol import PlanError, Query
+from benchmark.protocol import Plan, PlanError, Query
 
 APPROACH = (0.0, 0.05, 0.1, 0.15)  # m back from the goal along the hand's z: its way in
 
@@ -64,15 +64,17 @@ def robot_balls(query: Query, goal_q: np.ndarray | None = None) -> tuple:
     return centers, radii + VOXEL
 
 
-def plan_in_world(query: Query, solve, voxel: float | None = None, occlusion: bool = True):
-    """``(solve(world)'s result, perception seconds)``: ``solve`` (world -> anything, raising
-    :class:`~benchmark.protocol.PlanError` when it finds nothing) in the query's planning world. Where it
-    refuses every goal IK solution (``GOAL_REFUSED``) and the world holds occluded space, the goal's IK
-    solutions that clear the seen surface (occluded space aside) are taken as free too, the world is
-    rebuilt so, and ``solve`` runs once more in it; the rebuild counts as perception, that IK as planning."""
+def plan_in_world(query: Query, solve, voxel: float | None = None, occlusion: bool = True) -> Plan:
+    """The :class:`~benchmark.protocol.Plan` of ``solve`` (world -> ``(waypoints, dt, phase_times)``, raising
+    :class:`~benchmark.protocol.PlanError` when it finds nothing) in the query's planning world, its build
+    timed as the ``perception`` phase. Where it refuses every goal IK solution (``GOAL_REFUSED``) and the
+    world holds occluded space, the goal's IK solutions that clear the seen surface (occluded space aside)
+    are taken as free too, the world is rebuilt so, and ``solve`` runs once more in it; the rebuild counts
+    as perception, that IK as planning."""
     world, seconds = planning_world(query, voxel, occlusion)
     try:
-        return solve(world), seconds
+        q, dt, phases = solve(world)
+        return Plan(q, dt, {"perception": seconds, **phases})
     except PlanError as e:
         from dataclasses import replace
 
@@ -86,4 +88,5 @@ def plan_in_world(query: Query, solve, voxel: float | None = None, occlusion: bo
         if len(goal_q) == 0:
             raise
     world, more = planning_world(query, voxel, occlusion, goal_q)
-    return solve(world), seconds + more
+    q, dt, phases = solve(world)
+    return Plan(q, dt, {"perception": seconds + more, **phases})

@@ -23,10 +23,8 @@ class _Classical:
         self.voxel, self.occlusion = voxel, bool(occlusion)  # occlusion=False: occluded space is free (nvblox)
 
     def plan(self, query: Query) -> Plan:
-        (q, dt, phases), t_perception = plan_in_world(
-            query, lambda world: self._solve(query, world, np.random.default_rng(query.seed)), self.voxel,
-            self.occlusion)
-        return Plan(q, dt, {"perception": t_perception, **phases})
+        return plan_in_world(query, lambda world: self._solve(query, world, np.random.default_rng(query.seed)),
+                             self.voxel, self.occlusion)
 
     def _solve(self, query: Query, world, rng: np.random.Generator) -> tuple[np.ndarray, float, dict[str, float]]:
         """``(waypoints (T, 7), dt, phase_times)``; raises :func:`~benchmark.protocol.no_solution` saying why

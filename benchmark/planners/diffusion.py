@@ -62,9 +62,7 @@ class _Seeded(_Diffusion):
         self.goal_ik, self.early_stop = bool(goal_ik), bool(early_stop)
 
     def plan(self, query: Query) -> Plan:
-        (q, dt, phases), t_perception = plan_in_world(query, lambda world: self._solve(query, world), self.voxel,
-                                                      self.occlusion)
-        return Plan(q, dt, {"perception": t_perception, **phases})
+        return plan_in_world(query, lambda world: self._solve(query, world), self.voxel, self.occlusion)
 
     def _solve(self, query: Query, world) -> tuple[np.ndarray, float, dict[str, float]]:
         from datagen.collision.planning import PlanningChecker
